@@ -1,0 +1,68 @@
+"""Build script: an ament_python package that also installs with plain pip.
+
+colcon reads ``setup.cfg`` and puts the console scripts into ``lib/trajstab_ros`` (where
+``ros2 run`` looks); pip puts them on the venv's PATH.
+"""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "trajstab_ros"
+
+# The node executables of ARCHITECTURE.md plus the `trajstab` command. Tests derive the list
+# of executables from the installed entry points, so adding one here adds it to the tests.
+CONSOLE_SCRIPTS = [
+    "plant = trajstab_ros.nodes.plant:main",
+    "trajectory_manager = trajstab_ros.nodes.trajectory_manager:main",
+    "translational_controller = trajstab_ros.nodes.translational_controller:main",
+    "attitude_controller = trajstab_ros.nodes.attitude_controller:main",
+    "recorder = trajstab_ros.nodes.recorder:main",
+    "player = trajstab_ros.nodes.player:main",
+    "trajstab = trajstab_ros.cli:main",
+]
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
+    ],
+    python_requires=">=3.11",
+    install_requires=[
+        "numpy>=1.26",
+        "scipy>=1.11",
+        "sympy>=1.12",
+        "PyYAML>=6.0",
+        "mcap>=1.2",
+        "matplotlib>=3.8",
+    ],
+    extras_require={
+        # A real ROS 2 Jazzy install brings rclpy and the messages from its own packages;
+        # pip users get them from the PyPI wheels.
+        "ros": [
+            "ros-jazzy-rclpy[fastrtps]==7.1.6",
+            "ros-jazzy-common-interfaces==5.3.6",
+        ],
+        "test": [
+            "pytest>=8",
+            "pytest-timeout>=2.3",
+            "hypothesis>=6.100",
+            "ruff>=0.5",
+            "catkin_pkg>=1.0",
+            "colcon-core>=0.17",
+            "colcon-ros>=0.5",
+            "colcon-python-setup-py>=0.2.9",
+            "mcap-ros2-support>=0.5",
+            "rosbags>=0.10",
+        ],
+    },
+    zip_safe=True,
+    maintainer="trajstab_ros maintainers",
+    maintainer_email="trajstab@example.com",
+    description="Stabilisation of motion on implicitly defined paths, as ROS 2 nodes.",
+    license="Apache-2.0",
+    entry_points={"console_scripts": CONSOLE_SCRIPTS},
+)

@@ -1,0 +1,105 @@
+"""Shared test harness.
+
+Every test that starts rclpy gets its own Context on its own ROS domain, with discovery
+limited to this host (set before rclpy initialises), and an in-process executor. Both are
+torn down even when the test fails.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+
+# DDS hygiene: must be in the environment before rclpy (and Fast DDS) initialise, and is
+# inherited by every subprocess a test starts.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+# Domains 101..200 are ours; each test (and each subprocess group) takes the next one.
+_DOMAIN_BASE = 101
+_DOMAIN_COUNT = 100
+_domains = itertools.count((os.getpid() * 7) % _DOMAIN_COUNT)
+
+
+def next_domain_id() -> int:
+    """A ROS domain id not used by any earlier test of this session."""
+    return _DOMAIN_BASE + next(_domains) % _DOMAIN_COUNT
+
+
+@pytest.fixture
+def domain_id() -> int:
+    """A fresh ROS domain id, for tests that start rclpy in subprocesses."""
+    return next_domain_id()
+
+
+@pytest.fixture
+def subprocess_env(domain_id: int) -> dict[str, str]:
+    """Environment for child processes that start rclpy: own domain, localhost discovery."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+@pytest.fixture
+def ros_context(domain_id: int) -> Iterator[object]:
+    """An initialised rclpy Context of the test's own; shut down afterwards."""
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    try:
+        yield context
+    finally:
+        context.try_shutdown()
+
+
+class Spinner:
+    """An in-process executor bound to the test's Context, with helpers to drive it."""
+
+    def __init__(self, context: object) -> None:
+        from rclpy.experimental import EventsExecutor
+
+        self.context = context
+        self.executor = EventsExecutor(context=context)
+        self.nodes: list[object] = []
+
+    def add(self, node):
+        """Add a node to the executor; it is destroyed at teardown."""
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def spin_until(self, predicate: Callable[[], bool], timeout: float = 20.0) -> bool:
+        """Spin until ``predicate()`` is true; False if the wall-clock timeout passed first.
+
+        The timeout is a safety net against a hung test, not a timing assertion.
+        """
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.05)
+        return True
+
+    def close(self) -> None:
+        for node in self.nodes:
+            try:
+                self.executor.remove_node(node)
+            except Exception:  # noqa: BLE001 - teardown must go on
+                pass
+            node.destroy_node()
+        self.executor.shutdown()
+
+
+@pytest.fixture
+def spinner(ros_context) -> Iterator[Spinner]:
+    """An EventsExecutor on the test's own Context; nodes added to it are cleaned up."""
+    spin = Spinner(ros_context)
+    try:
+        yield spin
+    finally:
+        spin.close()
