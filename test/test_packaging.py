@@ -1,0 +1,167 @@
+"""Packaging: the package installs with colcon and resolves like `ros2 run` does.
+
+The list of executables comes from the package's own metadata (its console-script entry
+points), so an executable added in setup.py is tested here without editing this file.
+"""
+from __future__ import annotations
+
+import ast
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+from importlib import metadata
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = "trajstab_ros"
+
+# Top-level import -> rosdep key declared in package.xml.
+ROSDEP_KEYS = {
+    "rclpy": "rclpy",
+    "builtin_interfaces": "builtin_interfaces",
+    "rcl_interfaces": "rcl_interfaces",
+    "geometry_msgs": "geometry_msgs",
+    "std_msgs": "std_msgs",
+    "rosgraph_msgs": "rosgraph_msgs",
+    "visualization_msgs": "visualization_msgs",
+    "diagnostic_msgs": "diagnostic_msgs",
+    "ament_index_python": "ament_index_python",
+    "numpy": "python3-numpy",
+    "scipy": "python3-scipy",
+    "sympy": "python3-sympy",
+    "yaml": "python3-yaml",
+    "matplotlib": "python3-matplotlib",
+}
+# Imports with no rosdep key: installed with pip on a ROS machine (README says so).
+PIP_ONLY = {"mcap"}
+
+
+def console_scripts() -> list[str]:
+    """Executable names declared by the installed distribution."""
+    dist = metadata.distribution(PACKAGE)
+    names = [ep.name for ep in dist.entry_points if ep.group == "console_scripts"]
+    assert names, "the package declares no console scripts"
+    return sorted(names)
+
+
+def runtime_imports() -> set[str]:
+    """Top-level modules imported anywhere in the package, minus stdlib and itself."""
+    found: set[str] = set()
+    for path in (ROOT / PACKAGE).rglob("*.py"):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                found.update(alias.name.split(".")[0] for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                found.add(node.module.split(".")[0])
+    return {name for name in found
+            if name not in sys.stdlib_module_names and name not in ("__future__", PACKAGE)}
+
+
+def test_package_xml_is_valid_format_3_ament_python() -> None:
+    from catkin_pkg.package import parse_package
+
+    package = parse_package(str(ROOT / "package.xml"))  # validates, raises on errors
+    package.validate()
+    assert package.name == PACKAGE
+    assert package.package_format == 3
+    assert package.get_build_type() == "ament_python"
+
+
+def test_package_xml_declares_every_import() -> None:
+    from catkin_pkg.package import parse_package
+
+    package = parse_package(str(ROOT / "package.xml"))
+    declared = {dep.name for dep in package.exec_depends}
+    imports = runtime_imports()
+    unknown = imports - set(ROSDEP_KEYS) - PIP_ONLY
+    assert not unknown, f"imports with no known rosdep key (add to ROSDEP_KEYS): {unknown}"
+    missing = {ROSDEP_KEYS[name] for name in imports - PIP_ONLY} - declared
+    assert not missing, f"package.xml lacks exec_depend for: {sorted(missing)}"
+
+
+def test_install_requires_cover_non_ros_imports() -> None:
+    requires = metadata.requires(PACKAGE) or []
+    base = {r.split(";")[0].split("[")[0].split(">")[0].split("=")[0].strip().lower()
+            for r in requires if "extra ==" not in r}
+    pypi_name = {"yaml": "pyyaml"}
+    for module in runtime_imports():
+        if ROSDEP_KEYS.get(module, "").startswith("python3-") or module in PIP_ONLY:
+            assert pypi_name.get(module, module) in base, f"{module} not in install_requires"
+
+
+@pytest.mark.parametrize("name", console_scripts())
+def test_console_script_is_on_venv_path(name: str) -> None:
+    scripts = Path(sysconfig.get_path("scripts"))
+    assert (scripts / name).exists(), f"pip did not install the console script {name}"
+
+
+@pytest.fixture(scope="module")
+def colcon_workspace(tmp_path_factory) -> tuple[Path, dict[str, str]]:
+    """`colcon build` of a copy of the package; returns the workspace and its environment."""
+    ws = tmp_path_factory.mktemp("ws")
+    src = ws / "src" / PACKAGE
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
+        ".venv", ".git", "build", "install", "log", "runs", "*.egg-info", "__pycache__",
+        ".pytest_cache", ".ruff_cache", ".hypothesis"))
+    colcon = Path(sysconfig.get_path("scripts")) / "colcon"
+    result = subprocess.run(
+        [str(colcon), "build", "--base-paths", "src"], cwd=ws, capture_output=True, text=True,
+        timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    # The environment a user gets from `source install/setup.sh`.
+    dump = subprocess.run(
+        ["sh", "-c", ". install/setup.sh && env -0"], cwd=ws, capture_output=True, timeout=60)
+    assert dump.returncode == 0, dump.stderr
+    env = dict(item.split("=", 1) for item in dump.stdout.decode().split("\0") if "=" in item)
+    return ws, env
+
+
+def test_colcon_installs_config_and_marker(colcon_workspace) -> None:
+    ws, _ = colcon_workspace
+    share = ws / "install" / PACKAGE / "share"
+    assert (share / "ament_index" / "resource_index" / "packages" / PACKAGE).exists()
+    assert (share / PACKAGE / "package.xml").exists()
+    configs = {p.name for p in (share / PACKAGE / "config").glob("*.yaml")}
+    assert configs == {p.name for p in (ROOT / "config").glob("*.yaml")}
+
+
+RESOLVE = """
+import os, sys
+from ament_index_python.packages import get_package_prefix
+prefix = get_package_prefix(sys.argv[1])
+path = os.path.join(prefix, 'lib', sys.argv[1], sys.argv[2])
+assert os.path.isfile(path) and os.access(path, os.X_OK), path
+print(path)
+"""
+
+
+@pytest.mark.parametrize("name", console_scripts())
+def test_ros2_run_resolves_and_starts(colcon_workspace, name: str, subprocess_env) -> None:
+    """Resolve through the ament index exactly as `ros2 run` does, then run `--help`."""
+    ws, env = colcon_workspace
+    env = {**env, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+           "ROS_DOMAIN_ID": subprocess_env["ROS_DOMAIN_ID"]}
+    found = subprocess.run([sys.executable, "-c", RESOLVE, PACKAGE, name], env=env,
+                           capture_output=True, text=True, timeout=60)
+    assert found.returncode == 0, found.stderr
+    executable = Path(found.stdout.strip())
+    assert executable.is_relative_to(ws / "install"), executable
+    helped = subprocess.run([str(executable), "--help"], env=env, capture_output=True,
+                            text=True, timeout=120)
+    assert helped.returncode == 0, helped.stdout + helped.stderr
+    assert "usage" in helped.stdout.lower(), helped.stdout
+    assert "Traceback" not in helped.stderr
+
+
+def test_installed_module_comes_from_the_workspace(colcon_workspace) -> None:
+    ws, env = colcon_workspace
+    probe = "import trajstab_ros; print(trajstab_ros.__file__)"
+    where = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
+                           text=True, timeout=60, cwd=os.sep)
+    assert where.returncode == 0, where.stderr
+    assert Path(where.stdout.strip()).is_relative_to(ws / "install")
