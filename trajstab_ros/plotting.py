@@ -1,0 +1,258 @@
+"""The seed's figures from a run's time series (matplotlib, Agg backend, no display needed).
+
+Every figure is ``FIGURE_SIZE`` inches at ``DPI`` dots per inch, i.e. ``FIGURE_PIXELS``
+(800 × 600 px), saved without tight bounding boxes so the size never changes:
+
+- ``trajectory.png``: the robot trajectory against the reference curves (dashed). Planar
+  paths (Q1): x-y plot, equal axes, legend 'Robot trajectory', 'φ1', 'φ2', 'φ3' (the
+  segment names). Space curves (Q2/Q3): 3D, the two surfaces translucent, the curve dashed.
+- ``error.png``: the path error over time (the seed's e = φ; φ1 and φ2 on space curves)
+  and, below, |e| and the distance to the path on a log scale with the settling tolerance.
+- ``speed.png``: ‖v‖ and the speed error ṡ_des − ṡ over time.
+- ``attitude.png`` (when the run has an attitude target): the geodesic attitude error, log.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from trajstab_ros.analysis import Series, Tolerances  # noqa: E402
+
+FIGURE_SIZE = (8.0, 6.0)  # inches
+DPI = 100
+FIGURE_PIXELS = (int(FIGURE_SIZE[0] * DPI), int(FIGURE_SIZE[1] * DPI))  # width, height
+MAX_3D_POINTS = 4000  # 3D lines are drawn point by point; more adds time, not detail
+LOG_FLOOR = 1e-16  # exact zeros shown at this level on log axes
+
+
+@dataclass(frozen=True)
+class ReferenceCurve:
+    """A reference path to draw: ``points`` (M, 3) m, world, a polyline."""
+
+    name: str
+    points: np.ndarray
+
+
+@dataclass(frozen=True)
+class SurfaceMesh:
+    """A surface patch to draw translucently: grids ``x``, ``y``, ``z`` (m) of equal shape."""
+
+    name: str
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+
+
+def surface_mesh(name: str, spec: Mapping[str, Any], extent: np.ndarray) -> SurfaceMesh | None:
+    """A mesh for a built-in surface ``spec`` (shape cylinder, plane or sphere and its keys, as
+    in the trajectory manager's parameters) covering the box ``extent`` = [[min], [max]] (m).
+
+    None for shapes it cannot draw (expressions), or a plane parallel to the z axis."""
+    shape = str(spec.get("shape", ""))
+    lo, hi = np.asarray(extent[0], float), np.asarray(extent[1], float)
+    if shape == "cylinder":
+        cx, cy = (float(v) for v in spec.get("center", (0.0, 0.0)))
+        radius = float(spec["radius"])
+        angle, z = np.meshgrid(np.linspace(0, 2 * np.pi, 61), np.linspace(lo[2], hi[2], 2))
+        return SurfaceMesh(name, cx + radius * np.cos(angle), cy + radius * np.sin(angle), z)
+    if shape == "plane":
+        a, b, c = (float(v) for v in spec["normal"])
+        d = float(spec.get("offset", 0.0))
+        if abs(c) < 1e-9:
+            return None
+        x, y = np.meshgrid(np.linspace(lo[0], hi[0], 2), np.linspace(lo[1], hi[1], 2))
+        return SurfaceMesh(name, x, y, -(a * x + b * y + d) / c)
+    if shape == "sphere":
+        cx, cy, cz = (float(v) for v in spec.get("center", (0.0, 0.0, 0.0)))
+        radius = float(spec["radius"])
+        u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 41), np.linspace(0, np.pi, 21))
+        return SurfaceMesh(name, cx + radius * np.cos(u) * np.sin(v),
+                           cy + radius * np.sin(u) * np.sin(v), cz + radius * np.cos(v))
+    return None
+
+
+def _new_figure(rows: int = 1):
+    fig, axes = plt.subplots(rows, 1, figsize=FIGURE_SIZE, dpi=DPI, sharex=True,
+                             squeeze=False)
+    return fig, [ax for (ax,) in axes]
+
+
+def _save(fig, path: Path) -> Path:
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def _mark_segments(ax, series: Series) -> None:
+    """Dotted vertical lines where the active segment changes, labelled with its name."""
+    changes = np.flatnonzero(np.diff(series.segment) != 0) + 1
+    for index in changes:
+        ax.axvline(series.t[index], color="0.5", linestyle=":", linewidth=1)
+        ax.annotate(series.segment_names[series.segment[index]], (series.t[index], 1.0),
+                    xycoords=("data", "axes fraction"), xytext=(3, -12),
+                    textcoords="offset points", fontsize=8, color="0.35")
+
+
+def _positive(values: np.ndarray) -> np.ndarray:
+    return np.maximum(np.abs(values), LOG_FLOOR)
+
+
+def plot_trajectory(series: Series, path: Path, curves: Sequence[ReferenceCurve] = (),
+                    surfaces: Sequence[SurfaceMesh] = (), planar: bool | None = None,
+                    title: str = "") -> Path:
+    """Robot trajectory against the reference curves (2D for planar runs, else 3D)."""
+    if planar is None:
+        planar = not surfaces and bool(np.all(series.position[:, 2] == 0.0))
+    if planar:
+        fig, (ax,) = _new_figure()
+        ax.plot(series.position[:, 0], series.position[:, 1], linewidth=2,
+                label="Robot trajectory")
+        for curve in curves:
+            ax.plot(curve.points[:, 0], curve.points[:, 1], "--", linewidth=1.5,
+                    label=curve.name)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.grid(True, alpha=0.3)
+    else:
+        fig = plt.figure(figsize=FIGURE_SIZE, dpi=DPI)
+        ax = fig.add_subplot(projection="3d")
+        for surface, color in zip(surfaces, ("tab:blue", "tab:orange", "tab:green"),
+                                  strict=False):
+            ax.plot_surface(surface.x, surface.y, surface.z, color=color, alpha=0.15,
+                            linewidth=0, shade=False)
+            # A proxy so the translucent surface has a legend entry.
+            ax.plot([], [], color=color, alpha=0.4, linewidth=6, label=surface.name)
+        for curve in curves:
+            points = curve.points
+            ax.plot(points[:, 0], points[:, 1], points[:, 2], "--", color="k", linewidth=1.2,
+                    label=curve.name)
+        stride = max(1, len(series.t) // MAX_3D_POINTS)
+        p = series.position[::stride]
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], color="tab:red", linewidth=2,
+                label="Robot trajectory")
+        ax.scatter(*series.position[0], color="tab:red", s=20, label="start")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_zlabel("z [m]")
+        _equal_3d(ax, series.position, curves)
+    ax.legend(loc="best", fontsize=9)
+    ax.set_title(title or "Robot trajectory and reference path")
+    return _save(fig, path)
+
+
+def _equal_3d(ax, position: np.ndarray, curves: Sequence[ReferenceCurve]) -> None:
+    """Equal scale on the three axes, around the trajectory and the curves."""
+    points = np.vstack([position, *(c.points for c in curves)])
+    points = points[np.all(np.isfinite(points), axis=1)]
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre, half = (lo + hi) / 2, max(float(np.max(hi - lo)) / 2, 1e-3)
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+
+
+def plot_error(series: Series, path: Path, tolerances: Tolerances | None = None,
+               planar: bool | None = None, title: str = "") -> Path:
+    """Tracking error over time: φ (linear, as in the seed) and |e|, d (log)."""
+    tolerances = tolerances or Tolerances()
+    if planar is None:
+        planar = bool(np.all(series.error[:, 1] == 0.0))
+    fig, (top, bottom) = _new_figure(2)
+    if planar:
+        top.plot(series.t, series.error[:, 0], label="e = φ")
+    else:
+        top.plot(series.t, series.error[:, 0], label="e1 = φ1")
+        top.plot(series.t, series.error[:, 1], label="e2 = φ2")
+    top.set_ylabel("e [unit of φ]")
+    top.set_title(title or "Tracking error")
+    bottom.semilogy(series.t, _positive(series.path_error), label="|e|")
+    if series.distance is not None and np.any(np.isfinite(series.distance)):
+        bottom.semilogy(series.t, _positive(series.distance), label="distance d [m]")
+        bottom.axhline(tolerances.distance, color="k", linestyle="--", linewidth=1,
+                       label=f"settling tolerance {tolerances.distance:g} m")
+    else:
+        bottom.axhline(tolerances.path_error, color="k", linestyle="--", linewidth=1,
+                       label=f"settling tolerance {tolerances.path_error:g}")
+    bottom.set_ylabel("|e|, d (log)")
+    bottom.set_xlabel("t [s]")
+    for ax in (top, bottom):
+        _mark_segments(ax, series)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_speed(series: Series, path: Path, speed_setpoint: float | None = None,
+               title: str = "") -> Path:
+    """Speed ‖v‖ (with ṡ_des when known) and the speed error ṡ_des − ṡ over time."""
+    fig, (top, bottom) = _new_figure(2)
+    top.plot(series.t, series.speed, label="|v|")
+    if speed_setpoint is not None:
+        top.axhline(speed_setpoint, color="k", linestyle="--", linewidth=1,
+                    label=f"ṡ_des = {speed_setpoint:g} m/s")
+    top.set_ylabel("speed [m/s]")
+    top.set_title(title or "Speed along the path")
+    bottom.plot(series.t, series.error[:, 2], color="tab:orange", label="ṡ_des − ṡ")
+    bottom.set_ylabel("speed error [m/s]")
+    bottom.set_xlabel("t [s]")
+    for ax in (top, bottom):
+        _mark_segments(ax, series)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_attitude(series: Series, path: Path, tolerances: Tolerances | None = None,
+                  title: str = "") -> Path | None:
+    """Geodesic attitude error to the target (log scale); None if the run has none."""
+    angle = series.attitude_error
+    if angle is None:
+        return None
+    tolerances = tolerances or Tolerances()
+    fig, (ax,) = _new_figure()
+    ax.semilogy(series.t, _positive(angle), label="attitude error")
+    ax.axhline(tolerances.attitude, color="k", linestyle="--", linewidth=1,
+               label=f"{tolerances.attitude:g} rad")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("geodesic angle to target [rad]")
+    ax.set_title(title or "Attitude error")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper right", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_all(series: Series, out_dir: Path, curves: Sequence[ReferenceCurve] = (),
+             surfaces: Sequence[SurfaceMesh] = (), speed_setpoint: float | None = None,
+             tolerances: Tolerances | None = None, title: str = "") -> list[Path]:
+    """Every figure into ``out_dir`` (created); returns the files written."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    planar = not surfaces and bool(np.all(series.position[:, 2] == 0.0)) and bool(
+        np.all(series.error[:, 1] == 0.0))
+    prefix = f"{title}: " if title else ""
+    written = [
+        plot_trajectory(series, out_dir / "trajectory.png", curves, surfaces, planar,
+                        f"{prefix}robot trajectory and reference path"),
+        plot_error(series, out_dir / "error.png", tolerances, planar,
+                   f"{prefix}tracking error"),
+        plot_speed(series, out_dir / "speed.png", speed_setpoint, f"{prefix}speed along the path"),
+    ]
+    attitude = plot_attitude(series, out_dir / "attitude.png", tolerances,
+                             f"{prefix}attitude error")
+    if attitude is not None:
+        written.append(attitude)
+    return written
