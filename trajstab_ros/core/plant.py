@@ -1,17 +1,51 @@
-"""Rigid-body plant: state, one zero-order-hold step, and what the sensors (topics) see."""
+"""Rigid-body plant: state, one zero-order-hold step, and what the sensors (topics) see.
+
+Equations (SI units):
+    m p̈ = F                 (world frame, F held constant over the step)
+    J ω̇ = M - ω × Jω        (body frame, M held constant over the step)
+    Ṙ = R S(ω),  q̇ = ½ q ⊗ (ω, 0)   (R, q body→world, ω in body)
+
+Integrator: one classical 4th-order Runge-Kutta step over (p, v, q, ω), then the quaternion
+is renormalised. Under zero-order hold the translational part is a polynomial of degree 2
+in time, which RK4 integrates exactly (to rounding); the rotational part has a local error
+O(dt⁵) (global O(dt⁴)). The renormalisation keeps ‖q‖ = 1 to rounding, which keeps R
+orthonormal.
+
+Time: simulated time is an integer number of nanoseconds. Step k of length ``dt_ns`` has the
+stamp ``k * dt_ns``, and a stamp becomes seconds only through ``seconds()``; the nodes and the
+reference loop use these helpers so both see bit-identical times.
+"""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+
+NANOSECONDS_PER_SECOND = 1_000_000_000
 
 
 @dataclass(frozen=True)
 class RigidBodyParams:
-    """Mass (kg) and inertia (kg·m², 3x3, body frame)."""
+    """Mass (kg) and inertia (kg·m², 3x3, body frame, symmetric positive definite)."""
 
     mass: float
     inertia: np.ndarray
+    # J⁻¹, computed once; not a constructor argument.
+    inertia_inverse: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        inertia = np.array(self.inertia, dtype=float).reshape(3, 3)
+        if not (np.isfinite(self.mass) and self.mass > 0.0):
+            raise ValueError(f"mass must be a finite number > 0 kg (got {self.mass})")
+        if not np.all(np.isfinite(inertia)):
+            raise ValueError("inertia must be finite")
+        if not np.allclose(inertia, inertia.T, rtol=0.0, atol=1e-12 * np.abs(inertia).max()):
+            raise ValueError("inertia must be symmetric")
+        if np.linalg.eigvalsh(inertia).min() <= 0.0:
+            raise ValueError("inertia must be positive definite")
+        object.__setattr__(self, "mass", float(self.mass))
+        object.__setattr__(self, "inertia", inertia)
+        object.__setattr__(self, "inertia_inverse", np.linalg.inv(inertia))
 
 
 @dataclass(frozen=True)
@@ -37,12 +71,131 @@ class Measurement:
     angular_velocity: np.ndarray
 
 
+# --- time helpers --------------------------------------------------------------------------
+
+
+def dt_ns(dt: float) -> int:
+    """Step length in integer nanoseconds (dt in s)."""
+    return int(round(dt * NANOSECONDS_PER_SECOND))
+
+
+def stamp_ns(k: int, step_ns: int) -> int:
+    """Stamp (ns) of step k."""
+    return k * step_ns
+
+
+def seconds(t_ns: int) -> float:
+    """A nanosecond stamp in seconds: the one conversion everybody uses."""
+    return t_ns / NANOSECONDS_PER_SECOND
+
+
+def split_ns(t_ns: int) -> tuple[int, int]:
+    """A stamp (ns, ≥ 0) as (sec, nanosec), the fields of builtin_interfaces/Time."""
+    return divmod(t_ns, NANOSECONDS_PER_SECOND)
+
+
+def join_ns(sec: int, nanosec: int) -> int:
+    """(sec, nanosec) of builtin_interfaces/Time as a stamp in ns."""
+    return sec * NANOSECONDS_PER_SECOND + nanosec
+
+
+# --- dynamics ------------------------------------------------------------------------------
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for 3-vectors; ~10x faster than np.cross on single vectors."""
+    return np.array((a[1] * b[2] - a[2] * b[1],
+                     a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]))
+
+
+def rotate(quaternion: np.ndarray, vector: np.ndarray) -> np.ndarray:
+    """R(q) v for a unit quaternion (x, y, z, w): body vector -> world vector."""
+    u = quaternion[:3]
+    w = quaternion[3]
+    t = 2.0 * cross3(u, vector)
+    return vector + w * t + cross3(u, t)
+
+
+def rotate_inverse(quaternion: np.ndarray, vector: np.ndarray) -> np.ndarray:
+    """R(q)ᵀ v: world vector -> body vector."""
+    u = quaternion[:3]
+    w = quaternion[3]
+    t = 2.0 * cross3(u, vector)
+    return vector - w * t + cross3(u, t)
+
+
+def quaternion_rate(quaternion: np.ndarray, omega_body: np.ndarray) -> np.ndarray:
+    """q̇ = ½ q ⊗ (ω, 0) for q = (x, y, z, w) body→world and ω in body (rad/s)."""
+    u = quaternion[:3]
+    w = quaternion[3]
+    rate = np.empty(4)
+    rate[:3] = 0.5 * (w * omega_body + cross3(u, omega_body))
+    rate[3] = -0.5 * float(u @ omega_body)
+    return rate
+
+
+def angular_acceleration(params: RigidBodyParams, omega_body: np.ndarray,
+                         torque_body: np.ndarray) -> np.ndarray:
+    """ω̇ = J⁻¹(M - ω × Jω) in body (rad/s²)."""
+    return params.inertia_inverse @ (torque_body - cross3(omega_body, params.inertia @ omega_body))
+
+
 def step(state: RigidBodyState, params: RigidBodyParams, force_world: np.ndarray,
          torque_body: np.ndarray, dt: float) -> RigidBodyState:
-    """Advance by dt under constant force (world) and torque (body)."""
-    raise NotImplementedError
+    """Advance by dt (s) under constant force (N, world) and torque (N·m, body): one RK4 step.
+
+    Translation: the RK4 stages reproduce p + v dt + ½ a dt², v + a dt exactly (a = F/m).
+    Rotation: RK4 on (q, ω), then q is renormalised.
+    """
+    acceleration = np.asarray(force_world, dtype=float) / params.mass
+    torque = np.asarray(torque_body, dtype=float)
+    position = state.position + dt * state.velocity + (0.5 * dt * dt) * acceleration
+    velocity = state.velocity + dt * acceleration
+
+    q0 = state.quaternion
+    w0 = state.angular_velocity
+    half = 0.5 * dt
+    kq1 = quaternion_rate(q0, w0)
+    kw1 = angular_acceleration(params, w0, torque)
+    q = q0 + half * kq1
+    w = w0 + half * kw1
+    kq2 = quaternion_rate(q, w)
+    kw2 = angular_acceleration(params, w, torque)
+    q = q0 + half * kq2
+    w = w0 + half * kw2
+    kq3 = quaternion_rate(q, w)
+    kw3 = angular_acceleration(params, w, torque)
+    q = q0 + dt * kq3
+    w = w0 + dt * kw3
+    kq4 = quaternion_rate(q, w)
+    kw4 = angular_acceleration(params, w, torque)
+    sixth = dt / 6.0
+    quaternion = q0 + sixth * (kq1 + 2.0 * (kq2 + kq3) + kq4)
+    quaternion = quaternion / np.sqrt(float(quaternion @ quaternion))
+    angular_velocity = w0 + sixth * (kw1 + 2.0 * (kw2 + kw3) + kw4)
+    return RigidBodyState(position, velocity, quaternion, angular_velocity)
 
 
 def measure(state: RigidBodyState) -> Measurement:
-    """What plant/pose and plant/twist carry for this state."""
-    raise NotImplementedError
+    """What plant/pose and plant/twist carry for this state (angular velocity R ω in world)."""
+    return Measurement(
+        position=state.position.copy(),
+        quaternion=state.quaternion.copy(),
+        linear_velocity=state.velocity.copy(),
+        angular_velocity=rotate(state.quaternion, state.angular_velocity),
+    )
+
+
+def make_state(position, velocity, quaternion, angular_velocity_body) -> RigidBodyState:
+    """A state from array-likes (float64 copies; quaternion normalised, must be non-zero)."""
+    q = np.array(quaternion, dtype=float).reshape(4)
+    norm = float(np.sqrt(q @ q))
+    if not np.isfinite(norm) or norm == 0.0:
+        raise ValueError("quaternion must be finite and non-zero")
+    return RigidBodyState(
+        position=np.array(position, dtype=float).reshape(3),
+        velocity=np.array(velocity, dtype=float).reshape(3),
+        quaternion=q / norm,
+        angular_velocity=np.array(angular_velocity_body, dtype=float).reshape(3),
+    )
