@@ -276,7 +276,7 @@ _NOT_DIFFERENTIABLE = ("Abs", "abs", "sign", "floor", "ceiling", "ceil", "Max", 
                        "re", "im", "arg")
 _MAX_TEXT = 2000
 _MAX_CONSTANT_EXPONENT = 64.0  # guards sympy against 9**9**9-style blow-ups at load time
-_BINARY_OPS = (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.BitXor)
+_BINARY_OPS = (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow)
 # A generic point (no symmetry, no zero coordinate) where a loaded expression must be finite.
 _PROBE = (0.5377, 1.8339, 2.2588)
 
@@ -303,7 +303,7 @@ def _check_syntax(text: str, dim: int) -> None:
                 raise PathError(f"operator {type(node).__name__} is not allowed in {text!r}")
             continue
         if isinstance(node, ast.BinOp):
-            if isinstance(node.op, ast.Pow | ast.BitXor) and _constant_subtree(node.right):
+            if isinstance(node.op, ast.Pow) and _constant_subtree(node.right):
                 exponent = node.right
                 if isinstance(exponent, ast.UnaryOp):
                     exponent = exponent.operand
@@ -321,6 +321,8 @@ def _check_syntax(text: str, dim: int) -> None:
         if isinstance(node, ast.Call):
             if not isinstance(node.func, ast.Name) or node.keywords:
                 raise PathError(f"only plain function calls like sin(x) are allowed in {text!r}")
+            if node.func.id in allowed_symbols or node.func.id in _CONSTANTS:
+                raise PathError(f"{node.func.id!r} is not a function in {text!r}")
             if node.func.id not in _FUNCTIONS and node.func.id not in _NOT_DIFFERENTIABLE:
                 raise PathError(f"unknown function {node.func.id!r} in {text!r} "
                                 f"(allowed: {', '.join(_FUNCTIONS)})")
@@ -331,8 +333,6 @@ def _check_syntax(text: str, dim: int) -> None:
                 raise PathError(f"{name} is not differentiable everywhere; the laws need ∇φ and "
                                 f"∇²φ, use a smooth expression instead of {text!r}")
             if name in allowed_symbols or name in _CONSTANTS:
-                if id(node) in called:
-                    raise PathError(f"{name!r} is not a function in {text!r}")
                 continue
             if name in _FUNCTIONS:
                 if id(node) not in called:
@@ -349,11 +349,13 @@ def _compile_expression(text: str, dim: int) -> tuple[Callable[..., Any], str]:
     import sympy
     from sympy.parsing.sympy_parser import (
         auto_number,
-        convert_xor,
         factorial_notation,
         parse_expr,
     )
 
+    # '^' means power (MATLAB habit, as in the seed); rewrite it before parsing so that
+    # Python's precedence of ** applies (x^2+y is x**2 + y, not x ^ (2+y)).
+    text = text.replace("^", "**")
     _check_syntax(text, dim)
     symbols = sympy.symbols(_COORDINATES[:dim], real=True)
     local_dict: dict[str, Any] = {str(s): s for s in symbols}
@@ -364,7 +366,7 @@ def _compile_expression(text: str, dim: int) -> tuple[Callable[..., Any], str]:
                    "Rational": sympy.Rational}
     try:
         expr = parse_expr(text, local_dict=local_dict, global_dict=global_dict,
-                          transformations=(auto_number, factorial_notation, convert_xor),
+                          transformations=(auto_number, factorial_notation),
                           evaluate=True)
     except Exception as exc:  # sympy raises many kinds; all mean "cannot use this text"
         raise PathError(f"cannot parse expression {text!r}: {exc}") from None
