@@ -3,4 +3,269 @@
 (a) ``run_continuous``: the continuous-time closed loop (scipy solve_ivp, tight tolerances).
 (b) ``run_discrete``: the same laws sampled every dt with zero-order hold: exactly the
     sequence of computations the ROS graph performs in lockstep (same functions, same order).
+
+Per step k of ``run_discrete`` (t_k = seconds(k·dt_ns)):
+    m = measure(state)                      # what plant/pose + plant/twist carry
+    index, sp = logic.setpoint(t_k, m)      # trajectory_manager
+    F = translational_command(cfg, sp.velocity, sp.acceleration, m)   # translational
+    M = attitude_command(cfg, m).torque     # attitude_controller (zero torque without one)
+    state = step(state, body, F, M, dt)     # plant
+Messages carry float64, so a node sees exactly these numbers; the lockstep ROS run must
+reproduce this loop to rounding.
 """
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from trajstab_ros.core.config import LoopConfig
+from trajstab_ros.core.controllers import (
+    TrajectoryLogic,
+    attitude_command,
+    law_setpoint,
+    translational_command,
+)
+from trajstab_ros.core.guidance import MotionSetpoint
+from trajstab_ros.core.plant import (
+    Measurement,
+    RigidBodyState,
+    angular_acceleration,
+    measure,
+    quaternion_rate,
+    rotate,
+    seconds,
+    stamp_ns,
+    step,
+)
+from trajstab_ros.core.schedule import Segment, path_distance
+
+
+@dataclass
+class Run:
+    """One closed-loop run, one row per sample (N samples; all world frame unless noted).
+
+    t (s); position (m), velocity (m/s), quaternion (x, y, z, w body→world), angular_velocity
+    (rad/s, world); segment (index of the active segment); phi1, phi2 (path errors; phi2 = 0
+    on planar paths), speed_error (ṡ_des − ṡ, m/s); velocity_setpoint (m/s),
+    accel_setpoint (m/s²), force (N, world), torque (N·m, body) computed for that sample;
+    attitude_error (rad, geodesic angle to the target; NaN without an attitude controller);
+    singular (the guidance law used its bounded fallback).
+    """
+
+    t: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    quaternion: np.ndarray
+    angular_velocity: np.ndarray
+    segment: np.ndarray
+    phi1: np.ndarray
+    phi2: np.ndarray
+    speed_error: np.ndarray
+    velocity_setpoint: np.ndarray
+    accel_setpoint: np.ndarray
+    force: np.ndarray
+    torque: np.ndarray
+    attitude_error: np.ndarray
+    singular: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @classmethod
+    def empty(cls, n: int) -> Run:
+        return cls(
+            t=np.zeros(n), position=np.zeros((n, 3)), velocity=np.zeros((n, 3)),
+            quaternion=np.zeros((n, 4)), angular_velocity=np.zeros((n, 3)),
+            segment=np.zeros(n, dtype=int), phi1=np.zeros(n), phi2=np.zeros(n),
+            speed_error=np.zeros(n), velocity_setpoint=np.zeros((n, 3)),
+            accel_setpoint=np.zeros((n, 3)), force=np.zeros((n, 3)), torque=np.zeros((n, 3)),
+            attitude_error=np.full(n, math.nan), singular=np.zeros(n, dtype=bool))
+
+    def record(self, k: int, t: float, m: Measurement, index: int, sp: MotionSetpoint,
+               force: np.ndarray, torque: np.ndarray, angle_error: float) -> None:
+        self.t[k] = t
+        self.position[k] = m.position
+        self.velocity[k] = m.linear_velocity
+        self.quaternion[k] = m.quaternion
+        self.angular_velocity[k] = m.angular_velocity
+        self.segment[k] = index
+        self.phi1[k] = sp.phi1
+        self.phi2[k] = sp.phi2
+        self.speed_error[k] = sp.speed_error
+        self.velocity_setpoint[k] = sp.velocity
+        self.accel_setpoint[k] = sp.acceleration
+        self.force[k] = force
+        self.torque[k] = torque
+        self.attitude_error[k] = angle_error
+        self.singular[k] = sp.singular
+
+    def slice(self, selection: slice | np.ndarray) -> Run:
+        """The samples selected (a slice or a boolean/index array)."""
+        return Run(**{f.name: getattr(self, f.name)[selection] for f in fields(self)})
+
+
+def _duration(loop: LoopConfig, duration: float | None) -> float:
+    duration = loop.plant.duration if duration is None else float(duration)
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise ValueError("a reference run needs a finite duration > 0 s (the plant's "
+                         "duration is 0 = forever; pass duration=...)")
+    return duration
+
+
+def _commands(loop: LoopConfig, m: Measurement, sp: MotionSetpoint
+              ) -> tuple[np.ndarray, np.ndarray, float]:
+    force = translational_command(loop.translational, sp.velocity, sp.acceleration, m)
+    if loop.attitude is None:
+        return force, np.zeros(3), math.nan
+    command = attitude_command(loop.attitude, m)
+    return force, command.torque, command.angle_error
+
+
+def run_discrete(loop: LoopConfig, duration: float | None = None) -> Run:
+    """The sampled closed loop over ``duration`` s (default: the plant's duration).
+
+    Samples k = 0 .. N with N = round(duration/dt); every sample's commands are computed
+    (the controllers answer the last published state too), the state is stepped N times.
+    """
+    n_steps = int(round(_duration(loop, duration) / loop.plant.dt))
+    logic = TrajectoryLogic(loop.trajectory)
+    body = loop.plant.params
+    dt = loop.plant.dt
+    state = loop.plant.initial_state
+    run = Run.empty(n_steps + 1)
+    for k in range(n_steps + 1):
+        t = seconds(stamp_ns(k, loop.plant.dt_ns))
+        m = measure(state)
+        index, sp = logic.setpoint(t, m)
+        force, torque, angle_error = _commands(loop, m, sp)
+        run.record(k, t, m, index, sp, force, torque, angle_error)
+        if k < n_steps:
+            state = step(state, body, force, torque, dt)
+    return run
+
+
+# --- continuous time ----------------------------------------------------------------------
+
+
+def _unpack(x: np.ndarray) -> tuple[RigidBodyState, Measurement]:
+    quaternion = x[6:10] / math.sqrt(float(x[6:10] @ x[6:10]))
+    state = RigidBodyState(x[0:3], x[3:6], quaternion, x[10:13])
+    return state, Measurement(x[0:3], quaternion, x[3:6], rotate(quaternion, x[10:13]))
+
+
+def _pack(state: RigidBodyState) -> np.ndarray:
+    return np.concatenate([state.position, state.velocity, state.quaternion,
+                           state.angular_velocity])
+
+
+def _record_continuous(run: Run, k: int, t: float, x: np.ndarray, loop: LoopConfig,
+                       segment: Segment, index: int) -> None:
+    _, m = _unpack(x)
+    sp = law_setpoint(loop.trajectory, segment.path, m)
+    force, torque, angle_error = _commands(loop, m, sp)
+    run.record(k, t, m, index, sp, force, torque, angle_error)
+
+
+def run_continuous(loop: LoopConfig, duration: float | None = None,
+                   t_eval: np.ndarray | None = None, method: str = "DOP853",
+                   rtol: float = 1e-10, atol: float = 1e-10) -> Run:
+    """The continuous-time closed loop: same laws, no sampling, solve_ivp.
+
+    Integrated piecewise, one piece per active segment: a time switch ends a piece at
+    entry + duration, an event switch is a terminal solve_ivp event on
+    distance(next path) = tolerance (use tolerance > 0). ``t_eval`` defaults to the
+    discrete loop's sample times; commands in the result are evaluated at those samples.
+    ``method``: DOP853 (default) or Radau/LSODA for long stiff horizons.
+    """
+    t_end = _duration(loop, duration)
+    if t_eval is None:
+        n_steps = int(round(t_end / loop.plant.dt))
+        t_eval = np.array([seconds(stamp_ns(k, loop.plant.dt_ns)) for k in range(n_steps + 1)])
+    t_eval = np.asarray(t_eval, dtype=float)
+    t_end = max(t_end, float(t_eval[-1])) if len(t_eval) else t_end
+    segments = loop.trajectory.segments
+    body = loop.plant.params
+    run = Run.empty(len(t_eval))
+
+    def derivative(path):
+        def f(_t: float, x: np.ndarray) -> np.ndarray:
+            state, m = _unpack(x)
+            sp = law_setpoint(loop.trajectory, path, m)
+            force, torque, _ = _commands(loop, m, sp)
+            dx = np.empty(13)
+            dx[0:3] = state.velocity
+            dx[3:6] = force / body.mass
+            dx[6:10] = quaternion_rate(x[6:10], state.angular_velocity)
+            dx[10:13] = angular_acceleration(body, state.angular_velocity, torque)
+            return dx
+        return f
+
+    x = _pack(loop.plant.initial_state)
+    t0 = 0.0
+    index = 0
+    last = len(segments) - 1
+    while True:
+        segment = segments[index]
+        events = None
+        t1 = t_end
+        if index < last and segment.switch == "time":
+            t1 = min(t_end, t0 + segment.duration)
+        elif index < last:
+            following = segments[index + 1].path
+            if path_distance(following, x[0:3]) <= segment.tolerance:
+                index += 1  # already within tolerance at entry: switch at once
+                continue
+
+            def reached(_t: float, y: np.ndarray, _p=following, _tol=segment.tolerance):
+                return path_distance(_p, y[0:3]) - _tol
+            reached.terminal = True
+            reached.direction = -1
+            events = [reached]
+        if t1 <= t0:  # a zero-length piece (duration 0 or a switch exactly at the end)
+            if index < last and t0 < t_end:
+                index += 1
+                continue
+            inside = t_eval >= t0
+            for k in np.flatnonzero(inside):
+                _record_continuous(run, k, float(t_eval[k]), x, loop, segment, index)
+            break
+        solution = solve_ivp(derivative(segment.path), (t0, t1), x, method=method,
+                             rtol=rtol, atol=atol, events=events, dense_output=True)
+        if not solution.success:
+            raise RuntimeError(f"solve_ivp failed on segment '{segment.name}': "
+                               f"{solution.message}")
+        t_stop = float(solution.t[-1])
+        fired = events is not None and solution.t_events[0].size > 0
+        switches = fired or (events is None and index < last
+                             and t0 + segment.duration <= t_end)
+        # A piece owns [t0, t_stop); the sample at a switch belongs to the next segment
+        # (the seed: φ1 for t < 60), the run's last sample to the last piece.
+        inside = (t_eval >= t0) & ((t_eval < t_stop) if switches else (t_eval <= t_stop))
+        for k in np.flatnonzero(inside):
+            _record_continuous(run, k, float(t_eval[k]), solution.sol(t_eval[k]), loop,
+                               segment, index)
+        if not switches:
+            break
+        x = solution.y[:, -1]
+        t0 = t_stop
+        index += 1
+    return run
+
+
+def state_difference(a: Run, b: Run) -> dict[str, float]:
+    """Max over samples of ‖Δposition‖ (m), ‖Δvelocity‖ (m/s), the attitude angle between
+    the runs (rad) and ‖Δangular velocity‖ (rad/s); the runs must share their sample times."""
+    if len(a) != len(b) or not np.allclose(a.t, b.t, rtol=0.0, atol=1e-12):
+        raise ValueError("runs have different sample times")
+    dots = np.abs(np.sum(a.quaternion * b.quaternion, axis=1)).clip(0.0, 1.0)
+    return {
+        "position": float(np.linalg.norm(a.position - b.position, axis=1).max()),
+        "velocity": float(np.linalg.norm(a.velocity - b.velocity, axis=1).max()),
+        "attitude": float((2.0 * np.arccos(dots)).max()),
+        "angular_velocity": float(np.linalg.norm(a.angular_velocity - b.angular_velocity,
+                                                 axis=1).max()),
+    }
+
