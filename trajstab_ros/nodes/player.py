@@ -1,0 +1,366 @@
+"""Player node: republishes a rosbag2 MCAP bag with its original timing, like ros2 bag play.
+
+``ros2 run trajstab_ros player BAG [--rate F] [--loop] [--topics T ...]
+[--remap OLD:=NEW ...] [--start-offset S] [--clock [HZ]]`` or ``Player(bag, ...)`` in-process.
+
+- Any rosbag2 MCAP bag whose types are installed plays (the Python class is imported from
+  the type string ``pkg/msg/Type``); a topic of an unknown type is skipped with a warning.
+- Messages go out as the recorded CDR bytes, in log-time order, each at the wall offset the
+  pure ``PlaybackSchedule`` gives it (relative log time / rate, after the start offset).
+- Publishers offer the QoS the bag recorded for the topic (reliability and durability, as
+  ros2 bag play adapts them), keep_last 10 unless the recording says deeper.
+- ``--clock HZ`` publishes ``/clock`` with bag time at HZ wall ticks.
+- Ends with a per-topic summary. A missing, truncated, empty or non-bag file gives one error
+  line on stderr and exit code 1, before any ROS communication starts.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from trajstab_ros.bag import BagEmptyError, BagError, BagReader, QosProfile, TopicSummary
+from trajstab_ros.bag.msgdef import MessageDefinitionError, split_type_name
+from trajstab_ros.bag.playback import PlaybackSchedule
+
+#: rosbag2's default --clock rate (Hz) and publisher depth.
+DEFAULT_CLOCK_HZ = 40.0
+DEFAULT_DEPTH = 10
+
+
+@dataclass(frozen=True)
+class PlayedMessage:
+    """One published message: bag topic, log time (ns), due and actual wall offsets (s)."""
+
+    topic: str
+    log_time: int
+    due_offset: float
+    sent_offset: float
+    pass_index: int
+
+
+def playback_qos(recorded: Sequence[QosProfile]) -> QoSProfile:
+    """The publisher QoS for a topic recorded with these offers (ros2 bag play's rule).
+
+    If every recorded offer has the same compatibility-relevant policies, offer those;
+    otherwise (or with none recorded) reliable, volatile. Depth: the recorded one if known
+    and deeper than 10.
+    """
+    reliability, durability = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
+    depth = DEFAULT_DEPTH
+    if recorded and len({p.compatibility_key() for p in recorded}) == 1:
+        reliability = {"best_effort": ReliabilityPolicy.BEST_EFFORT}.get(
+            recorded[0].reliability, ReliabilityPolicy.RELIABLE)
+        durability = {"transient_local": DurabilityPolicy.TRANSIENT_LOCAL}.get(
+            recorded[0].durability, DurabilityPolicy.VOLATILE)
+        depth = max(depth, max(p.depth for p in recorded))
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
+                      durability=durability)
+
+
+def import_message_class(type_name: str):
+    """The Python message class of ``pkg/msg/Type``; ImportError if it is not installed."""
+    try:
+        package, namespace, name = split_type_name(type_name)
+        return getattr(importlib.import_module(f"{package}.{namespace}"), name)
+    except (ImportError, AttributeError, MessageDefinitionError) as exc:
+        raise ImportError(f"type {type_name} is not installed") from exc
+
+
+def _absolute(topic: str) -> str:
+    return topic if topic.startswith("/") else "/" + topic
+
+
+class Player(Node):
+    """Plays ``bag`` (a path or an open BagReader); call ``start()``, wait for ``done``.
+
+    ``remap`` maps bag topic names to the names to publish on. ``record_log`` keeps a
+    PlayedMessage per message in ``played`` (for tests and analysis). Raises BagError if the
+    bag cannot be read or nothing in it can be played, ValueError for a bad rate/offset.
+    """
+
+    def __init__(
+        self,
+        bag: str | Path | BagReader,
+        *,
+        rate: float = 1.0,
+        loop: bool = False,
+        topics: Sequence[str] | None = None,
+        remap: Mapping[str, str] | None = None,
+        start_offset: float = 0.0,
+        clock_hz: float | None = None,
+        wait_for_subscribers: int = 0,
+        recover: bool = False,
+        record_log: bool = False,
+        node_name: str = "player",
+        **node_kwargs,
+    ) -> None:
+        reader = bag if isinstance(bag, BagReader) else BagReader(bag, recover=recover)
+        if clock_hz is not None and not clock_hz > 0.0:
+            raise ValueError(f"clock rate must be positive, not {clock_hz}")
+        if reader.start_ns is None or reader.end_ns is None:
+            raise BagEmptyError(f"{reader.path}: no message to play")
+        self.schedule = PlaybackSchedule(reader.start_ns, reader.end_ns, rate, start_offset)
+        if self.schedule.start_ns > reader.end_ns:
+            raise ValueError(f"start offset {start_offset:g} s is beyond the end of the bag "
+                             f"({reader.duration_ns / 1e9:g} s)")
+        super().__init__(node_name, **node_kwargs)
+        self.reader = reader
+        self.loop = loop
+        self.clock_hz = clock_hz
+        self.wait_for_subscribers = wait_for_subscribers
+        self.record_log = record_log
+        self.played: list[PlayedMessage] = []
+        self.counts: dict[str, int] = {}
+        self.skipped: dict[str, str] = {}
+        self.passes = 0
+        self.error: BaseException | None = None
+        self.done = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+        remap = {_absolute(k): v for k, v in (remap or {}).items()}
+        wanted = None if topics is None else {_absolute(t) for t in topics}
+        for name in sorted(wanted - set(reader.topics)) if wanted else ():
+            self.get_logger().warning(f"topic {name} is not in the bag")
+        self._bag_publishers: dict[str, object] = {}
+        for name, topic in reader.topics.items():
+            if (wanted is not None and name not in wanted) or topic.message_count == 0:
+                continue
+            reason = self._unplayable(topic)
+            if name == "/clock" and clock_hz is not None:
+                reason = "/clock is generated from bag time (--clock)"
+            if reason:
+                self.skipped[name] = reason
+                self.get_logger().warning(f"skipping {name}: {reason}")
+                continue
+            message_class = import_message_class(topic.type)
+            self._bag_publishers[name] = self.create_publisher(
+                message_class, remap.get(name, name), playback_qos(topic.offered_qos_profiles))
+            self.counts[name] = 0
+        playable = sum(reader.topics[name].message_count for name in self._bag_publishers)
+        if playable == 0:
+            self.destroy_node()
+            raise BagEmptyError(f"{reader.path}: no message to play"
+                                + (f" (skipped: {', '.join(self.skipped)})" if self.skipped
+                                   else ""))
+        self._clock_publisher = None
+        if clock_hz is not None:
+            from rosgraph_msgs.msg import Clock  # noqa: PLC0415
+
+            self._clock_class = Clock
+            self._clock_publisher = self.create_publisher(
+                Clock, "/clock", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.clock_stamps: list[int] = []
+
+    def _unplayable(self, topic: TopicSummary) -> str:
+        if topic.serialization_format != "cdr":
+            return f"serialization format {topic.serialization_format!r} is not cdr"
+        try:
+            import_message_class(topic.type)
+        except ImportError as exc:
+            return str(exc)
+        return ""
+
+    # ------------------------------------------------------------------ control
+    def start(self) -> None:
+        """Start playback on a thread of its own (publishing is thread-safe in rclpy)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="player", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        """Stop playback (at the next message) and wait for the thread."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+
+    def destroy_node(self) -> None:
+        self.stop()
+        super().destroy_node()
+
+    @property
+    def message_count(self) -> int:
+        return sum(self.counts.values())
+
+    def summary(self) -> str:
+        """One line: messages played per topic, passes, rate; skipped topics."""
+        per_topic = ", ".join(f"{t} {n}" for t, n in sorted(self.counts.items()))
+        text = (f"played {self.message_count} messages from {self.reader.path} "
+                f"({self.passes} pass{'es' if self.passes != 1 else ''}, rate "
+                f"{self.schedule.rate:g}): {per_topic}")
+        if self.skipped:
+            text += f"; skipped {', '.join(sorted(self.skipped))}"
+        return text
+
+    # ------------------------------------------------------------------ playback thread
+    def _run(self) -> None:
+        try:
+            if self._wait_until_subscribed():
+                while not self._stop.is_set():
+                    self._play_pass()
+                    self.passes += 1
+                    if not self.loop:
+                        break
+        except BagError as error:
+            self.error = error
+            self.get_logger().error(str(error))
+        finally:
+            self.done.set()
+
+    def _wait_until_subscribed(self) -> bool:
+        """Wait until each publisher has ``wait_for_subscribers`` subscriptions."""
+        while self.wait_for_subscribers > 0 and any(
+                p.get_subscription_count() < self.wait_for_subscribers
+                for p in self._bag_publishers.values()):
+            if self._stop.wait(0.02):
+                return False
+        return True
+
+    def _play_pass(self) -> None:
+        origin = time.monotonic()
+        tick = 0
+        for message in self.reader.messages(self._bag_publishers):
+            if not self.schedule.includes(message.log_time):
+                continue
+            due = self.schedule.due_offset(message.log_time)
+            tick = self._publish_clock_until(origin, due, tick)
+            if not self._sleep_until(origin + due):
+                return
+            self._bag_publishers[message.topic].publish(message.data)
+            self.counts[message.topic] += 1
+            if self.record_log:
+                self.played.append(PlayedMessage(message.topic, message.log_time, due,
+                                                 time.monotonic() - origin, self.passes))
+        self._publish_clock_until(origin, self.schedule.pass_duration, tick)
+
+    def _publish_clock_until(self, origin: float, offset: float, tick: int) -> int:
+        """Publish the /clock ticks due up to ``offset`` seconds into the pass."""
+        if self._clock_publisher is None:
+            return tick
+        while True:
+            due, bag_time = self.schedule.clock_tick(tick, self.clock_hz)
+            if due > offset or not self._sleep_until(origin + due):
+                return tick
+            clock = self._clock_class()
+            clock.clock.sec, clock.clock.nanosec = divmod(bag_time, 1_000_000_000)
+            self._clock_publisher.publish(clock)
+            self.clock_stamps.append(bag_time)
+            tick += 1
+
+    def _sleep_until(self, deadline: float) -> bool:
+        """Sleep until the monotonic ``deadline``; False if playback was stopped meanwhile."""
+        remaining = deadline - time.monotonic()
+        if remaining > 0:
+            return not self._stop.wait(remaining)
+        return not self._stop.is_set()
+
+
+# ---------------------------------------------------------------------- executable
+def _remap_pair(text: str) -> tuple[str, str]:
+    old, sep, new = text.partition(":=")
+    if not sep or not old or not new:
+        raise argparse.ArgumentTypeError(f"remap must be OLD:=NEW, not {text!r}")
+    return old, new
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, not {text}")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    value = float(text)
+    if not value >= 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be >= 0, not {text}")
+    return value
+
+
+def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="player",
+        description="Republish a rosbag2 MCAP bag with its original timing (like ros2 bag "
+                    "play).",
+        epilog="ROS arguments follow --ros-args, e.g. --ros-args -r __ns:=/replay")
+    parser.add_argument("bag", help="bag directory (with metadata.yaml) or .mcap file")
+    parser.add_argument("--rate", type=_positive, default=1.0,
+                        help="playback speed factor (default 1)")
+    parser.add_argument("--loop", action="store_true", help="play again and again")
+    parser.add_argument("--topics", nargs="+", metavar="TOPIC",
+                        help="play only these topics (default: all)")
+    parser.add_argument("--remap", nargs="+", type=_remap_pair, default=[], metavar="OLD:=NEW",
+                        help="publish bag topic OLD on NEW")
+    parser.add_argument("--start-offset", type=_non_negative, default=0.0, metavar="S",
+                        help="skip the first S seconds of the bag")
+    parser.add_argument("--clock", type=_positive, nargs="?", const=DEFAULT_CLOCK_HZ,
+                        default=None, metavar="HZ",
+                        help=f"publish /clock with bag time at HZ (default {DEFAULT_CLOCK_HZ:g})")
+    parser.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
+                        help="start once every topic has N subscriptions")
+    parser.add_argument("--recover", action="store_true",
+                        help="play what is readable of a truncated bag")
+    return parser.parse_args(list(argv))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run trajstab_ros player``; returns the exit code."""
+    from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
+    from rclpy.utilities import remove_ros_args  # noqa: PLC0415
+
+    argv = list(sys.argv if argv is None else argv)
+    args = _parse_args(remove_ros_args(argv)[1:])  # --help exits here, before rclpy starts
+    try:
+        reader = BagReader(args.bag, recover=args.recover)
+    except BagError as error:
+        print(f"player: error: {error}", file=sys.stderr)
+        return 1
+
+    stop = threading.Event()
+    context = rclpy.Context()
+    rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    player = None
+    try:
+        try:
+            player = Player(reader, rate=args.rate, loop=args.loop, topics=args.topics,
+                            remap=dict(args.remap), start_offset=args.start_offset,
+                            clock_hz=args.clock, wait_for_subscribers=args.wait_for_subscribers,
+                            context=context)
+        except (BagError, ValueError) as error:
+            print(f"player: error: {error}", file=sys.stderr)
+            return 1
+        from rclpy.experimental import EventsExecutor  # noqa: PLC0415
+
+        executor = EventsExecutor(context=context)
+        executor.add_node(player)
+        player.start()
+        while not stop.is_set() and not player.done.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        player.stop()
+        print(f"player: {player.summary()}", flush=True)
+        executor.remove_node(player)
+        executor.shutdown()
+        if player.error is not None:
+            return 1
+        return 0
+    finally:
+        if player is not None:
+            player.destroy_node()
+        context.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,422 @@
+"""Recorder node: records topics as raw CDR into a rosbag2 MCAP bag, losing nothing.
+
+``ros2 run trajstab_ros recorder [-o DIR] [--topics T ...]`` or ``Recorder(...)`` in-process
+(e.g. next to the lockstep graph in one executor). Default topics: the whole topic contract
+of ARCHITECTURE.md (relative names resolve in the node's namespace) plus ``/clock`` and
+``/diagnostics``. A topic outside the contract is recorded once its type is discovered on
+the graph.
+
+- Subscriptions are raw (serialized), reliable, keep_last 1000, and transient_local where the
+  contract's publisher offers it, so the latest latched sample of a late start is recorded
+  too. If a publisher offers less (volatile, best effort), the subscription is recreated to
+  match it (with a warning), as ``ros2 bag record`` adapts to offers.
+- Log time is the node clock: with ``use_sim_time`` it follows ``/clock`` (lockstep time).
+- A topic enters the bag with its first message, with the QoS its publishers offer (from the
+  graph; the contract's profile if the graph has not shown them yet) and its type hash.
+- On SIGINT/SIGTERM/``close()``/``destroy_node()`` the bag is finalised (summary, metadata).
+  A write error (disk full, unwritable directory) ends the recording with one error line;
+  the bag stays readable up to the last flushed chunk.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from functools import partial
+from pathlib import Path
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from trajstab_ros.bag import (
+    DEFAULT_CHUNK_SIZE,
+    BagError,
+    BagWriteError,
+    BagWriter,
+    MessageDefinitionError,
+    QosProfile,
+)
+from trajstab_ros.bag.msgdef import (
+    MessageDefinition,
+    normalize_type_name,
+    split_type_name,
+    type_description_hash,
+)
+
+#: Depth of every recording subscription: the reader-side queue while a callback writes.
+RECORD_DEPTH = 1000
+_LATCHED = "transient_local"
+_VOLATILE = "volatile"
+
+
+@dataclass(frozen=True)
+class ContractTopic:
+    """A topic of ARCHITECTURE.md's contract: type and the QoS its publisher offers."""
+
+    type: str
+    durability: str
+    depth: int
+
+
+#: The topic contract (ARCHITECTURE.md and the lead's lockstep QoS decisions).
+CONTRACT_TOPICS: dict[str, ContractTopic] = {
+    "plant/pose": ContractTopic("geometry_msgs/msg/PoseStamped", _LATCHED, 1),
+    "plant/twist": ContractTopic("geometry_msgs/msg/TwistStamped", _LATCHED, 1),
+    "trajectory/velocity_setpoint": ContractTopic("geometry_msgs/msg/TwistStamped", _LATCHED, 1),
+    "trajectory/accel_setpoint": ContractTopic("geometry_msgs/msg/AccelStamped", _LATCHED, 1),
+    "trajectory/error": ContractTopic("geometry_msgs/msg/Vector3Stamped", _LATCHED, 1),
+    "trajectory/segment": ContractTopic("std_msgs/msg/String", _LATCHED, 1),
+    "trajectory/markers": ContractTopic("visualization_msgs/msg/MarkerArray", _LATCHED, 1),
+    "attitude/setpoint": ContractTopic("geometry_msgs/msg/QuaternionStamped", _LATCHED, 1),
+    "control/force": ContractTopic("geometry_msgs/msg/WrenchStamped", _LATCHED, 1),
+    "control/torque": ContractTopic("geometry_msgs/msg/WrenchStamped", _LATCHED, 1),
+    "/clock": ContractTopic("rosgraph_msgs/msg/Clock", _VOLATILE, 10),
+    "/diagnostics": ContractTopic("diagnostic_msgs/msg/DiagnosticArray", _VOLATILE, 10),
+}
+
+
+def default_bag_name(now: datetime | None = None) -> str:
+    """rosbag2's default output name, ``rosbag2_YYYY_MM_DD-HH_MM_SS``."""
+    return (now or datetime.now()).strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+
+
+def qos_from_endpoint(profile: QoSProfile) -> QosProfile:
+    """An rclpy QoSProfile (as offered by a publisher) in the bag's representation."""
+    return QosProfile(
+        history=profile.history.name.lower(),
+        depth=int(profile.depth),
+        reliability=profile.reliability.name.lower(),
+        durability=profile.durability.name.lower(),
+        deadline_ns=int(profile.deadline.nanoseconds),
+        lifespan_ns=int(profile.lifespan.nanoseconds),
+        liveliness=profile.liveliness.name.lower(),
+        liveliness_lease_duration_ns=int(profile.liveliness_lease_duration.nanoseconds),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+def _recording_qos(reliable: bool, transient_local: bool) -> QoSProfile:
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=RECORD_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if transient_local
+                    else DurabilityPolicy.VOLATILE),
+    )
+
+
+@dataclass
+class _Recording:
+    """One recorded topic: its type, subscription and the QoS it was requested with."""
+
+    topic: str
+    type_name: str
+    reliable: bool
+    transient_local: bool
+    contract: ContractTopic | None
+    subscription: object = None
+    in_bag: bool = False
+
+
+class Recorder(Node):
+    """Records ``topics`` (default: the contract) into the bag directory ``output``.
+
+    ``output`` must not exist (default ``rosbag2_<date>-<time>`` in the working directory).
+    ``use_sim_time`` (None = leave the parameter as given) makes log times follow /clock.
+    ``on_failure`` is called once with the BagWriteError that ended the recording.
+    Raises BagWriteError if the bag cannot be created.
+    """
+
+    def __init__(
+        self,
+        output: str | Path | None = None,
+        topics: Sequence[str] | None = None,
+        *,
+        node_name: str = "recorder",
+        use_sim_time: bool | None = None,
+        compression: str = "none",
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        flush_period: float = 1.0,
+        discovery_period: float = 0.2,
+        on_failure: Callable[[BagWriteError], None] | None = None,
+        **node_kwargs,
+    ) -> None:
+        if use_sim_time is not None:
+            overrides = list(node_kwargs.pop("parameter_overrides", []))
+            overrides.append(Parameter("use_sim_time", Parameter.Type.BOOL, use_sim_time))
+            node_kwargs["parameter_overrides"] = overrides
+        super().__init__(node_name, **node_kwargs)
+        self._on_failure = on_failure
+        self.error: BagWriteError | None = None
+        self._closed = False
+        self._warned: set[str] = set()
+        self._recordings: dict[str, _Recording] = {}
+        self._pending: list[str] = []
+        try:
+            self.writer = BagWriter(Path(output) if output else Path(default_bag_name()),
+                                    chunk_size=chunk_size, compression=compression,
+                                    flush_period=flush_period)
+        except BaseException:
+            self.destroy_node()
+            raise
+        self.bag_path = self.writer.path
+
+        contract = {self.resolve_topic_name(name, only_expand=True): spec
+                    for name, spec in CONTRACT_TOPICS.items()}
+        requested = list(topics) if topics else list(CONTRACT_TOPICS)
+        for name in dict.fromkeys(self.resolve_topic_name(t, only_expand=True)
+                                  for t in requested):
+            spec = contract.get(name)
+            if spec is None:
+                self._pending.append(name)  # type comes from the graph
+                continue
+            self._subscribe(_Recording(name, spec.type, True, spec.durability == _LATCHED, spec))
+
+        # Graph polling and idle flushing run on wall time even with use_sim_time.
+        self._graph_timer = self.create_timer(
+            discovery_period, self._on_graph_poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f"recording {len(self._recordings) + len(self._pending)} topics to {self.bag_path}")
+
+    # ------------------------------------------------------------------ state
+    @property
+    def subscribed_topics(self) -> list[str]:
+        """Absolute names of the topics with a subscription."""
+        return [name for name, rec in self._recordings.items() if rec.subscription is not None]
+
+    @property
+    def pending_topics(self) -> list[str]:
+        """Requested topics whose type has not been discovered yet."""
+        return list(self._pending)
+
+    @property
+    def message_counts(self) -> dict[str, int]:
+        """Messages written per topic (absolute name)."""
+        return self.writer.message_counts
+
+    @property
+    def message_count(self) -> int:
+        return self.writer.message_count
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_message(self, topic: str, data: bytes) -> None:
+        """Write one serialized message with the node clock's time as log time."""
+        if self.error is not None or self._closed:
+            return
+        log_time = self.get_clock().now().nanoseconds
+        try:
+            recording = self._recordings[topic]
+            if not recording.in_bag:
+                self._add_to_bag(recording)
+            self.writer.write(topic, data, log_time)
+        except BagWriteError as error:
+            self._fail(error)
+
+    def _on_graph_poll(self) -> None:
+        """Discover pending topics' types, adapt to publishers' offers, flush when idle."""
+        if self.error is not None or self._closed:
+            return
+        if self._pending:
+            types = dict(self.get_topic_names_and_types())
+            for name in list(self._pending):
+                if name in types and types[name]:
+                    self._pending.remove(name)
+                    self._subscribe_discovered(name, types[name])
+        for recording in list(self._recordings.values()):
+            self._adapt_to_offers(recording)
+        try:
+            self.writer.flush_if_due()
+        except BagWriteError as error:
+            self._fail(error)
+
+    # ------------------------------------------------------------------ subscriptions
+    def _subscribe(self, recording: _Recording) -> None:
+        try:
+            message_class = _import_message(recording.type_name)
+        except (ImportError, AttributeError, ValueError, MessageDefinitionError):
+            self._warn_once(recording.topic, f"not recording {recording.topic}: type "
+                            f"{recording.type_name} is not installed")
+            return
+        recording.subscription = self.create_subscription(
+            message_class, recording.topic, partial(self._on_message, recording.topic),
+            _recording_qos(recording.reliable, recording.transient_local), raw=True)
+        self._recordings[recording.topic] = recording
+
+    def _subscribe_discovered(self, name: str, type_names: list[str]) -> None:
+        if len(type_names) > 1:
+            self._warn_once(name, f"{name} has several types {type_names}; recording "
+                            f"{type_names[0]}")
+        offers = self.get_publishers_info_by_topic(name)
+        reliable = all(o.qos_profile.reliability == ReliabilityPolicy.RELIABLE for o in offers)
+        latched = bool(offers) and all(
+            o.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers)
+        self._subscribe(_Recording(name, normalize_type_name(type_names[0]), reliable, latched,
+                                   None))
+
+    def _adapt_to_offers(self, recording: _Recording) -> None:
+        """Recreate a subscription that requests more than some publisher offers."""
+        if recording.subscription is None:
+            return
+        offers = [o.qos_profile for o in self.get_publishers_info_by_topic(recording.topic)]
+        weaker_reliability = recording.reliable and any(
+            o.reliability == ReliabilityPolicy.BEST_EFFORT for o in offers)
+        weaker_durability = recording.transient_local and any(
+            o.durability == DurabilityPolicy.VOLATILE for o in offers)
+        if not (weaker_reliability or weaker_durability):
+            return
+        recording.reliable = recording.reliable and not weaker_reliability
+        recording.transient_local = recording.transient_local and not weaker_durability
+        self.get_logger().warning(
+            f"a publisher of {recording.topic} offers "
+            f"{'best effort' if weaker_reliability else 'volatile'} QoS: recording it with "
+            f"{'reliable' if recording.reliable else 'best effort'}, "
+            f"{'transient local' if recording.transient_local else 'volatile'}")
+        old = recording.subscription
+        self._subscribe(recording)  # the new subscription first, so no gap
+        self.destroy_subscription(old)
+
+    def _add_to_bag(self, recording: _Recording) -> None:
+        """Declare the topic in the bag, with the QoS and type hash its publishers offer."""
+        offers = self.get_publishers_info_by_topic(recording.topic)
+        profiles = [qos_from_endpoint(o.qos_profile) for o in offers]
+        if not profiles and recording.contract is not None:
+            spec = recording.contract
+            profiles = [QosProfile(depth=spec.depth, durability=spec.durability)]
+        # The installed type's hash, else the one its publishers announce.
+        announced = [str(o.topic_type_hash) for o in offers
+                     if str(o.topic_type_hash) != "INVALID"]
+        type_hash = type_description_hash(recording.type_name) or (
+            announced[0] if announced else "")
+        try:
+            self.writer.add_topic(recording.topic, recording.type_name, profiles, type_hash)
+        except MessageDefinitionError as error:
+            # As rosbag2: the messages are still recorded, with an empty ("unknown") schema.
+            self._warn_once(recording.topic, f"{recording.topic}: {error}; recording it with "
+                            "an empty schema")
+            self.writer.add_topic(recording.topic, recording.type_name, profiles, type_hash,
+                                  definition=MessageDefinition(recording.type_name, "unknown", ""))
+        recording.in_bag = True
+
+    # ------------------------------------------------------------------ ending
+    def _fail(self, error: BagWriteError) -> None:
+        """End the recording after a write error: one error line, subscriptions dropped."""
+        if self.error is not None:
+            return
+        self.error = error
+        self.get_logger().error(f"recording stopped: {error}")
+        try:
+            self.writer.close()
+        except BagError:
+            pass
+        if self._on_failure is not None:
+            self._on_failure(error)
+
+    def close(self) -> None:
+        """Finalise the bag (idempotent): topics without messages are listed with count 0."""
+        if self._closed:
+            return
+        self._closed = True
+        if self.error is None:
+            try:
+                for recording in self._recordings.values():
+                    if not recording.in_bag:
+                        self._add_to_bag(recording)
+                self.writer.close()
+            except BagWriteError as error:
+                self._closed = False
+                self._fail(error)
+                self._closed = True
+        self.get_logger().info(f"bag {self.bag_path} closed: {self.message_count} messages")
+
+    def destroy_node(self) -> None:
+        if hasattr(self, "writer"):
+            self.close()
+        super().destroy_node()
+
+    def _warn_once(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.get_logger().warning(text)
+
+
+def _import_message(type_name: str):
+    """The Python message class of ``pkg/msg/Type`` (ImportError/AttributeError if absent)."""
+    package, namespace, name = split_type_name(type_name)
+    return getattr(importlib.import_module(f"{package}.{namespace}"), name)
+
+
+# ---------------------------------------------------------------------- executable
+def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="recorder",
+        description="Record topics (default: the trajstab_ros topic contract) into a "
+                    "rosbag2 MCAP bag directory, as raw CDR.",
+        epilog="ROS arguments follow --ros-args, e.g. --ros-args -r __ns:=/robot1")
+    parser.add_argument("-o", "--output", help="bag directory to create "
+                        "(default: rosbag2_YYYY_MM_DD-HH_MM_SS)")
+    parser.add_argument("--topics", nargs="+", metavar="TOPIC",
+                        help="topics to record (default: every contract topic)")
+    parser.add_argument("--use-sim-time", action="store_true",
+                        help="log times from /clock (the lockstep simulated time)")
+    parser.add_argument("--compression", choices=("none", "zstd", "lz4"), default="none",
+                        help="MCAP chunk compression (default: none, as rosbag2)")
+    parser.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE,
+                        help=f"bytes per chunk (default {DEFAULT_CHUNK_SIZE})")
+    parser.add_argument("--flush-period", type=float, default=1.0,
+                        help="flush at least every this many wall seconds (default 1)")
+    return parser.parse_args(list(argv))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run trajstab_ros recorder``; returns the exit code."""
+    from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
+    from rclpy.utilities import remove_ros_args  # noqa: PLC0415
+
+    argv = list(sys.argv if argv is None else argv)
+    args = _parse_args(remove_ros_args(argv)[1:])  # --help exits here, before rclpy starts
+
+    stop = threading.Event()
+    context = rclpy.Context()
+    rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    recorder = None
+    try:
+        try:
+            recorder = Recorder(args.output, args.topics, context=context,
+                                use_sim_time=True if args.use_sim_time else None,
+                                compression=args.compression, chunk_size=args.chunk_size,
+                                flush_period=args.flush_period,
+                                on_failure=lambda _: stop.set())
+        except (BagError, ValueError) as error:
+            print(f"recorder: error: {error}", file=sys.stderr)
+            return 1
+        from rclpy.experimental import EventsExecutor  # noqa: PLC0415
+
+        executor = EventsExecutor(context=context)
+        executor.add_node(recorder)
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        recorder.close()
+        counts = ", ".join(f"{t} {n}" for t, n in sorted(recorder.message_counts.items()))
+        print(f"recorder: {recorder.message_count} messages in {recorder.bag_path}"
+              + (f" ({counts})" if counts else ""), flush=True)
+        executor.remove_node(recorder)
+        executor.shutdown()
+        return 1 if recorder.error is not None else 0
+    finally:
+        if recorder is not None:
+            recorder.destroy_node()
+        context.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
