@@ -1,0 +1,107 @@
+"""The attitude controller node: torque (body frame) of the seed's Q2 or Q3 law.
+
+Pairs ``plant/pose`` and ``plant/twist`` by identical stamp and publishes ``control/torque``
+(WrenchStamped, frame ``body``) with that stamp, exactly once per stamp. The law
+(parameter ``law``: q2 | q3) is ``core.controllers.attitude_command``. The target attitude
+is the parameter ``target_rotvec`` or the latest ``attitude/setpoint`` (QuaternionStamped,
+body→world), whichever was set last.
+"""
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped, QuaternionStamped, TwistStamped, WrenchStamped
+from rclpy.node import Node
+
+from trajstab_ros.core import attitude
+from trajstab_ros.core import parameters as schema
+from trajstab_ros.core.config import AttitudeConfig
+from trajstab_ros.core.controllers import attitude_command
+from trajstab_ros.core.plant import seconds
+from trajstab_ros.nodes import qos
+from trajstab_ros.nodes.conversions import (
+    InvalidMessage,
+    measurement_from_msgs,
+    quaternion_to_array,
+    stamp_to_ns,
+    torque_to_msg,
+)
+from trajstab_ros.nodes.diagnostics import ERROR, DiagnosticsReporter
+from trajstab_ros.nodes.lockstep import StampPairer
+from trajstab_ros.nodes.params import NodeParameters
+from trajstab_ros.nodes.runner import run_node
+
+POSE = "pose"
+TWIST = "twist"
+
+
+class AttitudeControllerNode(Node):
+    """Torque towards the target attitude (see module docstring)."""
+
+    def __init__(self, node_name: str = "attitude_controller", **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        self._parameters = NodeParameters(self, schema.ATTITUDE_CONTROLLER,
+                                          on_change=self._on_config)
+        self._config: AttitudeConfig = self._parameters.config
+        self._target_rotation: np.ndarray | None = None  # None: the parameter's target
+        self._pairer = StampPairer((POSE, TWIST))
+        self.answered = 0
+        self.last_angle_error = float("nan")
+        self._torque_pub = self.create_publisher(WrenchStamped, "control/torque",
+                                                 qos.CHAIN_PUBLISHER)
+        self.diagnostics = DiagnosticsReporter(self)
+        self.create_subscription(PoseStamped, "plant/pose", self._on_pose,
+                                 qos.CHAIN_SUBSCRIPTION)
+        self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
+                                 qos.CHAIN_SUBSCRIPTION)
+        self.create_subscription(QuaternionStamped, "attitude/setpoint", self._on_setpoint,
+                                 qos.CHAIN_SUBSCRIPTION)
+
+    def _on_config(self, config: AttitudeConfig) -> None:
+        if not np.array_equal(config.target_rotvec, self._config.target_rotvec):
+            self._target_rotation = None  # the parameter was set last: it is the target
+        self._config = config
+
+    def _on_setpoint(self, msg: QuaternionStamped) -> None:
+        try:
+            quaternion = quaternion_to_array(msg.quaternion, "attitude/setpoint.quaternion")
+        except InvalidMessage as problem:
+            self.diagnostics.report("invalid_setpoint", ERROR,
+                                    f"ignored attitude/setpoint: {problem}")
+            return
+        self._target_rotation = attitude.quat_to_matrix(quaternion)
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        pair = self._pairer.add(POSE, stamp_to_ns(msg.header.stamp), msg)
+        if pair is not None:
+            self._answer(pair[POSE], pair[TWIST])
+
+    def _on_twist(self, msg: TwistStamped) -> None:
+        pair = self._pairer.add(TWIST, stamp_to_ns(msg.header.stamp), msg)
+        if pair is not None:
+            self._answer(pair[POSE], pair[TWIST])
+
+    def _answer(self, pose: PoseStamped, twist: TwistStamped) -> None:
+        t_ns = stamp_to_ns(pose.header.stamp)
+        try:
+            measurement = measurement_from_msgs(pose, twist)
+            command = attitude_command(self._config, measurement, self._target_rotation)
+            msg = torque_to_msg(command.torque, t_ns, "body")
+        except InvalidMessage as problem:
+            self.diagnostics.report("invalid_state", ERROR,
+                                    f"no torque for t = {seconds(t_ns):.6f} s: {problem}",
+                                    stamp_ns=t_ns)
+            return
+        self._torque_pub.publish(msg)
+        self.answered += 1
+        self.last_angle_error = command.angle_error
+
+
+def main(args: list[str] | None = None) -> int:
+    """``attitude_controller`` executable."""
+    return run_node("attitude_controller",
+                    "Attitude controller (seed Q2 or Q3 law) of trajstab_ros.",
+                    AttitudeControllerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

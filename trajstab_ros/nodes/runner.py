@@ -1,0 +1,93 @@
+"""The common ``main()`` of every node executable.
+
+``run_node`` parses the node's own command line (after ``remove_ros_args``) so ``--help``
+works without starting rclpy, builds the node, spins it with an EventsExecutor, and exits
+cleanly: 0 on Ctrl-C (SIGINT), SIGTERM or when the node says it is done, 2 with one line on
+stderr when the configuration (parameters) is unusable.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+from rclpy.node import Node
+
+EXIT_OK = 0
+EXIT_CONFIG_ERROR = 2
+
+
+def _config_exceptions() -> tuple[type[BaseException], ...]:
+    from rclpy._rclpy_pybind11 import RCLError
+    from rclpy.exceptions import (
+        InvalidParameterException,
+        InvalidParameterTypeException,
+        InvalidParameterValueException,
+        ParameterException,
+        ParameterUninitializedException,
+    )
+
+    from trajstab_ros.core.config import ConfigError
+
+    return (ConfigError, RCLError, ParameterException, InvalidParameterException,
+            InvalidParameterTypeException, InvalidParameterValueException,
+            ParameterUninitializedException, ValueError, TypeError)
+
+
+def run_node(executable: str, description: str, make_node: Callable[[], Node],
+             args: Sequence[str] | None = None) -> int:
+    """Run one node until shutdown (or until ``node.done`` (a Future) completes).
+
+    ``make_node`` is called after ``rclpy.init``; it raises on a bad configuration.
+    Returns the process exit code.
+    """
+    import rclpy
+    from rclpy.utilities import remove_ros_args
+
+    argv = list(sys.argv if args is None else args)
+    parser = argparse.ArgumentParser(
+        prog=executable, description=description,
+        epilog="ROS arguments follow --ros-args, e.g. "
+               "--ros-args --params-file config/q2.yaml -p duration:=5.0 -r __ns:=/robot1")
+    parser.parse_args(remove_ros_args(argv)[1:])  # --help exits 0 here, before rclpy starts
+
+    node = None
+    try:
+        try:
+            # rclpy's signal handlers turn SIGINT/SIGTERM into a context shutdown.
+            rclpy.init(args=argv)
+            node = make_node()
+        except _config_exceptions() as error:
+            print(f"{executable}: error: {_one_line(error)}", file=sys.stderr)
+            return EXIT_CONFIG_ERROR
+        return _spin(node)
+    except KeyboardInterrupt:  # Ctrl-C while the node was being built
+        return EXIT_OK
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _one_line(error: BaseException) -> str:
+    text = " ".join(str(error).split())
+    return text or type(error).__name__
+
+
+def _spin(node: Node) -> int:
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        done = getattr(node, "done", None)
+        if done is not None:
+            executor.spin_until_future_complete(done)
+        else:
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+    return int(getattr(node, "exit_code", EXIT_OK))

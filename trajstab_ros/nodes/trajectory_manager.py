@@ -1,0 +1,140 @@
+"""The trajectory manager node: segment schedule + guidance law, one setpoint per state.
+
+For every (plant/pose, plant/twist) pair with the same stamp it runs
+``core.controllers.TrajectoryLogic.setpoint`` and publishes, with that stamp:
+``trajectory/velocity_setpoint`` (TwistStamped, v_d, world), ``trajectory/accel_setpoint``
+(AccelStamped, feed-forward acceleration, world) and ``trajectory/error`` (Vector3Stamped:
+x = φ1, y = φ2, z = ṡ_des − ṡ). Latched: ``trajectory/segment`` (std_msgs/String, on change)
+and ``trajectory/markers`` (MarkerArray: each segment's path as a LINE_STRIP, re-published
+when the geometry changes). Singular geometry (bounded fallback of the law) and rejected
+states are reported on ``/diagnostics``.
+"""
+from __future__ import annotations
+
+from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, Vector3Stamped
+from rclpy.node import Node
+from std_msgs.msg import String
+from visualization_msgs.msg import MarkerArray
+
+from trajstab_ros.core import parameters as schema
+from trajstab_ros.core.config import TrajectoryConfig
+from trajstab_ros.core.controllers import TrajectoryLogic
+from trajstab_ros.core.plant import seconds
+from trajstab_ros.nodes import qos
+from trajstab_ros.nodes.conversions import (
+    InvalidMessage,
+    measurement_from_msgs,
+    setpoint_to_msgs,
+    stamp_to_ns,
+)
+from trajstab_ros.nodes.diagnostics import ERROR, WARN, DiagnosticsReporter
+from trajstab_ros.nodes.lockstep import StampPairer
+from trajstab_ros.nodes.markers import path_markers
+from trajstab_ros.nodes.params import NodeParameters
+from trajstab_ros.nodes.runner import run_node
+
+POSE = "pose"
+TWIST = "twist"
+
+
+class TrajectoryManagerNode(Node):
+    """Schedule + law; answers every plant state exactly once (see module docstring)."""
+
+    def __init__(self, node_name: str = "trajectory_manager", **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        self._parameters = NodeParameters(self, schema.TRAJECTORY_MANAGER,
+                                          on_change=self._on_config)
+        self._logic = TrajectoryLogic(self._parameters.config)
+        self._active_name: str | None = None
+        self._pairer = StampPairer((POSE, TWIST))
+        self.answered = 0
+
+        self._velocity_pub = self.create_publisher(
+            TwistStamped, "trajectory/velocity_setpoint", qos.CHAIN_PUBLISHER)
+        self._accel_pub = self.create_publisher(
+            AccelStamped, "trajectory/accel_setpoint", qos.CHAIN_PUBLISHER)
+        self._error_pub = self.create_publisher(
+            Vector3Stamped, "trajectory/error", qos.CHAIN_PUBLISHER)
+        self._segment_pub = self.create_publisher(String, "trajectory/segment", qos.LATCHED)
+        self._markers_pub = self.create_publisher(MarkerArray, "trajectory/markers",
+                                                  qos.LATCHED)
+        self.diagnostics = DiagnosticsReporter(self)
+        self.create_subscription(PoseStamped, "plant/pose", self._on_pose,
+                                 qos.CHAIN_SUBSCRIPTION)
+        self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
+                                 qos.CHAIN_SUBSCRIPTION)
+        self._frame_id = "world"
+        self._publish_markers()
+        config = self._logic.config
+        self.get_logger().info(
+            f"law {config.law}, segments {[segment.name for segment in config.segments]}")
+
+    @property
+    def active_segment(self) -> str:
+        return self._logic.active_segment.name
+
+    # ------------------------------------------------------------------ parameters
+
+    def _on_config(self, config: TrajectoryConfig) -> None:
+        """New gains/geometry/segment list from the next state on (schedule state kept)."""
+        old_paths = [(s.name, s.path) for s in self._logic.config.segments]
+        self._logic.reconfigure(config)
+        if [(s.name, s.path) for s in config.segments] != old_paths:
+            self._publish_markers()
+
+    # ------------------------------------------------------------------ states
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        pair = self._pairer.add(POSE, stamp_to_ns(msg.header.stamp), msg)
+        if pair is not None:
+            self._answer(pair[POSE], pair[TWIST])
+
+    def _on_twist(self, msg: TwistStamped) -> None:
+        pair = self._pairer.add(TWIST, stamp_to_ns(msg.header.stamp), msg)
+        if pair is not None:
+            self._answer(pair[POSE], pair[TWIST])
+
+    def _answer(self, pose: PoseStamped, twist: TwistStamped) -> None:
+        t_ns = stamp_to_ns(pose.header.stamp)
+        self._frame_id = pose.header.frame_id or self._frame_id
+        try:
+            measurement = measurement_from_msgs(pose, twist)
+            index, setpoint = self._logic.setpoint(seconds(t_ns), measurement)
+            velocity, accel, error = setpoint_to_msgs(setpoint, t_ns, self._frame_id)
+        except InvalidMessage as problem:
+            self.diagnostics.report("invalid_state", ERROR,
+                                    f"no setpoint for t = {seconds(t_ns):.6f} s: {problem}",
+                                    stamp_ns=t_ns)
+            return
+        if setpoint.singular:
+            self.diagnostics.report("singular", WARN,
+                                    "state at a singular point of the path: bounded fallback",
+                                    {"segment": self._logic.config.segments[index].name},
+                                    stamp_ns=t_ns)
+        else:
+            self.diagnostics.clear("singular", stamp_ns=t_ns)
+        self._velocity_pub.publish(velocity)
+        self._accel_pub.publish(accel)
+        self._error_pub.publish(error)
+        self.answered += 1
+        name = self._logic.config.segments[index].name
+        if name != self._active_name:
+            self._active_name = name
+            self._segment_pub.publish(String(data=name))
+            self.get_logger().info(f"segment '{name}' from t = {seconds(t_ns):g} s")
+
+    def _publish_markers(self) -> None:
+        segments = self._logic.config.segments
+        self._markers_pub.publish(
+            path_markers([(s.name, s.path) for s in segments], self._frame_id))
+
+
+def main(args: list[str] | None = None) -> int:
+    """``trajectory_manager`` executable."""
+    return run_node("trajectory_manager",
+                    "Segment schedule and guidance law (Q1 field, Q2 task space, Q3 "
+                    "passivity) of trajstab_ros.", TrajectoryManagerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

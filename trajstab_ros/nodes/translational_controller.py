@@ -1,0 +1,100 @@
+"""The translational controller node: F = m (a_ff − k_q (q̇ − v_d)), world frame.
+
+Pairs ``plant/twist``, ``trajectory/velocity_setpoint`` and ``trajectory/accel_setpoint`` by
+identical stamp and publishes ``control/force`` (WrenchStamped, frame ``world``) with that
+stamp, exactly once per stamp. The law is ``core.controllers.translational_command``.
+"""
+from __future__ import annotations
+
+from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
+from rclpy.node import Node
+
+from trajstab_ros.core import parameters as schema
+from trajstab_ros.core.config import TranslationalConfig
+from trajstab_ros.core.controllers import translational_command
+from trajstab_ros.core.plant import Measurement, seconds
+from trajstab_ros.nodes import qos
+from trajstab_ros.nodes.conversions import (
+    InvalidMessage,
+    accel_setpoint_from_msg,
+    force_to_msg,
+    linear_velocity_from_twist,
+    stamp_to_ns,
+    velocity_setpoint_from_msg,
+)
+from trajstab_ros.nodes.diagnostics import ERROR, DiagnosticsReporter
+from trajstab_ros.nodes.lockstep import StampPairer
+from trajstab_ros.nodes.params import NodeParameters
+from trajstab_ros.nodes.runner import run_node
+
+TWIST = "twist"
+VELOCITY = "velocity_setpoint"
+ACCEL = "accel_setpoint"
+
+
+class TranslationalControllerNode(Node):
+    """Force from the setpoints and the measured twist (see module docstring)."""
+
+    def __init__(self, node_name: str = "translational_controller", **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        self._parameters = NodeParameters(self, schema.TRANSLATIONAL_CONTROLLER,
+                                          on_change=self._on_config)
+        self._config: TranslationalConfig = self._parameters.config
+        self._pairer = StampPairer((TWIST, VELOCITY, ACCEL))
+        self.answered = 0
+        self._force_pub = self.create_publisher(WrenchStamped, "control/force",
+                                                qos.CHAIN_PUBLISHER)
+        self.diagnostics = DiagnosticsReporter(self)
+        self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
+                                 qos.CHAIN_SUBSCRIPTION)
+        self.create_subscription(TwistStamped, "trajectory/velocity_setpoint",
+                                 self._on_velocity_setpoint, qos.CHAIN_SUBSCRIPTION)
+        self.create_subscription(AccelStamped, "trajectory/accel_setpoint",
+                                 self._on_accel_setpoint, qos.CHAIN_SUBSCRIPTION)
+
+    def _on_config(self, config: TranslationalConfig) -> None:
+        self._config = config
+
+    def _on_twist(self, msg: TwistStamped) -> None:
+        self._add(TWIST, msg)
+
+    def _on_velocity_setpoint(self, msg: TwistStamped) -> None:
+        self._add(VELOCITY, msg)
+
+    def _on_accel_setpoint(self, msg: AccelStamped) -> None:
+        self._add(ACCEL, msg)
+
+    def _add(self, slot: str, msg) -> None:
+        inputs = self._pairer.add(slot, stamp_to_ns(msg.header.stamp), msg)
+        if inputs is not None:
+            self._answer(inputs)
+
+    def _answer(self, inputs: dict) -> None:
+        t_ns = stamp_to_ns(inputs[TWIST].header.stamp)
+        try:
+            velocity = linear_velocity_from_twist(inputs[TWIST])
+            # Only the linear velocity enters the law; the rest of Measurement is unused.
+            measurement = Measurement(position=None, quaternion=None,
+                                      linear_velocity=velocity, angular_velocity=None)
+            force = translational_command(
+                self._config, velocity_setpoint_from_msg(inputs[VELOCITY]),
+                accel_setpoint_from_msg(inputs[ACCEL]), measurement)
+            msg = force_to_msg(force, t_ns, "world")
+        except InvalidMessage as problem:
+            self.diagnostics.report("invalid_input", ERROR,
+                                    f"no force for t = {seconds(t_ns):.6f} s: {problem}",
+                                    stamp_ns=t_ns)
+            return
+        self._force_pub.publish(msg)
+        self.answered += 1
+
+
+def main(args: list[str] | None = None) -> int:
+    """``translational_controller`` executable."""
+    return run_node("translational_controller",
+                    "Translational controller F = m(a_ff - k_q(v - v_d)) of trajstab_ros.",
+                    TranslationalControllerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
