@@ -77,16 +77,6 @@ class MotionSetpoint:
 
 # --------------------------------------------------------------------------- helpers
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b for 3-vectors (np.cross is ~10x slower on tiny arrays)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
-
-
-def _all_finite(*values: float | np.ndarray) -> bool:
-    return all(np.isfinite(v).all() for v in values)
-
-
 def _unusable(phi1: float = 0.0, phi2: float = 0.0) -> MotionSetpoint:
     """Zero command for non-finite input or a field evaluated outside its domain."""
     phi1 = phi1 if math.isfinite(phi1) else 0.0
@@ -108,10 +98,6 @@ def saturate_velocity(velocity: np.ndarray, velocity_rate: np.ndarray,
     return unit * max_speed, (velocity_rate - unit * float(unit @ velocity_rate)) * scale
 
 
-def _as3(planar: np.ndarray) -> np.ndarray:
-    return np.array([planar[0], planar[1], 0.0])
-
-
 # --------------------------------------------------------------------------- Q1
 
 
@@ -126,45 +112,79 @@ def field_setpoint(path: PlanarPath, position: np.ndarray, velocity: np.ndarray,
     commutes with R(θ): on the path τ·q̇ → ṡ_d cos θ and the loop settles at
     φ* = -ṡ_d sin θ / (k_e ‖∇φ‖²), the seed's behaviour for θ ≠ 0.
     """
-    q = np.asarray(position, dtype=float)[:2]
-    q_dot = np.asarray(velocity, dtype=float)[:2]
-    if not _all_finite(q, q_dot):
+    # Scalar float arithmetic throughout: this runs every control step and on 2-vectors
+    # numpy's per-call overhead would dominate (measured ~4x slower).
+    x, y = float(position[0]), float(position[1])
+    x_dot, y_dot = float(velocity[0]), float(velocity[1])
+    if not all(map(math.isfinite, (x, y, x_dot, y_dot))):
         return _unusable()
-    phi, grad, hess = evaluate(path.phi, q)
-    if not _all_finite(phi, grad, hess):
+    phi, grad, hess = evaluate(path.phi, np.array([x, y]))
+    (gx, gy), ((hxx, hxy), (hyx, hyy)) = grad.tolist(), hess.tolist()
+    if not all(map(math.isfinite, (phi, gx, gy, hxx, hxy, hyx, hyy))):
         return _unusable(phi)
-    gx, gy = float(grad[0]), float(grad[1])
     grad_sq = gx * gx + gy * gy
     # At a critical point of φ (e.g. a circle's centre) J is not invertible, the tangent and
     # the normalised field are undefined: drop u_s, use the plain field, report it.
     singular = grad_sq < GRADIENT_EPS * GRADIENT_EPS
-    d_grad_sq = 2.0 * (hess.T @ grad)  # ∂(‖∇φ‖²)/∂q
+    # Rates along the motion: ∇φ̇ = ∇²φ q̇, φ̇ = ∇φ·q̇, d‖∇φ‖²/dt = 2 ∇φ·∇φ̇, τ = (φ_y, -φ_x).
+    gx_dot, gy_dot = hxx * x_dot + hxy * y_dot, hyx * x_dot + hyy * y_dot
+    phi_dot = gx * x_dot + gy * y_dot
+    grad_sq_dot = 2.0 * (gx * gx_dot + gy * gy_dot)
+    tx, ty, tx_dot, ty_dot = gy, -gx, gy_dot, -gx_dot
 
-    cos_t, sin_t = math.cos(gains.theta), math.sin(gains.theta)
-    rot = np.array([[cos_t, sin_t], [-sin_t, cos_t]])
-    tangent = np.array([gy, -gx])
-    d_tangent = np.array([hess[1], -hess[0]])  # ∂τ/∂q
     if singular:
-        u_s, du_s = np.zeros(2), np.zeros((2, 2))
+        usx = usy = usx_dot = usy_dot = 0.0
     else:
-        u_s = (gains.speed / grad_sq) * (rot @ tangent)
-        du_s = (gains.speed / grad_sq) * (rot @ (d_tangent - np.outer(tangent, d_grad_sq)
-                                                 / grad_sq))
+        # u_s = ṡ_d R(θ) τ/‖∇φ‖², R(θ) = [[cos θ, sin θ], [-sin θ, cos θ]].
+        c, s = math.cos(gains.theta), math.sin(gains.theta)
+        scale = gains.speed / grad_sq
+        rx, ry = c * tx + s * ty, -s * tx + c * ty
+        rx_dot, ry_dot = c * tx_dot + s * ty_dot, -s * tx_dot + c * ty_dot
+        ratio = grad_sq_dot / grad_sq
+        usx, usy = scale * rx, scale * ry
+        usx_dot, usy_dot = scale * (rx_dot - rx * ratio), scale * (ry_dot - ry * ratio)
     if gains.normalized and not singular:
-        u_e = (-gains.k_e * phi / grad_sq) * grad
-        du_e = -gains.k_e / grad_sq * (np.outer(grad, grad) + phi * hess
-                                       - phi * np.outer(grad, d_grad_sq) / grad_sq)
+        # u_e = -k_e φ ∇φ/‖∇φ‖²
+        a = -gains.k_e * phi / grad_sq
+        a_dot = -gains.k_e * (phi_dot - phi * grad_sq_dot / grad_sq) / grad_sq
     else:
-        u_e = (-gains.k_e * phi) * grad
-        du_e = -gains.k_e * (np.outer(grad, grad) + phi * hess)
-    v_bar = u_s + u_e
-    v_bar_dot = (du_s + du_e) @ q_dot
+        # u_e = -k_e φ ∇φ
+        a = -gains.k_e * phi
+        a_dot = -gains.k_e * phi_dot
+    v_bar = np.array([usx + a * gx, usy + a * gy, 0.0])
+    v_bar_dot = np.array([usx_dot + a_dot * gx + a * gx_dot,
+                          usy_dot + a_dot * gy + a * gy_dot, 0.0])
     v_bar, v_bar_dot = saturate_velocity(v_bar, v_bar_dot, gains.max_speed)
-    speed_error = gains.speed - float(tangent @ q_dot)
-    return MotionSetpoint(_as3(v_bar), _as3(v_bar_dot), float(phi), 0.0, speed_error, singular)
+    speed_error = gains.speed - (tx * x_dot + ty * y_dot)
+    return MotionSetpoint(v_bar, v_bar_dot, float(phi), 0.0, speed_error, singular)
 
 
 # --------------------------------------------------------------------------- Q2 / Q3
+
+
+Vec3 = tuple[float, float, float]
+
+
+def _dot(a: Vec3, b: Vec3) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross3(a: Vec3, b: Vec3) -> Vec3:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _scaled(k: float, a: Vec3) -> Vec3:
+    return (k * a[0], k * a[1], k * a[2])
+
+
+def _unit_rate(unit: Vec3, rate: Vec3, norm: float) -> Vec3:
+    """d/dt(w/‖w‖) = (I - ŵŵᵀ) ẇ/‖w‖ for ŵ = ``unit``, ẇ = ``rate``."""
+    along = _dot(unit, rate)
+    return ((rate[0] - unit[0] * along) / norm, (rate[1] - unit[1] * along) / norm,
+            (rate[2] - unit[2] * along) / norm)
+
+
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -173,66 +193,93 @@ class CurveFrame:
 
     ``jacobian`` rows: t̂ = (∇φ1×∇φ2)/‖∇φ1×∇φ2‖, ∇φ1/‖∇φ1‖, ∇φ2/‖∇φ2‖; ``jacobian_rate`` J̇
     along the velocity (each row's d/dt via the Hessians: d/dt(w/‖w‖) = (I - ŵŵᵀ) ẇ/‖w‖).
-    Singular points use regularised norms (``singular`` True).
+    At singular points (``singular``) the norms are regularised and the rate of an
+    undefined direction is taken as zero, so everything stays bounded.
+    Tuples of floats: the laws run every control step and numpy is slow on 3-vectors.
     """
 
     phi1: float
     phi2: float
-    grad1: np.ndarray
-    grad2: np.ndarray
-    hess1_v: np.ndarray  # ∇²φ1 q̇
-    hess2_v: np.ndarray
-    jacobian: np.ndarray
-    jacobian_rate: np.ndarray
+    grad1: Vec3
+    grad2: Vec3
+    hess1_v: Vec3  # ∇²φ1 q̇
+    hess2_v: Vec3
+    tangent: Vec3
+    normal1: Vec3
+    normal2: Vec3
+    tangent_rate: Vec3
+    normal1_rate: Vec3
+    normal2_rate: Vec3
     singular: bool
 
     @property
-    def tangent(self) -> np.ndarray:
-        return self.jacobian[0]
+    def jacobian(self) -> np.ndarray:
+        return np.array([self.tangent, self.normal1, self.normal2])
 
-    def solve(self, rhs: np.ndarray) -> np.ndarray:
+    @property
+    def jacobian_rate(self) -> np.ndarray:
+        return np.array([self.tangent_rate, self.normal1_rate, self.normal2_rate])
+
+    def rate_times(self, velocity: Vec3) -> Vec3:
+        """J̇ q̇."""
+        return (_dot(self.tangent_rate, velocity), _dot(self.normal1_rate, velocity),
+                _dot(self.normal2_rate, velocity))
+
+    def solve(self, rhs: Vec3) -> np.ndarray:
         """J⁻¹ rhs. Closed form from the rows' cross products (t̂ ⊥ both normals gives
         J⁻¹e1 = t̂); least squares (pseudo-inverse) at singular points, so bounded."""
         if self.singular:
-            return np.linalg.pinv(self.jacobian, rcond=SINE_EPS) @ rhs
-        t, n1, n2 = self.jacobian
+            return np.linalg.pinv(self.jacobian, rcond=SINE_EPS) @ np.asarray(rhs, float)
+        t, n1, n2 = self.tangent, self.normal1, self.normal2
         # Columns of J⁻¹: (n1×n2)/det = t̂, (n2×t̂)/det, (t̂×n1)/det; det = t̂·(n1×n2) > 0.
-        det = float(t @ _cross(n1, n2))
-        return t * rhs[0] + (_cross(n2, t) * rhs[1] + _cross(t, n1) * rhs[2]) / det
+        col1, col2 = _cross3(n2, t), _cross3(t, n1)
+        det = _dot(t, _cross3(n1, n2))
+        b0, b1, b2 = rhs[0], rhs[1] / det, rhs[2] / det
+        return np.array([t[0] * b0 + col1[0] * b1 + col2[0] * b2,
+                         t[1] * b0 + col1[1] * b1 + col2[1] * b2,
+                         t[2] * b0 + col1[2] * b1 + col2[2] * b2])
+
+
+def _field_at(phi, position: np.ndarray, velocity: Vec3):
+    value, grad, hess = evaluate(phi, position)
+    g = tuple(grad.tolist())
+    h = hess.tolist()
+    hv = (_dot(h[0], velocity), _dot(h[1], velocity), _dot(h[2], velocity))
+    return float(value), g, hv
 
 
 def curve_frame(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray) -> CurveFrame | None:
     """J(q), J̇(q, q̇) and the fields of a space curve; None if a field is not finite there."""
-    phi1, grad1, hess1 = evaluate(path.phi1, position)
-    phi2, grad2, hess2 = evaluate(path.phi2, position)
-    if not _all_finite(phi1, grad1, hess1, phi2, grad2, hess2):
+    q = np.asarray(position, dtype=float)
+    v: Vec3 = (float(velocity[0]), float(velocity[1]), float(velocity[2]))
+    phi1, grad1, hess1_v = _field_at(path.phi1, q, v)
+    phi2, grad2, hess2_v = _field_at(path.phi2, q, v)
+    if not all(map(math.isfinite, (phi1, phi2, *grad1, *grad2, *hess1_v, *hess2_v))):
         return None
-    norm1 = math.sqrt(float(grad1 @ grad1))
-    norm2 = math.sqrt(float(grad2 @ grad2))
-    cross = _cross(grad1, grad2)
-    norm_c = math.sqrt(float(cross @ cross))
+    norm1 = math.sqrt(_dot(grad1, grad1))
+    norm2 = math.sqrt(_dot(grad2, grad2))
+    cross = _cross3(grad1, grad2)
+    norm_c = math.sqrt(_dot(cross, cross))
+    # ‖∇φ1×∇φ2‖ = ‖∇φ1‖‖∇φ2‖ sin(angle): compare the sine, not the raw product.
     sine_floor = SINE_EPS * max(norm1, GRADIENT_EPS) * max(norm2, GRADIENT_EPS)
     singular = norm1 < GRADIENT_EPS or norm2 < GRADIENT_EPS or norm_c < sine_floor
-    norm1_reg = max(norm1, GRADIENT_EPS)
-    norm2_reg = max(norm2, GRADIENT_EPS)
-    norm_c_reg = max(norm_c, sine_floor)
-    tangent = cross / norm_c_reg
-    normal1 = grad1 / norm1_reg
-    normal2 = grad2 / norm2_reg
-    hess1_v = hess1 @ velocity
-    hess2_v = hess2 @ velocity
-    cross_rate = _cross(hess1_v, grad2) + _cross(grad1, hess2_v)
+    tangent = _scaled(1.0 / max(norm_c, sine_floor), cross)
+    normal1 = _scaled(1.0 / max(norm1, GRADIENT_EPS), grad1)
+    normal2 = _scaled(1.0 / max(norm2, GRADIENT_EPS), grad2)
+    c1, c2 = _cross3(hess1_v, grad2), _cross3(grad1, hess2_v)
+    cross_rate = (c1[0] + c2[0], c1[1] + c2[1], c1[2] + c2[2])
     # Where a direction is undefined (regularised norm) its rate is taken as zero: the
     # feed-forward then stays bounded instead of scaling with 1/eps.
-    tangent_rate = (np.zeros(3) if norm_c < sine_floor
-                    else (cross_rate - tangent * float(tangent @ cross_rate)) / norm_c)
-    normal1_rate = (np.zeros(3) if norm1 < GRADIENT_EPS
-                    else (hess1_v - normal1 * float(normal1 @ hess1_v)) / norm1)
-    normal2_rate = (np.zeros(3) if norm2 < GRADIENT_EPS
-                    else (hess2_v - normal2 * float(normal2 @ hess2_v)) / norm2)
-    return CurveFrame(float(phi1), float(phi2), grad1, grad2, hess1_v, hess2_v,
-                      np.array([tangent, normal1, normal2]),
-                      np.array([tangent_rate, normal1_rate, normal2_rate]), singular)
+    tangent_rate = _ZERO3 if norm_c < sine_floor else _unit_rate(tangent, cross_rate, norm_c)
+    normal1_rate = _ZERO3 if norm1 < GRADIENT_EPS else _unit_rate(normal1, hess1_v, norm1)
+    normal2_rate = _ZERO3 if norm2 < GRADIENT_EPS else _unit_rate(normal2, hess2_v, norm2)
+    return CurveFrame(phi1, phi2, grad1, grad2, hess1_v, hess2_v, tangent, normal1, normal2,
+                      tangent_rate, normal1_rate, normal2_rate, singular)
+
+
+def _finite_state(position: np.ndarray, velocity: np.ndarray) -> bool:
+    return all(map(math.isfinite, (float(position[0]), float(position[1]), float(position[2]),
+                                   float(velocity[0]), float(velocity[1]), float(velocity[2]))))
 
 
 def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray,
@@ -243,22 +290,20 @@ def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.nda
     u_s = K_s(ṡ_des - ṡ), ṡ = t̂·q̇; u_ei = -K_1ei ėi - K_2ei ei with ei = φi, ėi = ∇φi·q̇
     (not normalised, as in the seed).
     """
-    q = np.asarray(position, dtype=float)
-    v = np.asarray(velocity, dtype=float)
-    if not _all_finite(q, v):
+    if not _finite_state(position, velocity):
         return _unusable()
-    frame = curve_frame(path, q, v)
+    frame = curve_frame(path, position, velocity)
     if frame is None:
         return _unusable()
-    tangent = frame.tangent
-    speed_along = float(tangent @ v)
+    v: Vec3 = (float(velocity[0]), float(velocity[1]), float(velocity[2]))
+    speed_along = _dot(frame.tangent, v)
     u_s = gains.k_s * (gains.speed - speed_along)
-    u_e1 = -gains.k1_e1 * float(frame.grad1 @ v) - gains.k2_e1 * frame.phi1
-    u_e2 = -gains.k1_e2 * float(frame.grad2 @ v) - gains.k2_e2 * frame.phi2
-    rhs = np.array([u_s, u_e1, u_e2]) - frame.jacobian_rate @ v
-    acceleration = frame.solve(rhs)
-    return MotionSetpoint(gains.speed * tangent, acceleration, frame.phi1, frame.phi2,
-                          gains.speed - speed_along, frame.singular)
+    u_e1 = -gains.k1_e1 * _dot(frame.grad1, v) - gains.k2_e1 * frame.phi1
+    u_e2 = -gains.k1_e2 * _dot(frame.grad2, v) - gains.k2_e2 * frame.phi2
+    rate = frame.rate_times(v)
+    acceleration = frame.solve((u_s - rate[0], u_e1 - rate[1], u_e2 - rate[2]))
+    return MotionSetpoint(np.array(_scaled(gains.speed, frame.tangent)), acceleration,
+                          frame.phi1, frame.phi2, gains.speed - speed_along, frame.singular)
 
 
 def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray,
@@ -268,22 +313,23 @@ def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndar
     v_d = J⁻¹[ṡ_des, 0, 0]ᵀ - K_φ(φ1∇φ1 + φ2∇φ2) with J⁻¹e1 = t̂ (t̂ ⊥ both normals);
     v̇_d = ṡ_des dt̂/dt - K_φ((∇φ1·q̇)∇φ1 + φ1∇²φ1 q̇ + (∇φ2·q̇)∇φ2 + φ2∇²φ2 q̇), K_φ diagonal.
     """
-    q = np.asarray(position, dtype=float)
-    v = np.asarray(velocity, dtype=float)
-    if not _all_finite(q, v):
+    if not _finite_state(position, velocity):
         return _unusable()
-    frame = curve_frame(path, q, v)
+    frame = curve_frame(path, position, velocity)
     if frame is None:
         return _unusable()
-    k_phi = np.asarray(gains.k_phi, dtype=float)
-    tangent = frame.tangent
-    v_d = gains.speed * tangent - k_phi * (frame.phi1 * frame.grad1 + frame.phi2 * frame.grad2)
-    v_d_dot = gains.speed * frame.jacobian_rate[0] - k_phi * (
-        float(frame.grad1 @ v) * frame.grad1 + frame.phi1 * frame.hess1_v
-        + float(frame.grad2 @ v) * frame.grad2 + frame.phi2 * frame.hess2_v)
+    v: Vec3 = (float(velocity[0]), float(velocity[1]), float(velocity[2]))
+    k_phi = gains.k_phi
+    speed = gains.speed
+    phi1, phi2, g1, g2 = frame.phi1, frame.phi2, frame.grad1, frame.grad2
+    e1_dot, e2_dot = _dot(g1, v), _dot(g2, v)
+    t, t_dot, h1v, h2v = frame.tangent, frame.tangent_rate, frame.hess1_v, frame.hess2_v
+    v_d = np.array([speed * t[i] - k_phi[i] * (phi1 * g1[i] + phi2 * g2[i]) for i in range(3)])
+    v_d_dot = np.array([speed * t_dot[i] - k_phi[i] * (e1_dot * g1[i] + phi1 * h1v[i]
+                                                       + e2_dot * g2[i] + phi2 * h2v[i])
+                        for i in range(3)])
     v_d, v_d_dot = saturate_velocity(v_d, v_d_dot, gains.max_speed)
-    return MotionSetpoint(v_d, v_d_dot, frame.phi1, frame.phi2,
-                          gains.speed - float(tangent @ v), frame.singular)
+    return MotionSetpoint(v_d, v_d_dot, phi1, phi2, speed - _dot(t, v), frame.singular)
 
 
 def translational_force(mass: float, k_q: float, velocity_setpoint: np.ndarray,
