@@ -285,8 +285,10 @@ def test_attitude_laws_are_finite_at_pi_and_for_bad_input() -> None:
         command = q3_torque(INERTIA, rotation, omega, N_DES, Q3AttitudeGains())
         assert command.singular
         assert np.isfinite(command.torque).all() and math.isfinite(command.angle_error)
-        command = q2_torque(INERTIA, rotation, omega, R_DES, Q2AttitudeGains())
+        command = q2_torque(INERTIA, rotation, omega, np.eye(3), Q2AttitudeGains())
+        assert command.singular  # π from the target: e_r = 0, no restoring torque
         assert np.isfinite(command.torque).all()
+    assert not q2_torque(INERTIA, R_INIT, omega, R_DES, Q2AttitudeGains()).singular
     bad = np.full((3, 3), math.nan)
     for command in (q2_torque(INERTIA, bad, omega, R_DES, Q2AttitudeGains()),
                     q3_torque(INERTIA, R_INIT, np.array([math.inf, 0, 0]), N_DES,

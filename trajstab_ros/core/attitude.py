@@ -8,6 +8,7 @@ controller and the plant call them every step.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -190,15 +191,24 @@ def right_jacobian_inverse(rotvec: np.ndarray) -> np.ndarray:
     I + S(n)/2 + (1/θ² - (1 + cos θ)/(2θ sin θ)) S(n)². Singular at θ = π (the log map
     jumps); the coefficient is evaluated at most at π - 1e-3 there."""
     n = np.asarray(rotvec, dtype=float)
-    theta_sq = float(n @ n)
+    skew = hat(n)
+    return np.eye(3) + 0.5 * skew + _jr_inverse_coefficient(float(n @ n)) * (skew @ skew)
+
+
+def _jr_inverse_coefficient(theta_sq: float) -> float:
+    """The S(n)² coefficient of J_r⁻¹(n): 1/θ² - (1 + cos θ)/(2θ sin θ), series near 0."""
     theta = math.sqrt(theta_sq)
     if theta < 1e-3:
-        coefficient = 1.0 / 12.0 + theta_sq / 720.0 + theta_sq * theta_sq / 30240.0
-    else:
-        t = min(theta, math.pi - _NEAR_PI)
-        coefficient = 1.0 / (t * t) - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
-    skew = hat(n)
-    return np.eye(3) + 0.5 * skew + coefficient * (skew @ skew)
+        return 1.0 / 12.0 + theta_sq / 720.0 + theta_sq * theta_sq / 30240.0
+    t = min(theta, math.pi - _NEAR_PI)
+    return 1.0 / (t * t) - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
+
+
+def _right_jacobian_inverse_times(rotvec: np.ndarray, vector: np.ndarray) -> np.ndarray:
+    """J_r⁻¹(n) v = v + n×v/2 + c n×(n×v) without forming the matrix (hot path)."""
+    n_cross_v = _cross(rotvec, vector)
+    coefficient = _jr_inverse_coefficient(float(rotvec @ rotvec))
+    return vector + 0.5 * n_cross_v + coefficient * _cross(rotvec, n_cross_v)
 
 
 def inertia_matrix(inertia: np.ndarray) -> np.ndarray:
@@ -254,7 +264,9 @@ def q2_torque(inertia: np.ndarray, rotation: np.ndarray, omega_body: np.ndarray,
         return _zero_command()
     error = q2_rotation_error(rotation, target)
     torque = _cross(omega, inertia @ omega) - gains.k_omega * omega - gains.k_r * error
-    return AttitudeCommand(torque, geodesic_angle(rotation, target), error, False)
+    angle = geodesic_angle(rotation, target)
+    # At π from the target e_r = -sin(π)·axis = 0: no restoring torque (unstable equilibrium).
+    return AttitudeCommand(torque, angle, error, math.pi - angle < _NEAR_PI)
 
 
 def q3_desired_rate(rotvec: np.ndarray, target_rotvec: np.ndarray, k_w: float,
@@ -273,10 +285,18 @@ def q3_desired_rate(rotvec: np.ndarray, target_rotvec: np.ndarray, k_w: float,
     gap = 1.0 - float(n @ n_c)
     s_n = _cross(n, n_c)  # the seed's S(n_c) n
     omega_d = (-k_w * gap) * s_n
-    n_dot = right_jacobian_inverse(n) @ omega_body
+    n_dot = _right_jacobian_inverse_times(n, omega_body)
     # ∂ω_d/∂n ṅ = -k_w (gap S(n_c) ṅ - (S(n_c) n)(n_cᵀ ṅ))
     omega_d_dot = -k_w * (gap * _cross(n_dot, n_c) - s_n * float(n_c @ n_dot))
     return omega_d, omega_d_dot
+
+
+@functools.lru_cache(maxsize=64)
+def _target_matrix(x: float, y: float, z: float) -> np.ndarray:
+    """exp(S(n_c)), cached: the target changes rarely, the law runs every step."""
+    matrix = rotvec_to_matrix(np.array([x, y, z]))
+    matrix.flags.writeable = False
+    return matrix
 
 
 def q3_torque(inertia: np.ndarray, rotation: np.ndarray, omega_body: np.ndarray,
@@ -295,5 +315,6 @@ def q3_torque(inertia: np.ndarray, rotation: np.ndarray, omega_body: np.ndarray,
     omega_d, omega_d_dot = q3_desired_rate(n, n_c, gains.k_w, omega)
     torque = (_cross(omega, inertia @ omega) + inertia @ omega_d_dot
               - gains.k_omega * (omega - omega_d))
-    angle = geodesic_angle(rotation, rotvec_to_matrix(n_c))
+    angle = geodesic_angle(rotation, _target_matrix(float(n_c[0]), float(n_c[1]),
+                                                     float(n_c[2])))
     return AttitudeCommand(torque, angle, np.array([1.0 - float(n @ n_c), 0.0, 0.0]), singular)
