@@ -16,11 +16,13 @@ import numpy as np
 
 from trajstab_ros.core.paths import PlanarPath, SpaceCurve, evaluate
 
-# Below this gradient norm (φ units per metre) the path's normal/tangent is undefined: the
-# laws divide by max(‖∇φ‖², GRADIENT_EPS²) instead and report ``singular``.
+# Below this gradient norm (φ units per metre) the path's normal and tangent are undefined
+# and J is not invertible. Q1 then drops u_s (and uses the plain field); Q2/Q3 divide by
+# the regularised norm, take the undefined direction's rate as zero and solve J by least
+# squares. Either way the command stays bounded and ``singular`` is reported.
 GRADIENT_EPS = 1e-6
-# Below this sine of the angle between ∇φ1 and ∇φ2 the surfaces are tangent, the space
-# curve's tangent is undefined and J is not invertible: regularised, ``singular``.
+# Below this sine of the angle between ∇φ1 and ∇φ2 the surfaces are tangent: the space
+# curve's tangent is undefined and J is not invertible (handled as above).
 SINE_EPS = 1e-6
 
 
@@ -74,8 +76,8 @@ class MotionSetpoint:
     singular: bool = False
 
 
-
 # --------------------------------------------------------------------------- helpers
+
 
 def _unusable(phi1: float = 0.0, phi2: float = 0.0) -> MotionSetpoint:
     """Zero command for non-finite input or a field evaluated outside its domain."""
