@@ -32,6 +32,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from trajstab_ros.bag import BagEmptyError, BagError, BagReader, QosProfile, TopicSummary
 from trajstab_ros.bag.msgdef import MessageDefinitionError, split_type_name
 from trajstab_ros.bag.playback import PlaybackSchedule
+from trajstab_ros.nodes.recorder import split_ros_args
 
 #: rosbag2's default --clock rate (Hz) and publisher depth.
 DEFAULT_CLOCK_HZ = 40.0
@@ -219,10 +220,12 @@ class Player(Node):
             self.done.set()
 
     def _wait_until_subscribed(self) -> bool:
-        """Wait until each publisher has ``wait_for_subscribers`` subscriptions."""
+        """Wait until each publisher (and /clock's) has ``wait_for_subscribers`` subscriptions."""
+        publishers = list(self._bag_publishers.values())
+        if self._clock_publisher is not None:
+            publishers.append(self._clock_publisher)
         while self.wait_for_subscribers > 0 and any(
-                p.get_subscription_count() < self.wait_for_subscribers
-                for p in self._bag_publishers.values()):
+                p.get_subscription_count() < self.wait_for_subscribers for p in publishers):
             if self._stop.wait(0.02):
                 return False
         return True
@@ -317,10 +320,10 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run trajstab_ros player``; returns the exit code."""
     from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
-    from rclpy.utilities import remove_ros_args  # noqa: PLC0415
 
     argv = list(sys.argv if argv is None else argv)
-    args = _parse_args(remove_ros_args(argv)[1:])  # --help exits here, before rclpy starts
+    own_args, ros_args = split_ros_args(argv[1:])
+    args = _parse_args(own_args)  # --help exits here, before rclpy starts
     try:
         reader = BagReader(args.bag, recover=args.recover)
     except BagError as error:
@@ -329,7 +332,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     stop = threading.Event()
     context = rclpy.Context()
-    rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=[argv[0], *ros_args], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     player = None

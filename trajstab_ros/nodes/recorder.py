@@ -354,6 +354,27 @@ def _import_message(type_name: str):
 
 
 # ---------------------------------------------------------------------- executable
+def split_ros_args(args: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Split command-line arguments into the tool's own and the ``--ros-args ... [--]`` ones.
+
+    Only the ROS part goes to ``rclpy.init``: rcl would otherwise take a bare ``OLD:=NEW``
+    (the player's ``--remap`` values) for a deprecated global remap rule.
+    """
+    own: list[str] = []
+    ros: list[str] = []
+    in_ros = False
+    for arg in args:
+        if arg == "--ros-args":
+            in_ros = True
+            ros.append(arg)
+        elif in_ros:
+            ros.append(arg)
+            in_ros = arg != "--"
+        else:
+            own.append(arg)
+    return own, ros
+
+
 def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="recorder",
@@ -378,14 +399,15 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run trajstab_ros recorder``; returns the exit code."""
     from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
-    from rclpy.utilities import remove_ros_args  # noqa: PLC0415
 
     argv = list(sys.argv if argv is None else argv)
-    args = _parse_args(remove_ros_args(argv)[1:])  # --help exits here, before rclpy starts
+    own_args, ros_args = split_ros_args(argv[1:])
+    args = _parse_args(own_args)  # --help exits here, before rclpy starts
 
     stop = threading.Event()
     context = rclpy.Context()
-    rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=[argv[0], *ros_args], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     recorder = None

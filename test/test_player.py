@@ -1,0 +1,225 @@
+"""Player: every message once, in log-time order, on the schedule scaled by the rate.
+
+Timing is asserted on the pure schedule (due offsets computed from log times) and on the
+order and stamps of what subscribers receive, never on wall-clock durations.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
+
+from trajstab_ros.bag import BagWriter, QosProfile
+from trajstab_ros.bag.msgdef import MessageDefinition
+from trajstab_ros.bag.playback import PlaybackSchedule
+from trajstab_ros.nodes.player import Player, playback_qos
+
+T0 = 1_700_000_000_000_000_000  # bag times are absolute (ns since the epoch)
+# Irregular log times (ns after T0) so that a wrong offset or order shows.
+POSE_TIMES = [0, 10_000_000, 25_000_000, 25_000_000, 60_000_000, 61_000_000, 120_000_000,
+              200_000_000, 201_000_000, 300_000_000]
+TWIST_TIMES = [5_000_000, 25_000_000, 90_000_000, 250_000_000, 299_000_000]
+
+
+def write_bag(path: Path) -> Path:
+    """Poses and twists (stamp = log time, x = index) and one message of an unknown type."""
+    latched = QosProfile(depth=1, durability="transient_local")
+    with BagWriter(path) as writer:
+        writer.add_topic("/plant/pose", "geometry_msgs/msg/PoseStamped", [latched])
+        writer.add_topic("/plant/twist", "geometry_msgs/msg/TwistStamped", [latched])
+        writer.add_topic("/segment", "std_msgs/msg/String", [QosProfile()])
+        writer.add_topic("/alien", "alien_msgs/msg/Probe", [],
+                         definition=MessageDefinition("alien_msgs/msg/Probe", "ros2msg",
+                                                      "float64 x\n"))
+        events = [(t, "/plant/pose", k) for k, t in enumerate(POSE_TIMES)]
+        events += [(t, "/plant/twist", k) for k, t in enumerate(TWIST_TIMES)]
+        for t, topic, k in sorted(events, key=lambda e: (e[0], e[1] != "/plant/pose")):
+            msg = PoseStamped() if topic == "/plant/pose" else TwistStamped()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(T0 + t, 1_000_000_000)
+            if topic == "/plant/pose":
+                msg.pose.position.x = float(k)
+            else:
+                msg.twist.linear.x = float(k)
+            writer.write(topic, serialize_message(msg), T0 + t)
+        writer.write("/segment", serialize_message(String(data="phi1")), T0 + 150_000_000)
+        writer.write("/alien", b"\x00\x01\x00\x00" + bytes(8), T0 + 50_000_000)
+    return path
+
+
+# ---------------------------------------------------------------------- pure schedule
+def test_schedule_scales_relative_log_time_by_rate():
+    schedule = PlaybackSchedule(T0, T0 + 300_000_000, rate=4.0)
+    assert schedule.start_ns == T0
+    assert [schedule.due_offset(T0 + t) for t in POSE_TIMES] == \
+        [t / 1e9 / 4.0 for t in POSE_TIMES]
+    assert schedule.pass_duration == pytest.approx(0.075, abs=1e-15)
+    slow = PlaybackSchedule(T0, T0 + 300_000_000, rate=0.5)
+    assert slow.due_offset(T0 + 200_000_000) == pytest.approx(
+        8 * schedule.due_offset(T0 + 200_000_000), rel=1e-15)
+
+
+def test_schedule_start_offset_and_clock_ticks():
+    schedule = PlaybackSchedule(T0, T0 + 300_000_000, rate=2.0, start_offset_s=0.1)
+    assert schedule.start_ns == T0 + 100_000_000
+    assert not schedule.includes(T0 + 61_000_000) and schedule.includes(T0 + 100_000_000)
+    assert schedule.due_offset(T0 + 200_000_000) == pytest.approx(0.05, abs=1e-15)
+    # Tick k at k/hz wall seconds carries bag time start + k * rate / hz.
+    assert schedule.clock_tick(0, 100.0) == (0.0, T0 + 100_000_000)
+    assert schedule.clock_tick(3, 100.0) == (0.03, T0 + 160_000_000)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError):
+            PlaybackSchedule(T0, T0 + 1, rate=bad)
+    with pytest.raises(ValueError):
+        PlaybackSchedule(T0, T0 + 1, start_offset_s=-1.0)
+
+
+def test_playback_qos_follows_recorded_offers():
+    latched = playback_qos([QosProfile(depth=1, durability="transient_local")] * 2)
+    assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert latched.reliability == ReliabilityPolicy.RELIABLE and latched.depth == 10
+    mixed = playback_qos([QosProfile(durability="transient_local"), QosProfile()])
+    assert mixed.durability == DurabilityPolicy.VOLATILE  # differing offers: the default
+    assert playback_qos([QosProfile(reliability="best_effort")]).reliability == \
+        ReliabilityPolicy.BEST_EFFORT
+
+
+# ---------------------------------------------------------------------- in-process playback
+class Collector:
+    """Subscribes to topics and keeps (topic, message) in arrival order."""
+
+    def __init__(self, node, topics: dict[str, type], latched: bool = True) -> None:
+        self.received: list[tuple[str, object]] = []
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                         else DurabilityPolicy.VOLATILE)
+        for topic, message_type in topics.items():
+            node.create_subscription(message_type, topic,
+                                     lambda msg, topic=topic: self.received.append((topic, msg)),
+                                     qos if topic != "/clock" else 100)
+
+    def of(self, topic: str) -> list:
+        return [msg for t, msg in self.received if t == topic]
+
+
+def test_player_delivers_every_message_once_in_order_at_scaled_times(spinner, tmp_path):
+    bag = write_bag(tmp_path / "bag")
+    import rclpy
+
+    listener = spinner.add(rclpy.create_node("listener", context=spinner.context))
+    collector = Collector(listener, {"/replay/pose": PoseStamped, "/plant/twist": TwistStamped,
+                                     "/clock": Clock})
+    player = spinner.add(Player(bag, rate=4.0, remap={"/plant/pose": "/replay/pose"},
+                                topics=["/plant/pose", "plant/twist", "/alien"], clock_hz=200.0,
+                                wait_for_subscribers=1, record_log=True,
+                                context=spinner.context))
+    assert player.skipped == {"/alien": "type alien_msgs/msg/Probe is not installed"}
+    player.start()
+    total = len(POSE_TIMES) + len(TWIST_TIMES)
+    assert spinner.spin_until(
+        lambda: player.done.is_set() and len(collector.received) - len(collector.of("/clock"))
+        >= total, timeout=20)
+    spinner.spin_until(lambda: False, timeout=0.2)  # a late duplicate would show up here
+    assert player.error is None and player.passes == 1
+
+    poses = collector.of("/replay/pose")
+    twists = collector.of("/plant/twist")
+    assert [p.pose.position.x for p in poses] == [float(k) for k in range(len(POSE_TIMES))]
+    assert [t.twist.linear.x for t in twists] == [float(k) for k in range(len(TWIST_TIMES))]
+    assert player.counts == {"/plant/pose": len(POSE_TIMES), "/plant/twist": len(TWIST_TIMES)}
+
+    # Published in log-time order, each due (log time - start) / rate after the start, and
+    # never sent before it was due.
+    log_times = [p.log_time for p in player.played]
+    assert log_times == sorted(T0 + t for t in POSE_TIMES + TWIST_TIMES)
+    assert [p.due_offset for p in player.played] == \
+        [(t - T0) / 1e9 / 4.0 for t in log_times]
+    assert all(p.sent_offset >= p.due_offset for p in player.played)
+    # Per topic the receive order is the publish order (stamps ascending as in the bag).
+    stamps = [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec for p in poses]
+    assert stamps == [T0 + t for t in POSE_TIMES]
+
+    # /clock: bag time, 200 Hz wall ticks = 20 ms of bag time each at rate 4, through the bag.
+    clocks = [c.clock.sec * 10**9 + c.clock.nanosec for c in collector.of("/clock")]
+    assert player.clock_stamps == [T0 + k * 20_000_000 for k in range(len(clocks))]
+    assert clocks == player.clock_stamps and len(clocks) in (15, 16)
+
+
+def test_player_start_offset_topic_selection_and_loop(spinner, tmp_path):
+    bag = write_bag(tmp_path / "bag")
+    player = spinner.add(Player(bag, rate=10.0, topics=["/plant/pose"], start_offset=0.1,
+                                loop=True, record_log=True, context=spinner.context))
+    player.start()
+    played_after = [T0 + t for t in POSE_TIMES if t >= 100_000_000]
+    assert spinner.spin_until(lambda: len(player.played) >= 2 * len(played_after), timeout=20)
+    player.stop()
+    first, second = (([p.log_time for p in player.played if p.pass_index == i]) for i in (0, 1))
+    assert first == second == played_after  # the loop starts over from the start offset
+    assert {p.topic for p in player.played} == {"/plant/pose"}
+    assert player.played[0].due_offset == pytest.approx(0.002)  # (120 ms - 100 ms) / 10
+
+
+def test_player_plays_a_rosbags_written_bag(spinner, tmp_path):
+    import rclpy
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    path = tmp_path / "foreign"
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        connection = writer.add_connection("/chatter", "std_msgs/msg/String",
+                                           typestore=typestore)
+        for k in range(4):
+            writer.write(connection, T0 + k * 1_000_000, typestore.serialize_cdr(
+                typestore.types["std_msgs/msg/String"](data=f"m{k}"), "std_msgs/msg/String"))
+    listener = spinner.add(rclpy.create_node("listener", context=spinner.context))
+    collector = Collector(listener, {"/chatter": String}, latched=False)
+    player = spinner.add(Player(path, wait_for_subscribers=1, context=spinner.context))
+    player.start()
+    assert spinner.spin_until(lambda: len(collector.received) >= 4, timeout=20)
+    assert [m.data for m in collector.of("/chatter")] == ["m0", "m1", "m2", "m3"]
+
+
+# ---------------------------------------------------------------------- executable
+def run_player(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "trajstab_ros.nodes.player", *args],
+                          capture_output=True, text=True, env=env, timeout=60)
+
+
+def test_player_cli_rejects_bad_bags_cleanly(tmp_path, subprocess_env):
+    bag = write_bag(tmp_path / "bag")
+    truncated = tmp_path / "truncated.mcap"
+    content = (bag / "bag_0.mcap").read_bytes()
+    truncated.write_bytes(content[: len(content) * 2 // 3])
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"this is not a bag\n" * 100)
+    empty = tmp_path / "empty.mcap"
+    empty.touch()
+    for path, expected in ((truncated, "truncated"), (garbage, "not an MCAP file"),
+                           (tmp_path / "missing", "not found"), (empty, "empty")):
+        result = run_player([str(path)], subprocess_env)
+        assert result.returncode != 0, path
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and expected in lines[0], result.stderr
+        assert "Traceback" not in result.stderr + result.stdout
+
+
+def test_player_cli_plays_to_the_end_with_summary(tmp_path, subprocess_env):
+    bag = write_bag(tmp_path / "bag")
+    result = run_player([str(bag), "--rate", "20", "--clock", "--remap",
+                         "/plant/pose:=/replay/pose"], subprocess_env)
+    assert result.returncode == 0, result.stderr
+    summary = result.stdout.strip().splitlines()[-1]
+    assert f"played {len(POSE_TIMES) + len(TWIST_TIMES) + 1} messages" in summary
+    assert f"/plant/pose {len(POSE_TIMES)}" in summary and "/segment 1" in summary
+    assert "skipped /alien" in summary
+    assert "alien_msgs/msg/Probe is not installed" in result.stderr
+    assert "Traceback" not in result.stderr
+    help_result = run_player(["--help"], subprocess_env)
+    assert help_result.returncode == 0 and "--start-offset" in help_result.stdout
