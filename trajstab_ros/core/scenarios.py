@@ -84,19 +84,34 @@ def _plant(mass: float, inertia: list[float], position: list[float], velocity: l
 # Mass: the seed gives none; it cancels in the closed loop (q̈ = F/m = v̄̇ - k_q(q̇ - v̄)), so
 # 1 kg is used (force numerically equal to the commanded acceleration). Inertia: the point
 # mass has no attitude loop; identity, torque-free, at rest.
-# Initial state: Q1_INITIAL_POSITION, at rest (see _q1's description for why).
+# Initial state: at rest, 0.5 m outside φ1 (3 m from its centre, at -25°). The seed switches
+# by time, wherever the robot is: at 80 s it is on the line φ2, somewhere along a 5 m stretch
+# that depends on its phase on φ1 at 60 s, i.e. on the initial state. From most starting
+# points it is then up to 3.3 m outside φ3, where the cubic field -k_e φ3 ∇φ3 asks for
+# ~10⁴ m/s and has a pole ~k_e(6ρ² - 72) ≈ 4500 s⁻¹, beyond what the 1 kHz sampled loop
+# handles (some starts diverge there, others survive with a 10⁴ m/s spike). From this start
+# the robot reaches the line ∩ φ3 crossing at 80 s (ρ = 6.02 m from φ3's centre) and joins
+# φ3 at path speed, so the whole 450 s run is stable at 1 kHz without changing the law.
 Q1_MASS = 1.0
-Q1_INITIAL_POSITION = [-7.0, -2.0, 0.0]
+Q1_INITIAL_POSITION = [-4.281, -6.268, 0.0]
+# q1_fast (ṡ_d = 5): 20 s on the line carry the robot 71 m along it, ~45 m past φ3, for
+# every initial state. Joining φ3 from there needs a pole of ~k_e·6ρ² ≈ 10⁵ s⁻¹ (a >100 kHz
+# loop); at 1 kHz the seed's field diverges. The preset therefore enables the speed limit
+# (max_speed, beyond the seed): v̄ is scaled to ≤ 20 m/s with its derivative consistent.
+# 20 m/s is 4x the fastest on-path setpoint (5 m/s on the line), so the limit acts only
+# during the approach at t = 0 and the return to φ3 after 80 s (~2 s); everywhere else the
+# loop is the seed's.
+Q1_FAST_MAX_SPEED = 20.0
 
 
-def _q1_trajectory(speed: float) -> dict[str, Any]:
+def _q1_trajectory(speed: float, max_speed: float) -> dict[str, Any]:
     return {
         "law": "field",
         "speed": speed,
         "theta": math.pi / 4,
         "k_e": 10.0,
         "normalized": False,
-        "max_speed": 0.0,
+        "max_speed": max_speed,
         "segments": ["phi1", "phi2", "phi3"],
         # φ1 = (x+7)² + (y+5)² - 6.25, for t < 60 s
         "phi1.shape": "circle", "phi1.center": [-7.0, -5.0], "phi1.radius": 2.5,
@@ -110,21 +125,23 @@ def _q1_trajectory(speed: float) -> dict[str, Any]:
     }
 
 
-def _q1(name: str, speed: float, duration: float) -> Scenario:
+def _q1(name: str, speed: float, duration: float, max_speed: float) -> Scenario:
+    limit = (f" Speed limit max_speed = {max_speed:g} m/s (beyond the seed): without it the "
+             "return to phi3 from 45 m past it at 80 s diverges at 1 kHz." if max_speed
+             else "")
     return Scenario(
         name=name,
         description=(
             f"Seed Q1: point mass on phi1 (circle) -> phi2 (line) -> phi3 (circle), switched "
             f"at 60 s and 80 s; velocity field, s_dot_d = {speed:g} m/s, k_e = 10, k_q = 7, "
-            f"theta = pi/4; {duration:g} s. Mass 1 kg (cancels). Starts at rest at "
-            f"{Q1_INITIAL_POSITION[:2]}, 0.5 m outside phi1: close enough that the cubic "
-            "field u_e = -k_e phi grad(phi) stays well inside the 1 kHz stability region "
-            "during the approach."),
+            f"theta = pi/4; {duration:g} s at 1 kHz. Mass 1 kg (cancels). Starts at rest at "
+            f"{Q1_INITIAL_POSITION[:2]}, 0.5 m outside phi1, chosen so that with s_dot_d = 2 "
+            "the 80 s switch finds the robot on phi3 (stable at 1 kHz, no jump)." + limit),
         duration=duration,
         parameters={
             PLANT: _plant(Q1_MASS, [1.0, 1.0, 1.0], Q1_INITIAL_POSITION, [0.0, 0.0, 0.0],
                           [0.0, 0.0, 0.0], duration, expect_torque=False),
-            TRAJECTORY_MANAGER: _q1_trajectory(speed),
+            TRAJECTORY_MANAGER: _q1_trajectory(speed, max_speed),
             TRANSLATIONAL_CONTROLLER: {"mass": Q1_MASS, "k_q": 7.0},
         })
 
@@ -134,8 +151,11 @@ Q23_MASS = 2.3
 Q23_INERTIA = [1.7, 1.7, 1.7]
 Q23_INITIAL_ROTVEC = [0.0, 1.0, 0.0]  # the seed's n0
 Q23_TARGET_ROTVEC = [ONE_OVER_SQRT3] * 3  # the seed's n_des
+# Q2 starts at rest off both surfaces (path errors e1 = -76 m², e2 = -10 m to converge);
+# 60 s = two laps of the 152 m curve at 5 m/s, the transients end within ~10 s.
 Q2_INITIAL_POSITION = [18.0, 0.0, 0.0]
 Q2_DURATION = 60.0
+# Q3 starts at rest on the curve (see the q3 description for why); 160 s ≈ one lap at 1 m/s.
 Q3_INITIAL_POSITION = [20.0, 0.0, 10.0]
 Q3_DURATION = 160.0
 
@@ -183,9 +203,11 @@ def _q3() -> Scenario:
             "Seed Q3: the Q2 body and curve with passivity-based control, "
             "K = diag(1,1,1,10,10,10) (K_v = 1 -> k_q = K_v/m, K_omega = 10), K_phi = I, "
             "k_w = 3, s_dot_des = 1. Starts at rest on the curve at "
-            f"{Q3_INITIAL_POSITION}: the velocity-error mode decays only at K_v/m = 0.43/s, "
-            "so a start off the path at rest (velocity error = the field's v_d, 1600/s per m "
-            "of distance) would send the body round the curve at hundreds of m/s. "
+            f"{Q3_INITIAL_POSITION}: with K_v/m = 0.43/s the velocity error q_dot - v_d "
+            "decays slowly while v_d = -K_phi(phi1 grad phi1 + ...) is ~1600/s per metre of "
+            "distance, so a start off the path at rest races round the curve (from Q2's "
+            "start (18, 0, 0): 2700 m/s peak, 40 m jump to the far side). On the curve the "
+            "transients are the speed (0 -> 1 m/s) and the attitude (n0 -> n_des). "
             f"{Q3_DURATION:g} s = one lap at 1 m/s."),
         duration=Q3_DURATION,
         parameters={
@@ -202,8 +224,8 @@ def _q3() -> Scenario:
 
 
 SCENARIOS: dict[str, Scenario] = {
-    "q1": _q1("q1", speed=2.0, duration=450.0),
-    "q1_fast": _q1("q1_fast", speed=5.0, duration=300.0),
+    "q1": _q1("q1", speed=2.0, duration=450.0, max_speed=0.0),
+    "q1_fast": _q1("q1_fast", speed=5.0, duration=300.0, max_speed=Q1_FAST_MAX_SPEED),
     "q2": _q2(),
     "q3": _q3(),
 }
@@ -240,15 +262,21 @@ def params_yaml(scenario: Scenario) -> str:
         f"{scenario.name}: {scenario.description}"))
     header += "# Generated by trajstab_ros.core.scenarios.write_params_file; do not edit.\n"
     return header + yaml.dump(document, Dumper=_NoAliasDumper, sort_keys=False,
-                              default_flow_style=None, width=100)
+                              default_flow_style=False, width=100)
 
 
 class _NoAliasDumper(yaml.SafeDumper):
     """rcl's params-file parser rejects yaml anchors/aliases ("Will not support aliasing"),
-    which safe_dump emits for a list shared by two nodes (e.g. the inertia)."""
+    which safe_dump emits for a list shared by two nodes (e.g. the inertia). Mappings are
+    written as blocks, lists inline (``center: [-7.0, -5.0]``)."""
 
     def ignore_aliases(self, data: Any) -> bool:
         return True
+
+
+_NoAliasDumper.add_representer(
+    list, lambda dumper, data: dumper.represent_sequence("tag:yaml.org,2002:seq", data,
+                                                         flow_style=True))
 
 
 def _wrap(text: str, width: int = 96) -> list[str]:
