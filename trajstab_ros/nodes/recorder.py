@@ -6,10 +6,11 @@ of ARCHITECTURE.md (relative names resolve in the node's namespace) plus ``/cloc
 ``/diagnostics``. A topic outside the contract is recorded once its type is discovered on
 the graph.
 
-- Subscriptions are raw (serialized), reliable, keep_last 1000, and transient_local where the
-  contract's publisher offers it, so the latest latched sample of a late start is recorded
-  too. If a publisher offers less (volatile, best effort), the subscription is recreated to
-  match it (with a warning), as ``ros2 bag record`` adapts to offers.
+- Subscriptions are raw (serialized), reliable, keep_all (the reader never drops a sample
+  it has not handed over), and transient_local where the contract's publisher offers it,
+  so the latest latched sample of a late start is recorded too. If a publisher offers less
+  (volatile, best effort), the subscription is recreated to match it (with a warning), as
+  ``ros2 bag record`` adapts to offers.
 - Log time is the node clock: with ``use_sim_time`` it follows ``/clock`` (lockstep time).
 - A topic enters the bag with its first message, with the QoS its publishers offer (from the
   graph; the contract's profile if the graph has not shown them yet) and its type hash.
@@ -51,7 +52,7 @@ from trajstab_ros.bag.msgdef import (
     type_description_hash,
 )
 
-#: Depth of every recording subscription: the reader-side queue while a callback writes.
+#: Depth hint of the recording subscriptions (their history is keep_all).
 RECORD_DEPTH = 1000
 _LATCHED = "transient_local"
 _VOLATILE = "volatile"
@@ -105,7 +106,7 @@ def qos_from_endpoint(profile: QoSProfile) -> QosProfile:
 
 def _recording_qos(reliable: bool, transient_local: bool) -> QoSProfile:
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
+        history=HistoryPolicy.KEEP_ALL,
         depth=RECORD_DEPTH,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=(DurabilityPolicy.TRANSIENT_LOCAL if transient_local

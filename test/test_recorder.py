@@ -1,0 +1,285 @@
+"""Recorder: every published message of a recorded topic is in the bag, readable by others.
+
+A fake lockstep graph (the contract's topics and QoS) runs in-process with the recorder; the
+bag is then read with mcap_ros2 and rosbags. The executable is tested in subprocesses:
+SIGTERM finalises the bag, a full disk ends the recording with one error, bad output gives
+one line and no traceback.
+"""
+from __future__ import annotations
+
+import resource
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from geometry_msgs.msg import PoseStamped, QuaternionStamped, TwistStamped, WrenchStamped
+from mcap.reader import make_reader
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
+
+from trajstab_ros.bag import BagReader
+from trajstab_ros.bag.metadata import BagMetadata
+from trajstab_ros.nodes.recorder import CONTRACT_TOPICS, Recorder, split_ros_args
+
+DT_NS = 1_000_000  # 1 kHz lockstep
+CHAIN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                   reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CLOCK = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.VOLATILE)
+
+
+def stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def stamped(message_type, t_ns: int, value: float):
+    msg = message_type()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+    msg.header.frame_id = "world"
+    if message_type is PoseStamped:
+        msg.pose.position.x = value
+    elif message_type is TwistStamped:
+        msg.twist.linear.x = value
+    else:
+        msg.wrench.force.x = value
+    return msg
+
+
+def make_node(spinner, name: str):
+    import rclpy
+
+    return spinner.add(rclpy.create_node(name, context=spinner.context))
+
+
+def matched(publishers, count: int = 1) -> bool:
+    return all(p.get_subscription_count() >= count for p in publishers)
+
+
+def test_lockstep_run_recorded_without_loss(spinner, tmp_path):
+    steps = 300
+    plant = make_node(spinner, "fake_plant")
+    segment = plant.create_publisher(String, "trajectory/segment", CHAIN)
+    segment.publish(String(data="phi1"))  # before the recorder exists: latched, still recorded
+    clock = plant.create_publisher(Clock, "/clock", CLOCK)
+    chain = {topic: plant.create_publisher(message_type, topic, CHAIN)
+             for topic, message_type in (("plant/pose", PoseStamped),
+                                         ("plant/twist", TwistStamped),
+                                         ("control/force", WrenchStamped))}
+    recorder = spinner.add(Recorder(tmp_path / "run", use_sim_time=True,
+                                    context=spinner.context))
+    # /clock has two subscriptions in the recorder: its time source and the recording.
+    assert spinner.spin_until(lambda: matched(chain.values()) and matched([segment])
+                              and clock.get_subscription_count() >= 2)
+    assert spinner.spin_until(lambda: recorder.message_counts.get("/trajectory/segment") == 1)
+
+    for k in range(steps):  # lockstep: the next step only when the last one is answered
+        t_k = k * DT_NS
+        clock.publish(Clock(clock=stamped(PoseStamped, t_k, 0.0).header.stamp))
+        assert spinner.spin_until(lambda t_k=t_k: recorder.get_clock().now().nanoseconds == t_k)
+        chain["plant/pose"].publish(stamped(PoseStamped, t_k, 0.5 * k))
+        chain["plant/twist"].publish(stamped(TwistStamped, t_k, -0.25 * k))
+        chain["control/force"].publish(stamped(WrenchStamped, t_k, 3.0 + k))
+        expected = 1 + 4 * (k + 1)
+        assert spinner.spin_until(lambda n=expected: recorder.message_count == n), k
+    recorder.close()
+
+    bag = tmp_path / "run"
+    counts = {"/clock": steps, "/plant/pose": steps, "/plant/twist": steps,
+              "/control/force": steps, "/trajectory/segment": 1}
+    contract = {("/" + t).replace("//", "/"): spec.type for t, spec in CONTRACT_TOPICS.items()}
+
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:  # through metadata.yaml
+        assert {c.topic: c.msgtype for c in reader.connections} == contract
+        assert {c.topic: c.msgcount for c in reader.connections} == \
+            {topic: counts.get(topic, 0) for topic in contract}
+        poses = [typestore.deserialize_cdr(raw, c.msgtype)
+                 for c, _, raw in reader.messages() if c.topic == "/plant/pose"]
+        assert [p.pose.position.x for p in poses] == [0.5 * k for k in range(steps)]
+        pose_connection = next(c for c in reader.connections if c.topic == "/plant/pose")
+        assert pose_connection.ext.offered_qos_profiles[0].durability.name == "TRANSIENT_LOCAL"
+
+    from mcap_ros2.decoder import DecoderFactory
+
+    with (bag / "run_0.mcap").open("rb") as stream:
+        decoded: dict[str, list] = {}
+        for _, channel, message, msg in make_reader(
+                stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            decoded.setdefault(channel.topic, []).append((message.log_time, msg))
+    assert {t: len(v) for t, v in decoded.items()} == counts
+    for topic in ("/plant/pose", "/plant/twist", "/control/force"):
+        # Contiguous stamps, each once; log time = simulated time of the step (use_sim_time).
+        assert [stamp_ns(m) for _, m in decoded[topic]] == [k * DT_NS for k in range(steps)]
+        assert [log for log, _ in decoded[topic]] == [k * DT_NS for k in range(steps)]
+    assert [m.wrench.force.x for _, m in decoded["/control/force"]] == \
+        [3.0 + k for k in range(steps)]
+    assert decoded["/trajectory/segment"][0][1].data == "phi1"
+
+
+def test_burst_recorded_completely(spinner, tmp_path):
+    """A publisher that does not wait (deep history) still loses nothing: keep_all reader."""
+    burst = 3000
+    node = make_node(spinner, "burster")
+    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=burst,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    publisher = node.create_publisher(PoseStamped, "plant/pose", deep)
+    recorder = spinner.add(Recorder(tmp_path / "burst", topics=["plant/pose"],
+                                    context=spinner.context))
+    assert spinner.spin_until(lambda: matched([publisher]))
+    for k in range(burst):
+        publisher.publish(stamped(PoseStamped, k, float(k)))
+    assert spinner.spin_until(lambda: recorder.message_count == burst, timeout=30)
+    recorder.close()
+    reader = BagReader(tmp_path / "burst")
+    stamps = [stamp_ns(deserialize_message(m.data, PoseStamped)) for m in reader.messages()]
+    assert stamps == list(range(burst))
+
+
+def test_discovered_types_and_weaker_offers(spinner, tmp_path):
+    """A topic outside the contract is typed from the graph; a volatile publisher of a
+    contract topic makes the recorder resubscribe volatile (as ros2 bag record adapts)."""
+    node = make_node(spinner, "someone")
+    extra = node.create_publisher(String, "/extra", 10)  # default QoS: volatile
+    attitude = node.create_publisher(QuaternionStamped, "attitude/setpoint", 10)
+    recorder = spinner.add(Recorder(tmp_path / "mixed", topics=["/extra", "attitude/setpoint"],
+                                    context=spinner.context, discovery_period=0.05))
+    assert recorder.pending_topics == ["/extra"]
+    assert spinner.spin_until(lambda: matched([extra, attitude]))
+    assert recorder.subscribed_topics == ["/attitude/setpoint", "/extra"]
+    for k in range(20):
+        extra.publish(String(data=f"x{k}"))
+        target = QuaternionStamped()
+        target.header.stamp.nanosec = k
+        target.quaternion.w = 1.0
+        attitude.publish(target)
+    assert spinner.spin_until(lambda: recorder.message_count == 40)
+    recorder.close()
+    reader = BagReader(tmp_path / "mixed")
+    assert reader.topics["/extra"].type == "std_msgs/msg/String"
+    assert [deserialize_message(m.data, String).data for m in reader.messages(["/extra"])] == \
+        [f"x{k}" for k in range(20)]
+    assert reader.topics["/attitude/setpoint"].message_count == 20
+    assert reader.topics["/attitude/setpoint"].offered_qos_profiles[0].durability == "volatile"
+
+
+def test_split_ros_args():
+    own, ros = split_ros_args(["-o", "x", "--ros-args", "-r", "a:=b", "--", "--topics", "t"])
+    assert own == ["-o", "x", "--topics", "t"] and ros == ["--ros-args", "-r", "a:=b", "--"]
+
+
+# ---------------------------------------------------------------------- executable
+def start_recorder(args: list[str], env: dict[str, str], **popen) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "trajstab_ros.nodes.recorder", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            **popen)
+
+
+def flushed_count(bag: Path) -> int:
+    try:
+        return BagMetadata.from_yaml((bag / "metadata.yaml").read_text()).message_count
+    except (OSError, ValueError):
+        return -1
+
+
+def test_cli_sigterm_finalises_the_bag(spinner, tmp_path, subprocess_env):
+    bag = tmp_path / "cli"
+    process = start_recorder(["-o", str(bag), "--topics", "plant/pose", "--flush-period",
+                              "0.1"], subprocess_env)
+    try:
+        node = make_node(spinner, "publisher")
+        deep = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        publisher = node.create_publisher(PoseStamped, "plant/pose", deep)
+        assert spinner.spin_until(lambda: matched([publisher]), timeout=30)
+        for k in range(100):
+            publisher.publish(stamped(PoseStamped, k * DT_NS, float(k)))
+        assert spinner.spin_until(lambda: flushed_count(bag) == 100, timeout=30)
+        process.send_signal(signal.SIGTERM)
+        stdout, stderr = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 0, stderr
+    assert "Traceback" not in stderr and "100 messages" in stdout
+    reader = BagReader(bag)  # strict: finalised, with summary and footer
+    assert not reader.truncated and reader.topics["/plant/pose"].message_count == 100
+
+
+def _limit_file_size() -> None:
+    """In the child: writes beyond 2 MB fail with EFBIG (a full disk, as far as it knows)."""
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (2_000_000, 2_000_000))
+
+
+def test_cli_full_disk_ends_with_one_error_and_a_readable_bag(spinner, tmp_path,
+                                                              subprocess_env):
+    bag = tmp_path / "full"
+    process = start_recorder(["-o", str(bag), "--topics", "trajectory/segment",
+                              "--chunk-size", "65536"], subprocess_env,
+                             preexec_fn=_limit_file_size)
+    try:
+        node = make_node(spinner, "publisher")
+        publisher = node.create_publisher(String, "trajectory/segment", CHAIN)
+        assert spinner.spin_until(lambda: matched([publisher]), timeout=30)
+        padding = "x" * 50_000
+        k = 0
+        deadline = time.monotonic() + 60
+        while process.poll() is None and time.monotonic() < deadline:
+            for _ in range(5):
+                publisher.publish(String(data=f"{k:08d}{padding}"))
+                k += 1
+            spinner.spin_until(lambda: process.poll() is not None, timeout=0.01)
+        stdout, stderr = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 1, stderr
+    assert "Traceback" not in stderr
+    errors = [line for line in stderr.splitlines() if "ERROR" in line or "error:" in line]
+    assert len(errors) == 1 and "full" in errors[0] and str(bag) in errors[0], stderr
+    recovered = BagReader(bag, recover=True)
+    numbers = [int(deserialize_message(m.data, String).data[:8]) for m in recovered.messages()]
+    assert len(numbers) > 20 and numbers == list(range(numbers[0], numbers[0] + len(numbers)))
+    assert 0 < flushed_count(bag) <= len(numbers)
+
+
+def test_cli_unusable_output_and_help(tmp_path, subprocess_env):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    result = subprocess.run([sys.executable, "-m", "trajstab_ros.nodes.recorder", "-o",
+                             str(blocker / "bag")], capture_output=True, text=True,
+                            env=subprocess_env, timeout=60)
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines() == [
+        f"recorder: error: cannot create the bag directory {blocker / 'bag'}: Not a directory"]
+    # --help is answered before rclpy starts: an unusable ROS domain does not matter.
+    broken_env = dict(subprocess_env, ROS_DOMAIN_ID="not-a-number")
+    for module in ("recorder", "player"):
+        help_result = subprocess.run([sys.executable, "-m", f"trajstab_ros.nodes.{module}",
+                                      "--help"], capture_output=True, text=True,
+                                     env=broken_env, timeout=60)
+        assert help_result.returncode == 0 and "usage:" in help_result.stdout, module
+
+
+def test_recorder_node_destroy_finalises(spinner, tmp_path):
+    node = make_node(spinner, "pub")
+    publisher = node.create_publisher(String, "trajectory/segment", CHAIN)
+    recorder = Recorder(tmp_path / "destroyed", topics=["trajectory/segment"],
+                        context=spinner.context)
+    spinner.add(recorder)
+    assert spinner.spin_until(lambda: matched([publisher]))
+    publisher.publish(String(data="phi2"))
+    assert spinner.spin_until(lambda: recorder.message_count == 1)
+    spinner.executor.remove_node(recorder)
+    spinner.nodes.remove(recorder)
+    recorder.destroy_node()
+    assert BagReader(tmp_path / "destroyed").message_count == 1
