@@ -1,0 +1,397 @@
+"""A run as bag topics: write a reference-loop ``Run`` into a bag, read any bag back.
+
+``write_run_bag`` turns ``core.reference.run_discrete``'s arrays into the messages the ROS
+graph publishes (same types, stamps, QoS and log times = simulated stamps), so a reference
+run and a ROS run are read by the same tools. ``read_run_bag`` reads any rosbag2 bag with our
+topics (``plant/pose``, ``plant/twist``, ``trajectory/error``, optionally
+``trajectory/segment``, ``trajectory/markers``, ``attitude/setpoint``) into an
+``analysis.Series`` plus the reference curves and, when the bag was written by ``trajstab
+run``, the run's parameters (rosbag2 ``custom_data`` key ``trajstab.run``, JSON).
+
+No rclpy.init is needed: messages are (de)serialised with ``rclpy.serialization``.
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped, QuaternionStamped, TwistStamped, Vector3Stamped
+from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
+from visualization_msgs.msg import Marker, MarkerArray
+
+from trajstab_ros.analysis import Series, first_order_distance
+from trajstab_ros.bag import BagReader, BagWriter, QosProfile
+from trajstab_ros.core import parameters as schema
+from trajstab_ros.core.config import LoopConfig, segment_path_spec
+from trajstab_ros.core.guidance import MotionSetpoint
+from trajstab_ros.core.paths import PlanarPath
+from trajstab_ros.core.plant import Measurement, seconds
+from trajstab_ros.core.reference import Run
+from trajstab_ros.nodes.conversions import (
+    force_to_msg,
+    measurement_to_msgs,
+    ns_to_stamp,
+    setpoint_to_msgs,
+    stamp_to_ns,
+    torque_to_msg,
+)
+from trajstab_ros.nodes.markers import path_markers
+from trajstab_ros.nodes.recorder import CONTRACT_TOPICS
+from trajstab_ros.nodes.run_monitor import attitude_setpoint_msg
+
+#: rosbag2 custom_data key under which ``trajstab run`` stores scenario, engine, parameters.
+RUN_INFO_KEY = "trajstab.run"
+POSE, TWIST, ERROR = "plant/pose", "plant/twist", "trajectory/error"
+SEGMENT, MARKERS, ATTITUDE_SETPOINT = ("trajectory/segment", "trajectory/markers",
+                                       "attitude/setpoint")
+REQUIRED_TOPICS = (POSE, TWIST, ERROR)
+
+
+class RunBagError(ValueError):
+    """A bag that cannot be read as a run (the message says what is missing)."""
+
+
+# ---------------------------------------------------------------- writing
+
+def contract_qos(topic: str) -> QosProfile:
+    """The QoS the topic contract's publisher offers (what the recorder stores)."""
+    spec = CONTRACT_TOPICS[topic]
+    return QosProfile(history="keep_last", depth=spec.depth, reliability="reliable",
+                      durability=spec.durability)
+
+
+def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[str, str],
+                  target_quaternion: np.ndarray | None = None,
+                  progress: Callable[[float, float], None] | None = None) -> int:
+    """Write ``run`` as the graph's topics into the new bag directory ``path``.
+
+    Per sample k with stamp t_k (log time t_k): plant/pose, plant/twist, /clock,
+    trajectory/{velocity,accel}_setpoint, trajectory/error, control/force, control/torque
+    (when the loop has an attitude controller), and trajectory/segment when the active
+    segment changes; trajectory/markers and attitude/setpoint once at t_0. ``progress`` is
+    called as (t_k, path error) now and then. Returns the number of messages written.
+    """
+    frame = loop.plant.frame_id
+    segments = loop.trajectory.segments
+    topics = ["plant/pose", "plant/twist", "/clock", "trajectory/velocity_setpoint",
+              "trajectory/accel_setpoint", ERROR, SEGMENT, MARKERS, "control/force"]
+    if loop.attitude is not None:
+        topics += ["control/torque", ATTITUDE_SETPOINT]
+    with BagWriter(path, custom_data=custom_data) as writer:
+        for topic in topics:
+            name = topic if topic.startswith("/") else "/" + topic
+            writer.add_topic(name, CONTRACT_TOPICS[topic].type, [contract_qos(topic)])
+
+        def put(topic: str, msg: Any, t_ns: int) -> None:
+            writer.write(topic if topic.startswith("/") else "/" + topic,
+                         serialize_message(msg), t_ns)
+
+        put(MARKERS, path_markers([(s.name, s.path) for s in segments], frame), 0)
+        if loop.attitude is not None:
+            put(ATTITUDE_SETPOINT, attitude_setpoint_msg(target_quaternion, 0, frame), 0)
+        step_ns = loop.plant.dt_ns
+        active = -1
+        for k in range(len(run)):
+            t_ns = k * step_ns
+            measurement = Measurement(run.position[k], run.quaternion[k], run.velocity[k],
+                                      run.angular_velocity[k])
+            pose, twist = measurement_to_msgs(measurement, t_ns, frame)
+            setpoint = MotionSetpoint(run.velocity_setpoint[k], run.accel_setpoint[k],
+                                      float(run.phi1[k]), float(run.phi2[k]),
+                                      float(run.speed_error[k]), bool(run.singular[k]))
+            velocity, accel, error = setpoint_to_msgs(setpoint, t_ns, frame)
+            put("plant/pose", pose, t_ns)
+            put("plant/twist", twist, t_ns)
+            put("/clock", Clock(clock=ns_to_stamp(t_ns)), t_ns)
+            put("trajectory/velocity_setpoint", velocity, t_ns)
+            put("trajectory/accel_setpoint", accel, t_ns)
+            put(ERROR, error, t_ns)
+            if run.segment[k] != active:
+                active = int(run.segment[k])
+                put(SEGMENT, String(data=segments[active].name), t_ns)
+            put("control/force", force_to_msg(run.force[k], t_ns, frame), t_ns)
+            if loop.attitude is not None:
+                put("control/torque", torque_to_msg(run.torque[k], t_ns, "body"), t_ns)
+            if progress is not None and k % 500 == 0:
+                progress(seconds(t_ns), math.hypot(run.phi1[k], run.phi2[k]))
+        return writer.message_count
+
+
+# ---------------------------------------------------------------- reading
+
+@dataclass(frozen=True)
+class ReferencePolyline:
+    """A reference path from trajectory/markers: segment name and points (M, 3), m."""
+
+    name: str
+    points: np.ndarray
+
+
+@dataclass(frozen=True)
+class RunBag:
+    """What a bag says about a run.
+
+    ``series`` one row per stamp present on pose, twist and error; ``curves`` from the
+    latest trajectory/markers (may be empty); ``info`` the ``trajstab run`` record
+    (scenario, engine, parameters) or None; ``namespace`` the topics' prefix ('' = root);
+    ``message_counts`` per topic."""
+
+    path: Path
+    series: Series
+    curves: tuple[ReferencePolyline, ...]
+    info: dict[str, Any] | None
+    namespace: str
+    message_counts: dict[str, int]
+
+    @property
+    def parameters(self) -> dict[str, dict[str, Any]] | None:
+        """{node: {flat parameter: value}} of the run, if the bag records them."""
+        return None if self.info is None else self.info.get("parameters")
+
+
+def _find_namespace(topics: Mapping[str, Any]) -> str:
+    """The prefix under which the bag has plant/pose: '' for /plant/pose, '/robot1' for
+    /robot1/plant/pose. Raises RunBagError if there is none or several."""
+    if "/" + POSE in topics:
+        return ""
+    candidates = sorted(name[: -len(POSE) - 1] for name in topics
+                        if name.endswith("/" + POSE))
+    if len(candidates) == 1:
+        return candidates[0]
+    if not candidates:
+        listed = ", ".join(sorted(topics)) or "none"
+        raise RunBagError(f"no {POSE} topic in the bag (topics: {listed}); is it a trajstab "
+                          "run?")
+    raise RunBagError(f"several namespaces with {POSE}: {', '.join(candidates)}")
+
+
+#: Topic -> (message class, number of float64 after the header) of the stamped messages read
+#: with the fast decoder.
+_STAMPED = {POSE: (PoseStamped, 7), TWIST: (TwistStamped, 6), ERROR: (Vector3Stamped, 3),
+            ATTITUDE_SETPOINT: (QuaternionStamped, 4)}
+_STAMPED_FIELDS = {
+    POSE: lambda m: [m.pose.position.x, m.pose.position.y, m.pose.position.z,
+                     m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+                     m.pose.orientation.w],
+    TWIST: lambda m: [m.twist.linear.x, m.twist.linear.y, m.twist.linear.z,
+                      m.twist.angular.x, m.twist.angular.y, m.twist.angular.z],
+    ERROR: lambda m: [m.vector.x, m.vector.y, m.vector.z],
+    ATTITUDE_SETPOINT: lambda m: [m.quaternion.x, m.quaternion.y, m.quaternion.z,
+                                  m.quaternion.w],
+}
+
+
+def decode_stamped_fast(datas: list[bytes], doubles: int
+                        ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(stamps ns, values (n, doubles)) of CDR messages std_msgs/Header + ``doubles`` float64.
+
+    The layout of such a message is fixed once its frame_id is: 4 bytes encapsulation
+    (little-endian CDR), int32 sec, uint32 nanosec, uint32 string length L (with NUL), L
+    bytes, padding to 8 (relative to the payload), the doubles. When every message has the
+    same length, little-endian encoding and the same L, all are decoded at once with numpy;
+    otherwise None (the caller deserialises one by one). ~100x faster than
+    deserialize_message on long runs."""
+    n = len(datas)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, doubles))
+    length = len(datas[0])
+    if length < 16 or any(len(d) != length for d in datas):
+        return None
+    rows = np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(n, length)
+    string_length = rows[:, 12:16].copy().view("<u4")[:, 0]
+    if not (np.all(rows[:, 0] == 0) and np.all(rows[:, 1] == 1)
+            and np.all(string_length == string_length[0])):
+        return None
+    offset = 16 + int(string_length[0])
+    offset = 4 + -(-(offset - 4) // 8) * 8
+    if offset + 8 * doubles != length:
+        return None
+    sec = rows[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+    nanosec = rows[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    values = rows[:, offset:offset + 8 * doubles].copy().view("<f8")
+    return sec * 1_000_000_000 + nanosec, values
+
+
+def _stamped_arrays(topic: str, datas: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps ns, values) of one of our stamped topics, sorted by stamp, one row per
+    distinct stamp (the first kept)."""
+    cls, doubles = _STAMPED[topic]
+    decoded = decode_stamped_fast(datas, doubles)
+    if decoded is None:
+        messages = [deserialize_message(data, cls) for data in datas]
+        stamps = np.array([stamp_to_ns(m.header.stamp) for m in messages], dtype=np.int64)
+        values = np.array([_STAMPED_FIELDS[topic](m) for m in messages],
+                          dtype=float).reshape(len(messages), doubles)
+    else:
+        stamps, values = decoded
+    stamps, first = np.unique(stamps, return_index=True)
+    return stamps, values[first]
+
+
+def read_run_bag(path: str | Path) -> RunBag:
+    """Read a bag (directory or .mcap) into a RunBag.
+
+    Raises the bag package's BagError subclasses for a missing/damaged file and RunBagError
+    for a bag without our topics or without samples."""
+    path = Path(path)
+    reader = BagReader(path)
+    namespace = _find_namespace(reader.topics)
+
+    def name(topic: str) -> str:
+        return f"{namespace}/{topic}"
+
+    missing = [topic for topic in REQUIRED_TOPICS if name(topic) not in reader.topics]
+    if missing:
+        raise RunBagError(f"the bag has no {', '.join(name(t) for t in missing)}; a run needs "
+                          f"{', '.join(REQUIRED_TOPICS)}")
+    # One pass over the bag, raw bytes per topic (log time kept for the latched topics).
+    wanted = {name(topic): topic for topic in (*_STAMPED, SEGMENT, MARKERS)}
+    raw: dict[str, list[bytes]] = {topic: [] for topic in wanted.values()}
+    log_times: dict[str, list[int]] = {SEGMENT: [], MARKERS: []}
+    for message in reader.messages([n for n in wanted if n in reader.topics]):
+        topic = wanted[message.topic]
+        raw[topic].append(message.data)
+        if topic in log_times:
+            log_times[topic].append(message.log_time)
+
+    pose_t, pose_v = _stamped_arrays(POSE, raw[POSE])
+    twist_t, twist_v = _stamped_arrays(TWIST, raw[TWIST])
+    error_t, error_v = _stamped_arrays(ERROR, raw[ERROR])
+    stamps = np.intersect1d(np.intersect1d(pose_t, twist_t), error_t)
+    if len(stamps) == 0:
+        raise RunBagError(f"{path}: no stamp has all of pose, twist and error: nothing to "
+                          "analyse")
+    pose_v = pose_v[np.searchsorted(pose_t, stamps)]
+    twist_v = twist_v[np.searchsorted(twist_t, stamps)]
+    error_v = error_v[np.searchsorted(error_t, stamps)]
+
+    # Active segment: the last trajectory/segment message logged at or before the stamp.
+    segment_names = [deserialize_message(data, String).data for data in raw[SEGMENT]]
+    names = list(dict.fromkeys(segment_names))
+    if segment_names:
+        logged = np.array(log_times[SEGMENT], dtype=np.int64)
+        codes = np.array([names.index(n) for n in segment_names])
+        order = np.argsort(logged, kind="stable")
+        which = np.maximum(np.searchsorted(logged[order], stamps, side="right") - 1, 0)
+        segment = codes[order][which]
+    else:
+        names = ["path"]
+        segment = np.zeros(len(stamps), dtype=int)
+
+    # Attitude target: the last attitude/setpoint stamped at or before the sample (the
+    # first one before that).
+    target = None
+    if raw[ATTITUDE_SETPOINT]:
+        sp_t, sp_v = _stamped_arrays(ATTITUDE_SETPOINT, raw[ATTITUDE_SETPOINT])
+        target = sp_v[np.maximum(np.searchsorted(sp_t, stamps, side="right") - 1, 0)]
+
+    curves: tuple[ReferencePolyline, ...] = ()
+    if raw[MARKERS]:
+        latest = deserialize_message(raw[MARKERS][int(np.argmax(log_times[MARKERS]))],
+                                     MarkerArray)
+        curves = tuple(
+            ReferencePolyline(marker.text or f"path {marker.id}",
+                              np.array([[p.x, p.y, p.z] for p in marker.points]))
+            for marker in latest.markers
+            if marker.action == Marker.ADD and marker.type == Marker.LINE_STRIP
+            and marker.points)
+
+    info = None
+    custom = reader.metadata.custom_data if reader.metadata is not None else {}
+    if RUN_INFO_KEY in custom:
+        try:
+            info = json.loads(custom[RUN_INFO_KEY])
+        except json.JSONDecodeError:
+            info = None
+
+    t = np.array([seconds(int(s)) for s in stamps])
+    series = Series(t=t, position=pose_v[:, :3], velocity=twist_v[:, :3], error=error_v,
+                    segment=segment, segment_names=tuple(names), quaternion=pose_v[:, 3:7],
+                    target_quaternion=target)
+    bag = RunBag(path=path, series=series, curves=curves, info=info, namespace=namespace,
+                 message_counts={n: s.message_count for n, s in reader.topics.items()})
+    distance = path_distances(bag)
+    if distance is not None:
+        bag = RunBag(path, _with_distance(series, distance), curves, info, namespace,
+                     bag.message_counts)
+    return bag
+
+
+def _with_distance(series: Series, distance: np.ndarray) -> Series:
+    return Series(t=series.t, position=series.position, velocity=series.velocity,
+                  error=series.error, segment=series.segment,
+                  segment_names=series.segment_names, quaternion=series.quaternion,
+                  target_quaternion=series.target_quaternion, distance=distance)
+
+
+# ---------------------------------------------------------------- geometry from parameters
+
+def trajectory_values(parameters: Mapping[str, Mapping[str, Any]] | None
+                      ) -> dict[str, Any] | None:
+    """The trajectory manager's validated parameters (defaults filled), or None."""
+    if not parameters or schema.TRAJECTORY_MANAGER not in parameters:
+        return None
+    try:
+        return schema.validate_node(schema.TRAJECTORY_MANAGER,
+                                    parameters[schema.TRAJECTORY_MANAGER])
+    except schema.ParameterError:
+        return None
+
+
+def segment_paths(parameters: Mapping[str, Mapping[str, Any]] | None) -> dict[str, Any]:
+    """{segment name: core path} of the run's trajectory manager ({} if unknown)."""
+    from trajstab_ros.core.config import ConfigError, trajectory_config_from_parameters
+
+    if not parameters or schema.TRAJECTORY_MANAGER not in parameters:
+        return {}
+    try:
+        config = trajectory_config_from_parameters(parameters[schema.TRAJECTORY_MANAGER])
+    except ConfigError:
+        return {}
+    return {segment.name: segment.path for segment in config.segments}
+
+
+def surface_specs(parameters: Mapping[str, Mapping[str, Any]] | None
+                  ) -> list[tuple[str, dict[str, Any]]]:
+    """(segment, surface spec) of every space-curve segment's two surfaces, in order."""
+    values = trajectory_values(parameters)
+    if values is None or schema.law_dim(values["law"]) != 3:
+        return []
+    specs = []
+    for segment in values["segments"]:
+        spec = segment_path_spec(values, segment, 3)
+        specs += [(segment, spec["surface1"]), (segment, spec["surface2"])]
+    return specs
+
+
+def path_distances(bag: RunBag) -> np.ndarray | None:
+    """First-order distance (m) of every sample to its segment's path, when the bag's
+    parameters define the paths of all its segments; else None."""
+    paths = segment_paths(bag.parameters)
+    series = bag.series
+    if not paths or any(name not in paths for name in series.segment_names):
+        return None
+    distance = np.empty(len(series.t))
+    for index, segment_name in enumerate(series.segment_names):
+        rows = np.flatnonzero(series.segment == index)
+        if len(rows) == 0:
+            continue
+        path = paths[segment_name]
+        positions = series.position[rows]
+        if isinstance(path, PlanarPath):
+            phi = np.array([[path.phi.value(q[:2])] for q in positions])
+            grads = np.array([[path.phi.gradient(q[:2])] for q in positions])
+        else:
+            phi = np.array([[path.phi1.value(q), path.phi2.value(q)] for q in positions])
+            grads = np.array([[path.phi1.gradient(q), path.phi2.gradient(q)]
+                              for q in positions])
+        distance[rows] = first_order_distance(phi.reshape(len(rows), -1),
+                                              grads.reshape(len(rows), phi.shape[-1], -1))
+    return distance
