@@ -107,6 +107,17 @@ class Run:
         return Run(**{f.name: getattr(self, f.name)[selection] for f in fields(self)})
 
 
+class LoopDiverged(RuntimeError):
+    """The closed loop produced a non-finite command (it diverged); ``run`` holds the
+    samples before that, ``t`` the time (s) of the bad sample."""
+
+    def __init__(self, t: float, run: Run) -> None:
+        super().__init__(f"closed loop diverged at t = {t:.6g} s (non-finite command); "
+                         "a faster rate (smaller dt) or a speed limit may help")
+        self.t = t
+        self.run = run
+
+
 def _duration(loop: LoopConfig, duration: float | None) -> float:
     duration = loop.plant.duration if duration is None else float(duration)
     if not (math.isfinite(duration) and duration > 0.0):
@@ -129,6 +140,7 @@ def run_discrete(loop: LoopConfig, duration: float | None = None) -> Run:
 
     Samples k = 0 .. N with N = round(duration/dt); every sample's commands are computed
     (the controllers answer the last published state too), the state is stepped N times.
+    Raises LoopDiverged when a command is not finite (never steps the plant with it).
     """
     n_steps = int(round(_duration(loop, duration) / loop.plant.dt))
     logic = TrajectoryLogic(loop.trajectory)
@@ -141,6 +153,8 @@ def run_discrete(loop: LoopConfig, duration: float | None = None) -> Run:
         m = measure(state)
         index, sp = logic.setpoint(t, m)
         force, torque, angle_error = _commands(loop, m, sp)
+        if not (np.isfinite(force).all() and np.isfinite(torque).all()):
+            raise LoopDiverged(t, run.slice(slice(0, k)))
         run.record(k, t, m, index, sp, force, torque, angle_error)
         if k < n_steps:
             state = step(state, body, force, torque, dt)

@@ -1,0 +1,157 @@
+"""Reference loops: the discrete loop is the node computation, it agrees with continuous time
+at the preset rate, and the seed's Q2/Q3 loops converge."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from trajstab_ros.core import attitude, config, controllers, plant, reference, scenarios
+
+
+def _loop(name: str, overrides: dict | None = None) -> config.LoopConfig:
+    scenario = scenarios.get_scenario(name).with_parameters(overrides or {})
+    return config.loop_config_from_parameters(scenario.parameters)
+
+
+def test_run_discrete_is_exactly_the_per_node_computation():
+    loop = _loop("q2")
+    run = reference.run_discrete(loop, 0.2)
+    logic = controllers.TrajectoryLogic(loop.trajectory)
+    state = loop.plant.initial_state
+    for k in range(len(run)):
+        t = plant.seconds(plant.stamp_ns(k, loop.plant.dt_ns))
+        m = plant.measure(state)
+        # what the messages carry: float64 copies of the same numbers
+        m = plant.Measurement(*(np.array(v.tolist()) for v in (
+            m.position, m.quaternion, m.linear_velocity, m.angular_velocity)))
+        _, sp = logic.setpoint(t, m)
+        force = controllers.translational_command(loop.translational, sp.velocity,
+                                                  sp.acceleration, m)
+        torque = controllers.attitude_command(loop.attitude, m).torque
+        assert run.t[k] == t
+        np.testing.assert_array_equal(run.position[k], m.position)
+        np.testing.assert_array_equal(run.force[k], force)
+        np.testing.assert_array_equal(run.torque[k], torque)
+        state = plant.step(state, loop.plant.params, force, torque, loop.plant.dt)
+    assert len(run) == 201 and run.t[-1] == 0.2
+
+
+# Discrete (1 kHz, ZOH) vs continuous time from the preset's initial state over 2 s (the
+# transients). The sampled loop is first order in dt (see the next test); bounds are ~2x what
+# was measured: position (m), velocity (m/s), attitude (rad).
+@pytest.mark.parametrize("name, max_position, max_velocity, max_attitude", [
+    ("q1", 3e-3, 0.5, 0.0),  # measured 1.33e-3, 0.264 (stiff approach to phi1)
+    ("q1_fast", 7e-3, 0.8, 0.0),  # measured 3.68e-3, 0.409
+    ("q2", 3e-2, 0.3, 2e-3),  # measured 1.47e-2, 0.159, 7.8e-4 (21 m/s peak)
+    ("q3", 3e-4, 3e-4, 1e-3),  # measured 1.08e-4, 7.9e-5, 3.5e-4
+])
+def test_discrete_loop_agrees_with_continuous_time(name, max_position, max_velocity,
+                                                    max_attitude):
+    loop = _loop(name)
+    discrete = reference.run_discrete(loop, 2.0)
+    continuous = reference.run_continuous(loop, 2.0)
+    difference = reference.state_difference(discrete, continuous)
+    assert difference["position"] < max_position, difference
+    assert difference["velocity"] < max_velocity, difference
+    assert difference["attitude"] <= max_attitude, difference
+    np.testing.assert_array_equal(discrete.segment, continuous.segment)
+
+
+@pytest.mark.parametrize("name", ["q1", "q2"])
+def test_discrete_minus_continuous_is_the_first_order_sampling_error(name):
+    """Halving dt halves the difference: both loops run the same laws."""
+    differences = []
+    for dt in (0.002, 0.001):
+        loop = _loop(name, {"plant": {"dt": dt}})
+        difference = reference.state_difference(reference.run_discrete(loop, 1.0),
+                                                reference.run_continuous(loop, 1.0))
+        differences.append(difference["position"])
+    assert 1.8 < differences[0] / differences[1] < 2.2, differences
+
+
+def _first_sample_on(run: reference.Run, index: int) -> int:
+    on = np.flatnonzero(run.segment == index)
+    assert on.size, f"never switched to segment {index}"
+    return int(on[0])
+
+
+def test_time_switch_happens_at_the_same_sample_in_both_loops():
+    loop = _loop("q1", {"trajectory_manager": {"segments": ["phi1", "phi2"],
+                                               "phi1.duration": 0.5}})
+    discrete = reference.run_discrete(loop, 1.0)
+    continuous = reference.run_continuous(loop, 1.0)
+    for run in (discrete, continuous):
+        assert run.t[_first_sample_on(run, 1)] == 0.5
+    difference = reference.state_difference(discrete, continuous)
+    assert difference["position"] < 1e-2, difference  # measured 4.1e-3 m
+
+
+def test_event_switch_in_both_loops():
+    # next path: the vertical line x = -6 (phi = -x - 6); the robot starts 1.72 m from it
+    # and circles phi1 clockwise towards it (x ≈ -4.9 after ~1.6 s)
+    overrides = {"trajectory_manager": {
+        "segments": ["phi1", "gate"], "phi1.switch": "event", "phi1.tolerance": 1.1,
+        "gate.shape": "line", "gate.angle": math.pi / 2, "gate.offset": -6.0}}
+    loop = _loop("q1", overrides)
+    discrete = reference.run_discrete(loop, 3.0)
+    continuous = reference.run_continuous(loop, 3.0)
+    k_d, k_c = _first_sample_on(discrete, 1), _first_sample_on(continuous, 1)
+    assert 0.5 < discrete.t[k_d] < 3.0 and abs(k_d - k_c) <= 2
+    # at the switch the robot is at the tolerance from the gate: x = -6 + 1.1
+    assert discrete.position[k_d][0] == pytest.approx(-4.9, abs=1e-3)
+    assert continuous.position[k_c][0] == pytest.approx(-4.9, abs=1e-3)
+    assert discrete.position[k_d - 1][0] > -4.9
+
+
+def _final_window(run: reference.Run, seconds: float = 1.0) -> reference.Run:
+    return run.slice(run.t >= run.t[-1] - seconds)
+
+
+def test_q2_converges_to_the_path_the_speed_and_the_seeds_target_attitude():
+    loop = _loop("q2")
+    run = reference.run_discrete(loop, 15.0)
+    assert abs(run.phi1[0]) == 76.0 and abs(run.phi2[0]) == 10.0
+    end = _final_window(run)
+    assert np.abs(end.phi1).max() < 1e-3  # m² (x² + y² - 400)
+    assert np.abs(end.phi2).max() < 1e-3  # m
+    assert np.abs(end.speed_error).max() < 1e-3  # m/s
+    # the published orientation converges to R_des = exp(S(n_des)), not another attitude
+    target = attitude.rotvec_to_matrix(np.ones(3) / math.sqrt(3.0))
+    start = attitude.quat_to_matrix(run.quaternion[0])
+    final = attitude.quat_to_matrix(run.quaternion[-1])
+    assert attitude.geodesic_angle(start, target) > 0.8
+    assert attitude.geodesic_angle(final, target) < 1e-6
+    assert end.attitude_error.max() < 1e-6
+
+
+def test_q3_converges_to_the_path_and_the_speed_from_off_the_path():
+    loop = _loop("q3", {"plant": {"initial_position": [20.005, 0.0, 10.0]}})  # 5 mm outside
+    run = reference.run_discrete(loop, 20.0)
+    assert run.phi1[0] == pytest.approx(0.200025)
+    end = _final_window(run)
+    assert np.abs(end.phi1).max() < 1e-3 * abs(run.phi1[0]) * 10
+    assert np.abs(end.phi2).max() < 1e-3
+    assert np.abs(end.speed_error).max() < 2e-3
+    # the attitude error decreases (the seed's Q3 law is slow: k_w (1 - nᵀn_c))
+    assert end.attitude_error.max() < 0.5 * run.attitude_error[0]
+
+
+def test_a_diverging_loop_is_reported_not_integrated_with_inf():
+    # q1_fast without its speed limit: the return to phi3 from ~45 m past it at 80 s diverges
+    # at 1 kHz. Started just before the switch, on the line 45 m past phi3's centre.
+    loop = _loop("q1_fast", {
+        "trajectory_manager": {"max_speed": 0.0, "segments": ["phi3"]},
+        "plant": {"initial_position": [31.6, 51.2, 0.0]}})
+    with pytest.raises(reference.LoopDiverged, match="diverged at t =") as info:
+        reference.run_discrete(loop, 1.0)
+    assert np.isfinite(info.value.run.position).all()
+    # with the preset's limit the same start converges
+    limited = _loop("q1_fast", {"trajectory_manager": {"segments": ["phi3"]},
+                                "plant": {"initial_position": [31.6, 51.2, 0.0]}})
+    run = reference.run_discrete(limited, 4.0)
+    assert np.linalg.norm(run.velocity, axis=1).max() < 20.001  # measured 20.00009 m/s
+    # and settles at the seed's offset φ* = -ṡ_d sin θ / (k_e ‖∇φ3‖²), ‖∇φ3‖ = 12 on φ3
+    assert run.phi1[-1] == pytest.approx(-5.0 * math.sin(math.pi / 4) / (10.0 * 144.0),
+                                         rel=1e-3)
