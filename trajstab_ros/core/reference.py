@@ -107,13 +107,20 @@ class Run:
         return Run(**{f.name: getattr(self, f.name)[selection] for f in fields(self)})
 
 
+# A sample whose position (m), velocity (m/s), force (N) or torque (N·m) exceeds this in norm,
+# or is not finite, means the loop diverged: no run of the presets comes within many orders
+# of magnitude of it, and beyond it the laws lose all precision long before overflowing.
+DIVERGENCE_LIMIT = 1e12
+
+
 class LoopDiverged(RuntimeError):
-    """The closed loop produced a non-finite command (it diverged); ``run`` holds the
-    samples before that, ``t`` the time (s) of the bad sample."""
+    """The closed loop diverged (a state or command beyond DIVERGENCE_LIMIT or not finite);
+    ``run`` holds the samples before that, ``t`` the time (s) of the bad sample."""
 
     def __init__(self, t: float, run: Run) -> None:
-        super().__init__(f"closed loop diverged at t = {t:.6g} s (non-finite command); "
-                         "a faster rate (smaller dt) or a speed limit may help")
+        super().__init__(f"closed loop diverged at t = {t:.6g} s (state or command beyond "
+                         f"{DIVERGENCE_LIMIT:g} or not finite); a faster rate (smaller dt) "
+                         "or a speed limit may help")
         self.t = t
         self.run = run
 
@@ -135,12 +142,18 @@ def _commands(loop: LoopConfig, m: Measurement, sp: MotionSetpoint
     return force, command.torque, command.angle_error
 
 
+def _bounded(*vectors: np.ndarray) -> bool:
+    limit = DIVERGENCE_LIMIT * DIVERGENCE_LIMIT
+    # NaN compares False, so it is caught too
+    return all(float(v @ v) < limit for v in vectors)
+
+
 def run_discrete(loop: LoopConfig, duration: float | None = None) -> Run:
     """The sampled closed loop over ``duration`` s (default: the plant's duration).
 
     Samples k = 0 .. N with N = round(duration/dt); every sample's commands are computed
     (the controllers answer the last published state too), the state is stepped N times.
-    Raises LoopDiverged when a command is not finite (never steps the plant with it).
+    Raises LoopDiverged when the loop diverges (never steps the plant with a bad command).
     """
     n_steps = int(round(_duration(loop, duration) / loop.plant.dt))
     logic = TrajectoryLogic(loop.trajectory)
@@ -153,7 +166,7 @@ def run_discrete(loop: LoopConfig, duration: float | None = None) -> Run:
         m = measure(state)
         index, sp = logic.setpoint(t, m)
         force, torque, angle_error = _commands(loop, m, sp)
-        if not (np.isfinite(force).all() and np.isfinite(torque).all()):
+        if not _bounded(m.position, m.linear_velocity, force, torque):
             raise LoopDiverged(t, run.slice(slice(0, k)))
         run.record(k, t, m, index, sp, force, torque, angle_error)
         if k < n_steps:
