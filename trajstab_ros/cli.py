@@ -297,22 +297,37 @@ def _target_quaternion(loop) -> np.ndarray | None:
     return np.asarray(rotvec_to_quat(np.asarray(loop.attitude.target_rotvec)), dtype=float)
 
 
+@dataclass
+class EngineResult:
+    """Wall time (s) of the closed loop itself, and why it stopped early (None: it ran the
+    whole duration)."""
+
+    wall: float
+    failure: str | None = None
+
+
 def run_reference(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
-                  progress: Progress, verbose: bool = False) -> float:
-    """core.reference.run_discrete, then its samples as bag topics. Returns wall s of the
-    loop itself (bag writing excluded)."""
-    from trajstab_ros.core.reference import run_discrete
+                  progress: Progress, verbose: bool = False) -> EngineResult:
+    """core.reference.run_discrete, then its samples as bag topics (the samples before a
+    divergence if it diverged). The wall time excludes writing the bag."""
+    from trajstab_ros.core.reference import LoopDiverged, run_discrete
     from trajstab_ros.runbag import write_run_bag
 
     progress.update(0.0, None, force=True)
     start = time.monotonic()
-    run = run_discrete(setup.loop)
+    failure = None
+    try:
+        run = run_discrete(setup.loop)
+    except LoopDiverged as diverged:
+        run, failure = diverged.run, str(diverged)
     wall = time.monotonic() - start
-    progress.update(setup.loop.plant.duration, float(np.hypot(run.phi1[-1], run.phi2[-1])),
+    if len(run) == 0:
+        raise CliError(failure or "the loop produced no samples")
+    progress.update(float(run.t[-1]), float(np.hypot(run.phi1[-1], run.phi2[-1])),
                     force=True)
     _write_bag(lambda: write_run_bag(bag, run, setup.loop, custom_data,
                                      _target_quaternion(setup.loop)))
-    return wall
+    return EngineResult(wall, failure)
 
 
 def _write_bag(action):
@@ -336,9 +351,9 @@ def _domain_id() -> int:
 
 
 def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
-            progress: Progress, verbose: bool = False) -> float:
+            progress: Progress, verbose: bool = False) -> EngineResult:
     """The four nodes and the recorder in one process, lockstep, on a Context of their own.
-    Returns the wall time (s) from the first state to the last answer recorded."""
+    The wall time runs from the first spin to the last answer recorded."""
     # DDS hygiene: discovery stays on this host; must be set before rclpy initialises.
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     domain = _domain_id()
@@ -386,14 +401,13 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
         executor = EventsExecutor(context=context)
         for node in nodes:
             executor.add_node(node)
-        wall = _spin_lockstep(graph, recorder, monitor, executor, setup, progress,
-                              ExternalShutdownException)
+        result = _spin_lockstep(graph, recorder, monitor, executor, progress,
+                                ExternalShutdownException)
         if recorder.error is not None:
             raise CliError(f"recording failed: {recorder.error}")
         recorder.close()
-        custom = dict(custom_data)
-        _set_custom_data(recorder, custom)
-        return wall
+        _set_custom_data(recorder, custom_data)
+        return result
     finally:
         if recorder is not None:
             try:
@@ -418,8 +432,9 @@ def _set_custom_data(recorder, custom: Mapping[str, str]) -> None:
     path.write_text(metadata.to_yaml())
 
 
-def _spin_lockstep(graph, recorder, monitor, executor, setup: RunSetup, progress: Progress,
-                   shutdown_error: type[BaseException], stall_timeout: float = 60.0) -> float:
+def _spin_lockstep(graph, recorder, monitor, executor, progress: Progress,
+                   shutdown_error: type[BaseException], stall_timeout: float = 60.0
+                   ) -> EngineResult:
     """Spin until the plant finished and the recorder holds the answers to its last state.
     Returns the wall time (s) from the first spin (start-up handshake included)."""
     from trajstab_ros.core.plant import seconds
@@ -437,6 +452,11 @@ def _spin_lockstep(graph, recorder, monitor, executor, setup: RunSetup, progress
                 raise CliError(f"the graph stalled at t = {seconds(plant.stamp_ns):g} s "
                                f"(no step for {stall_timeout:g} s)")
             progress.update(seconds(plant.stamp_ns), monitor.path_error)
+        if plant.exit_code != 0:  # the plant stopped: its state is no longer finite
+            executor.spin_once(timeout_sec=0.1)  # let the recorder take the last messages
+            progress.update(seconds(plant.stamp_ns), monitor.path_error, force=True)
+            return EngineResult(time.monotonic() - start, "closed loop diverged after "
+                                f"t = {seconds(plant.stamp_ns):.6g} s (state not finite)")
         samples = plant.step_count + 1
         chain = ["/plant/pose", "/plant/twist", "/trajectory/error", "/control/force"]
         if graph.attitude_controller is not None:
@@ -454,7 +474,7 @@ def _spin_lockstep(graph, recorder, monitor, executor, setup: RunSetup, progress
     if missing:
         raise CliError("the recording is incomplete: "
                        + ", ".join(f"{topic} lacks {n}" for topic, n in missing.items()))
-    return end - start
+    return EngineResult(end - start)
 
 
 # ---------------------------------------------------------------- analysis and figures
@@ -585,22 +605,26 @@ def cmd_run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         engine = run_reference if args.engine == "reference" else run_ros
-        loop_wall = engine(setup, bag, custom_data, progress, args.verbose)
+        result = engine(setup, bag, custom_data, progress, args.verbose)
     finally:
         progress.done()
+    loop_wall = result.wall
     run_wall = time.monotonic() - started
     run_bag = _read_bag(bag)
     report = analyse(run_bag.series)
     figures = make_figures(run_bag, out, f"{setup.name} ({args.engine})")
     total_wall = time.monotonic() - started
+    simulated = float(run_bag.series.t[-1] - run_bag.series.t[0])
     summary = {
         "scenario": setup.name,
         "engine": args.engine,
         "duration": duration,
+        "simulated": simulated,
         "dt": setup.loop.plant.dt,
         "steps": setup.loop.plant.steps,
         "wall_time": {"loop": loop_wall, "run_and_record": run_wall, "total": total_wall},
-        "real_time_factor": duration / loop_wall if loop_wall > 0 else None,
+        "real_time_factor": simulated / loop_wall if loop_wall > 0 else None,
+        "failure": result.failure,
         "bag": BAG_DIR,
         "figures": [f.name for f in figures],
         "parameters": info["parameters"],
@@ -612,11 +636,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     except OSError as error:
         raise CliError(f"cannot write {out / SUMMARY_FILE}: {error.strerror}") from None
     print(format_table(report))
-    rtf = summary["real_time_factor"]
-    print(f"\n{duration:g} s simulated in {loop_wall:.1f} s wall (real-time factor "
-          f"{rtf:.2f}); total {total_wall:.1f} s with recording, analysis and figures.")
+    rtf = summary["real_time_factor"] or math.inf
+    print(f"\n{simulated:g} s simulated in {loop_wall:.2f} s wall (real-time factor "
+          f"{rtf:.2f}); {total_wall:.1f} s in all with recording, analysis and figures.")
     print(f"bag: {bag}\nfigures: {', '.join(str(out / f.name) for f in figures)}\n"
           f"summary: {out / SUMMARY_FILE}")
+    if result.failure is not None:
+        raise CliError(f"{result.failure}; the bag, figures and summary show the run up to "
+                       "there")
     return EXIT_OK
 
 
@@ -645,7 +672,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
+def cmd_bench(bench_args: Sequence[str]) -> int:
+    """``trajstab bench ARGS``: ``trajstab_ros.bench.main(ARGS)`` (the benchmark owns its
+    options, --help included)."""
     try:
         import trajstab_ros.bench as bench
     except ModuleNotFoundError as error:
@@ -653,7 +682,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             raise
         raise CliError("the benchmark is not installed (no module trajstab_ros.bench)",
                        EXIT_USAGE) from None
-    return int(bench.main(list(args.bench_args)) or 0)
+    return int(bench.main(list(bench_args)) or 0)
 
 
 # ---------------------------------------------------------------- parser and main
@@ -707,10 +736,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="directory for the PNGs (default: the directory holding BAG)")
     plot.set_defaults(func=cmd_plot)
 
-    bench = sub.add_parser("bench", help="benchmarks (trajstab_ros.bench)", add_help=False,
-                           description="Run the benchmark; arguments go to it.")
-    bench.add_argument("bench_args", nargs=argparse.REMAINDER)
-    bench.set_defaults(func=cmd_bench)
+    # Listed for the overview only: main() hands everything after 'bench' to the benchmark.
+    sub.add_parser("bench", help="benchmarks (trajstab_ros.bench; its own --help)",
+                   add_help=False)
     return parser
 
 
@@ -718,10 +746,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``trajstab`` console script; returns the exit code."""
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exit_:
-        return int(exit_.code or 0)
+    if argv[:1] == ["bench"]:
+        args = argparse.Namespace(command="bench", func=lambda _: cmd_bench(argv[1:]))
+    else:
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exit_:
+            return int(exit_.code or 0)
     try:
         return args.func(args)
     except CliError as error:
