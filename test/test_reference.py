@@ -155,3 +155,13 @@ def test_a_diverging_loop_is_reported_not_integrated_with_inf():
     # and settles at the seed's offset φ* = -ṡ_d sin θ / (k_e ‖∇φ3‖²), ‖∇φ3‖ = 12 on φ3
     assert run.phi1[-1] == pytest.approx(-5.0 * math.sin(math.pi / 4) / (10.0 * 144.0),
                                          rel=1e-3)
+
+
+def test_q1_preset_passes_both_switches_at_1khz_without_a_jump():
+    """The q1 initial state is chosen so that the 80 s switch finds the robot on φ3 (see
+    scenarios.py); from most other starts the sampled loop jumps at ~10⁴ m/s or diverges."""
+    run = reference.run_discrete(_loop("q1"), 81.0)
+    assert run.t[_first_sample_on(run, 1)] == 60.0 and run.t[_first_sample_on(run, 2)] == 80.0
+    assert np.linalg.norm(run.velocity, axis=1).max() < 10.0  # measured 8.5 m/s (at 60.1 s)
+    on_phi3 = run.slice(run.segment == 2)
+    assert np.abs(on_phi3.phi1).max() < 0.5  # m²; i.e. within 0.02 m of φ3 throughout

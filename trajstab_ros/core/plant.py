@@ -17,6 +17,7 @@ reference loop use these helpers so both see bit-identical times.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +33,9 @@ class RigidBodyParams:
     inertia: np.ndarray
     # J⁻¹, computed once; not a constructor argument.
     inertia_inverse: np.ndarray = field(init=False, repr=False, compare=False)
+    # row-major tuples of J and J⁻¹ for the scalar integrator
+    inertia_flat: tuple = field(init=False, repr=False, compare=False)
+    inertia_inverse_flat: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         inertia = np.array(self.inertia, dtype=float).reshape(3, 3)
@@ -46,6 +50,9 @@ class RigidBodyParams:
         object.__setattr__(self, "mass", float(self.mass))
         object.__setattr__(self, "inertia", inertia)
         object.__setattr__(self, "inertia_inverse", np.linalg.inv(inertia))
+        object.__setattr__(self, "inertia_flat", tuple(inertia.ravel().tolist()))
+        object.__setattr__(self, "inertia_inverse_flat",
+                           tuple(self.inertia_inverse.ravel().tolist()))
 
 
 @dataclass(frozen=True)
@@ -141,40 +148,55 @@ def angular_acceleration(params: RigidBodyParams, omega_body: np.ndarray,
     return params.inertia_inverse @ (torque_body - cross3(omega_body, params.inertia @ omega_body))
 
 
+def _rotation_rate(qx: float, qy: float, qz: float, qw: float, wx: float, wy: float,
+                   wz: float, j: tuple, j_inv: tuple, mx: float, my: float, mz: float
+                   ) -> tuple[float, ...]:
+    """(q̇, ω̇) as 7 floats: q̇ = ½ q ⊗ (ω, 0), ω̇ = J⁻¹(M - ω × Jω). Scalar code: ~5x faster
+    than numpy on 3- and 4-vectors."""
+    hx = j[0] * wx + j[1] * wy + j[2] * wz
+    hy = j[3] * wx + j[4] * wy + j[5] * wz
+    hz = j[6] * wx + j[7] * wy + j[8] * wz
+    rx = mx - (wy * hz - wz * hy)
+    ry = my - (wz * hx - wx * hz)
+    rz = mz - (wx * hy - wy * hx)
+    return (0.5 * (qw * wx + qy * wz - qz * wy),
+            0.5 * (qw * wy + qz * wx - qx * wz),
+            0.5 * (qw * wz + qx * wy - qy * wx),
+            -0.5 * (qx * wx + qy * wy + qz * wz),
+            j_inv[0] * rx + j_inv[1] * ry + j_inv[2] * rz,
+            j_inv[3] * rx + j_inv[4] * ry + j_inv[5] * rz,
+            j_inv[6] * rx + j_inv[7] * ry + j_inv[8] * rz)
+
+
 def step(state: RigidBodyState, params: RigidBodyParams, force_world: np.ndarray,
          torque_body: np.ndarray, dt: float) -> RigidBodyState:
     """Advance by dt (s) under constant force (N, world) and torque (N·m, body): one RK4 step.
 
-    Translation: the RK4 stages reproduce p + v dt + ½ a dt², v + a dt exactly (a = F/m).
-    Rotation: RK4 on (q, ω), then q is renormalised.
+    Translation: the RK4 stages reproduce p + v dt + ½ a dt², v + a dt exactly (a = F/m), so
+    that closed form is used. Rotation: RK4 on (q, ω), then q is renormalised.
     """
     acceleration = np.asarray(force_world, dtype=float) / params.mass
-    torque = np.asarray(torque_body, dtype=float)
     position = state.position + dt * state.velocity + (0.5 * dt * dt) * acceleration
     velocity = state.velocity + dt * acceleration
 
-    q0 = state.quaternion
-    w0 = state.angular_velocity
+    j, j_inv = params.inertia_flat, params.inertia_inverse_flat
+    mx, my, mz = (float(v) for v in torque_body)
+    x0 = tuple(float(v) for v in state.quaternion) + tuple(
+        float(v) for v in state.angular_velocity)
     half = 0.5 * dt
-    kq1 = quaternion_rate(q0, w0)
-    kw1 = angular_acceleration(params, w0, torque)
-    q = q0 + half * kq1
-    w = w0 + half * kw1
-    kq2 = quaternion_rate(q, w)
-    kw2 = angular_acceleration(params, w, torque)
-    q = q0 + half * kq2
-    w = w0 + half * kw2
-    kq3 = quaternion_rate(q, w)
-    kw3 = angular_acceleration(params, w, torque)
-    q = q0 + dt * kq3
-    w = w0 + dt * kw3
-    kq4 = quaternion_rate(q, w)
-    kw4 = angular_acceleration(params, w, torque)
+    k1 = _rotation_rate(*x0, j, j_inv, mx, my, mz)
+    k2 = _rotation_rate(*(x + half * k for x, k in zip(x0, k1, strict=True)), j, j_inv,
+                        mx, my, mz)
+    k3 = _rotation_rate(*(x + half * k for x, k in zip(x0, k2, strict=True)), j, j_inv,
+                        mx, my, mz)
+    k4 = _rotation_rate(*(x + dt * k for x, k in zip(x0, k3, strict=True)), j, j_inv,
+                        mx, my, mz)
     sixth = dt / 6.0
-    quaternion = q0 + sixth * (kq1 + 2.0 * (kq2 + kq3) + kq4)
-    quaternion = quaternion / np.sqrt(float(quaternion @ quaternion))
-    angular_velocity = w0 + sixth * (kw1 + 2.0 * (kw2 + kw3) + kw4)
-    return RigidBodyState(position, velocity, quaternion, angular_velocity)
+    x1 = [x + sixth * (a + 2.0 * (b + c) + d)
+          for x, a, b, c, d in zip(x0, k1, k2, k3, k4, strict=True)]
+    quaternion = np.array(x1[:4])
+    quaternion /= math.sqrt(x1[0] ** 2 + x1[1] ** 2 + x1[2] ** 2 + x1[3] ** 2)
+    return RigidBodyState(position, velocity, quaternion, np.array(x1[4:]))
 
 
 def measure(state: RigidBodyState) -> Measurement:
