@@ -27,7 +27,7 @@ from trajstab_ros.nodes.conversions import (
 )
 from trajstab_ros.nodes.diagnostics import ERROR, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import StampPairer
-from trajstab_ros.nodes.params import NodeParameters
+from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
 POSE = "pose"
@@ -100,7 +100,8 @@ def main(args: list[str] | None = None) -> int:
     """``attitude_controller`` executable."""
     return run_node("attitude_controller",
                     "Attitude controller (seed Q2 or Q3 law) of trajstab_ros.",
-                    AttitudeControllerNode, args)
+                    AttitudeControllerNode, args,
+                    parameters_help=describe(schema.ATTITUDE_CONTROLLER))
 
 
 if __name__ == "__main__":

@@ -120,7 +120,11 @@ def run_lockstep(graph: Graph, executor, timeout: float = 600.0) -> RunResult:
         if node not in executor.get_nodes():
             executor.add_node(node)
     start = time.monotonic()
-    executor.spin_until_future_complete(graph.plant.done, timeout_sec=timeout)
+    deadline = start + timeout
+    # In slices, so a signal (Ctrl-C) that shuts the context down ends the wait.
+    while (not graph.plant.done.done() and graph.plant.context.ok()
+           and time.monotonic() < deadline):
+        executor.spin_until_future_complete(graph.plant.done, timeout_sec=0.1)
     wall = time.monotonic() - start
     if not graph.plant.finished:
         raise TimeoutError(f"lockstep run did not finish within {timeout:g} s wall "

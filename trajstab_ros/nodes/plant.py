@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
@@ -46,7 +46,7 @@ from trajstab_ros.nodes.conversions import (
     torque_from_msg,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
-from trajstab_ros.nodes.params import NodeParameters
+from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
 FORCE = "force"
@@ -55,6 +55,8 @@ TORQUE = "torque"
 WATCHDOG_PERIOD = 0.01
 # Wall period (s) of the realtime timing report.
 REALTIME_REPORT_PERIOD = 1.0
+# Realtime: how many recent command latencies PlantStats keeps (for percentiles).
+LATENCY_HISTORY = 100_000
 
 
 @dataclass
@@ -63,7 +65,7 @@ class PlantStats:
     with a held command; ``stale``: commands for another stamp than the awaited one;
     ``invalid``: rejected commands (NaN/inf). Realtime: ``missed`` ticks where the answer
     to the previous state had not arrived; latency (wall s) from publishing a state to
-    receiving a command for it."""
+    receiving a command for it; ``latencies`` keeps the most recent ones (for percentiles)."""
 
     steps: int = 0
     timeouts: int = 0
@@ -73,6 +75,7 @@ class PlantStats:
     latency_sum: float = 0.0
     latency_max: float = 0.0
     latency_count: int = 0
+    latencies: deque[float] = field(default_factory=lambda: deque(maxlen=LATENCY_HISTORY))
 
 
 class PlantNode(Node):
@@ -245,6 +248,7 @@ class PlantNode(Node):
                 latency = time.monotonic() - published_at
                 self.stats.latency_sum += latency
                 self.stats.latency_count += 1
+                self.stats.latencies.append(latency)
                 self.stats.latency_max = max(self.stats.latency_max, latency)
                 break
 
@@ -321,7 +325,8 @@ class PlantNode(Node):
 def main(args: list[str] | None = None) -> int:
     """``plant`` executable."""
     return run_node("plant", "Rigid-body plant (lockstep or realtime) of trajstab_ros.",
-                    PlantNode, args)
+                    PlantNode, args,
+                    parameters_help=describe(schema.PLANT))
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from rclpy.node import Node
 
 EXIT_OK = 0
 EXIT_CONFIG_ERROR = 2
+SPIN_SLICE = 0.1  # s wall; how soon a signal is noticed
 
 
 def _config_exceptions() -> tuple[type[BaseException], ...]:
@@ -35,21 +36,29 @@ def _config_exceptions() -> tuple[type[BaseException], ...]:
 
 
 def run_node(executable: str, description: str, make_node: Callable[[], Node],
-             args: Sequence[str] | None = None) -> int:
+             args: Sequence[str] | None = None, parameters_help: str = "") -> int:
     """Run one node until shutdown (or until ``node.done`` (a Future) completes).
 
     ``make_node`` is called after ``rclpy.init``; it raises on a bad configuration.
-    Returns the process exit code.
+    ``parameters_help`` is appended to ``--help``. Returns the process exit code.
     """
     import rclpy
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if args is None else args)
+    epilog = ("ROS arguments follow --ros-args, e.g.\n  --ros-args --params-file "
+              "config/q2.yaml -p duration:=5.0 -r __ns:=/robot1")
+    if parameters_help:
+        epilog += "\n\nparameters:\n" + parameters_help
     parser = argparse.ArgumentParser(
-        prog=executable, description=description,
-        epilog="ROS arguments follow --ros-args, e.g. "
-               "--ros-args --params-file config/q2.yaml -p duration:=5.0 -r __ns:=/robot1")
-    parser.parse_args(remove_ros_args(argv)[1:])  # --help exits 0 here, before rclpy starts
+        prog=executable, description=description, epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    try:
+        own_args = remove_ros_args(argv)[1:]
+    except _config_exceptions() as error:  # e.g. an unreadable or malformed --params-file
+        print(f"{executable}: error: {_one_line(error)}", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    parser.parse_args(own_args)  # --help exits 0 here, before rclpy starts
 
     node = None
     try:
@@ -77,15 +86,16 @@ def _one_line(error: BaseException) -> str:
 def _spin(node: Node) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
+    from rclpy.task import Future
 
     executor = EventsExecutor(context=node.context)
     executor.add_node(node)
+    done = getattr(node, "done", None) or Future()
     try:
-        done = getattr(node, "done", None)
-        if done is not None:
-            executor.spin_until_future_complete(done)
-        else:
-            executor.spin()
+        # In slices: EventsExecutor.spin() does not return when a signal shuts the context
+        # down; between slices the shutdown (and a Python KeyboardInterrupt) is seen.
+        while node.context.ok() and not done.done():
+            executor.spin_until_future_complete(done, timeout_sec=SPIN_SLICE)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -30,7 +30,7 @@ from trajstab_ros.nodes.conversions import (
 from trajstab_ros.nodes.diagnostics import ERROR, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import StampPairer
 from trajstab_ros.nodes.markers import path_markers
-from trajstab_ros.nodes.params import NodeParameters
+from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
 POSE = "pose"
@@ -133,7 +133,8 @@ def main(args: list[str] | None = None) -> int:
     """``trajectory_manager`` executable."""
     return run_node("trajectory_manager",
                     "Segment schedule and guidance law (Q1 field, Q2 task space, Q3 "
-                    "passivity) of trajstab_ros.", TrajectoryManagerNode, args)
+                    "passivity) of trajstab_ros.", TrajectoryManagerNode, args,
+                    parameters_help=describe(schema.TRAJECTORY_MANAGER))
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from trajstab_ros.nodes.conversions import (
 )
 from trajstab_ros.nodes.diagnostics import ERROR, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import StampPairer
-from trajstab_ros.nodes.params import NodeParameters
+from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
 TWIST = "twist"
@@ -93,7 +93,8 @@ def main(args: list[str] | None = None) -> int:
     """``translational_controller`` executable."""
     return run_node("translational_controller",
                     "Translational controller F = m(a_ff - k_q(v - v_d)) of trajstab_ros.",
-                    TranslationalControllerNode, args)
+                    TranslationalControllerNode, args,
+                    parameters_help=describe(schema.TRANSLATIONAL_CONTROLLER))
 
 
 if __name__ == "__main__":
