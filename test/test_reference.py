@@ -165,3 +165,19 @@ def test_q1_preset_passes_both_switches_at_1khz_without_a_jump():
     assert np.linalg.norm(run.velocity, axis=1).max() < 10.0  # measured 8.5 m/s (at 60.1 s)
     on_phi3 = run.slice(run.segment == 2)
     assert np.abs(on_phi3.phi1).max() < 0.5  # m²; i.e. within 0.02 m of φ3 throughout
+
+
+@pytest.mark.parametrize("name, overrides", [
+    # on φ3 (pole k_e‖∇φ3‖² = 1440/s), just outside it
+    ("q1", {"trajectory_manager": {"segments": ["phi3"]},
+            "plant": {"initial_position": [16.1, 10.0, 0.0]}}),
+    # Q3 (pole K_φ‖∇φ1‖² = 1600/s), 5 mm outside the cylinder
+    ("q3", {"plant": {"initial_position": [20.005, 0.0, 10.0]}}),
+])
+def test_the_preset_rate_is_needed_500_hz_diverges_1_khz_converges(name, overrides):
+    slow = _loop(name, {**overrides, "plant": {**overrides["plant"], "dt": 0.002}})
+    with pytest.raises(reference.LoopDiverged):
+        reference.run_discrete(slow, 1.0)
+    run = reference.run_discrete(_loop(name, overrides), 3.0)
+    assert abs(run.phi1[-1]) < abs(run.phi1[0])
+    assert np.linalg.norm(run.velocity, axis=1).max() < 2.0  # no ringing (measured 1.03)

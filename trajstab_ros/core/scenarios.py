@@ -10,10 +10,10 @@ the value (see the module-level notes below and each preset's description).
 
 Control rate (all presets): dt = 1 ms (1 kHz). The sampled loops have fast modes
 λ ≈ k_e‖∇φ‖² = 10·12² = 1440 s⁻¹ on φ3 of Q1 and K_φ‖∇φ1‖² = 1·40² = 1600 s⁻¹ in Q3; under
-zero-order hold such a mode stays stable only for λ·dt below ~2, so 100 Hz diverges and
-1 kHz is the slowest round rate with margin. The presets were run through their whole
-duration (including Q1's two switches) at this rate; see test_scenarios.py for the
-stability checks and the discrete-vs-continuous bounds.
+zero-order hold such a mode stays stable only for λ·dt below ~2. Measured (test_reference):
+at 2 ms both loops diverge within 0.2 s, at 1.5 ms they survive but ring at ~10³ m/s, at 1 ms
+they converge; 1 kHz is the slowest round rate with margin. The presets were run through
+their whole duration (including Q1's two switches) at this rate.
 """
 from __future__ import annotations
 
