@@ -264,6 +264,19 @@ def test_mcap_records_and_metadata_yaml_are_rosbag2_v9(tmp_path):
         {"sec": 9223372036, "nsec": 854775807}
 
 
+def test_custom_data_in_metadata_yaml_and_mcap(tmp_path):
+    with BagWriter(tmp_path / "custom", custom_data={"scenario": "q1"}) as writer:
+        writer.add_topic("/trajectory/segment", "std_msgs/msg/String")
+        writer.write("/trajectory/segment", serialize_message(String(data="phi1")), 5)
+        writer.set_custom_data({"scenario": "q2", "dt": "0.001"})
+    metadata = BagMetadata.from_yaml((tmp_path / "custom" / "metadata.yaml").read_text())
+    assert metadata.custom_data == {"scenario": "q2", "dt": "0.001"}
+    with (tmp_path / "custom" / "custom_0.mcap").open("rb") as stream:
+        record = [m for m in make_reader(stream).iter_metadata() if m.name == "rosbag2"][-1]
+    assert yaml.safe_load(record.metadata["serialized_metadata"])["custom_data"] == \
+        {"scenario": "q2", "dt": "0.001"}
+
+
 @pytest.mark.parametrize("compression", ["zstd", "lz4"])
 def test_chunk_compression(tmp_path, compression):
     bag = tmp_path / compression

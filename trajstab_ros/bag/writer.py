@@ -218,6 +218,10 @@ class BagWriter:
     def __exit__(self, *exc_info: object) -> None:
         self.close()
 
+    def set_custom_data(self, custom_data: Mapping[str, str]) -> None:
+        """Replace metadata's ``custom_data`` (string map); written at the next flush/close."""
+        self._custom_data = {str(k): str(v) for k, v in custom_data.items()}
+
     # ------------------------------------------------------------------ state
     @property
     def failed(self) -> BagWriteError | None:

@@ -25,7 +25,7 @@ import importlib
 import signal
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from functools import partial
@@ -206,6 +206,10 @@ class Recorder(Node):
     @property
     def message_count(self) -> int:
         return self.writer.message_count
+
+    def set_custom_data(self, custom_data: Mapping[str, str]) -> None:
+        """Strings to store in the bag metadata's ``custom_data`` (at the next flush/close)."""
+        self.writer.set_custom_data(custom_data)
 
     # ------------------------------------------------------------------ callbacks
     def _on_message(self, topic: str, data: bytes) -> None:
