@@ -39,9 +39,9 @@ class AttitudeControllerNode(Node):
 
     def __init__(self, node_name: str = "attitude_controller", **kwargs) -> None:
         super().__init__(node_name, **kwargs)
-        self._parameters = NodeParameters(self, schema.ATTITUDE_CONTROLLER,
+        self._node_parameters = NodeParameters(self, schema.ATTITUDE_CONTROLLER,
                                           on_change=self._on_config)
-        self._config: AttitudeConfig = self._parameters.config
+        self._config: AttitudeConfig = self._node_parameters.config
         self._target_rotation: np.ndarray | None = None  # None: the parameter's target
         self._pairer = StampPairer((POSE, TWIST))
         self.answered = 0

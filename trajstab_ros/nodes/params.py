@@ -118,7 +118,7 @@ def _coerced_override(spec: schema.ParamSpec, value: Any) -> Any:
     for a double parameter, so integer overrides of double specs become floats."""
     if spec.type == "double" and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
-    if (spec.type == "double_array" and isinstance(value, (list, tuple))
+    if (spec.type == "double_array" and isinstance(value, (list, tuple)) and value
             and all(isinstance(x, int) and not isinstance(x, bool) for x in value)):
         return [float(x) for x in value]
     return value
@@ -147,6 +147,7 @@ class NodeParameters:
                    if name not in self.specs and not schema.is_ros_builtin(name)}
         self.config = config_from_parameters(kind, {**self.values, **unknown})
         self._pending: tuple[dict[str, Any], Any] | None = None
+        node.add_pre_set_parameters_callback(self._coerce)
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._apply)
 
@@ -175,6 +176,20 @@ class NodeParameters:
             if spec.type == "double_array":
                 values[name] = tuple(float(x) for x in values[name])
         return values
+
+    def _coerce(self, changes: Sequence[Parameter]) -> list[Parameter]:
+        """pre-set callback: ``ros2 param set k_e 10`` means 10.0 (as in a params file)."""
+        coerced = []
+        for parameter in changes:
+            spec = self.specs.get(parameter.name)
+            value = parameter.value
+            if spec is not None and parameter.type_ in (Parameter.Type.INTEGER,
+                                                        Parameter.Type.INTEGER_ARRAY):
+                new_value = _coerced_override(spec, python_value(value))
+                if new_value is not value:
+                    parameter = Parameter(parameter.name, value=new_value)
+            coerced.append(parameter)
+        return coerced
 
     def _validate(self, changes: Sequence[Parameter]) -> SetParametersResult:
         """on-set callback: build the config from the candidate values; reject on error."""

@@ -83,8 +83,8 @@ class PlantNode(Node):
 
     def __init__(self, node_name: str = "plant", **kwargs) -> None:
         super().__init__(node_name, **kwargs)
-        self._parameters = NodeParameters(self, schema.PLANT, on_change=self._on_config)
-        self._config: PlantConfig = self._parameters.config
+        self._node_parameters = NodeParameters(self, schema.PLANT, on_change=self._on_config)
+        self._config: PlantConfig = self._node_parameters.config
         self._state = self._config.initial_state
         self._k = 0
         self._force = np.zeros(3)

@@ -42,9 +42,9 @@ class TrajectoryManagerNode(Node):
 
     def __init__(self, node_name: str = "trajectory_manager", **kwargs) -> None:
         super().__init__(node_name, **kwargs)
-        self._parameters = NodeParameters(self, schema.TRAJECTORY_MANAGER,
+        self._node_parameters = NodeParameters(self, schema.TRAJECTORY_MANAGER,
                                           on_change=self._on_config)
-        self._logic = TrajectoryLogic(self._parameters.config)
+        self._logic = TrajectoryLogic(self._node_parameters.config)
         self._active_name: str | None = None
         self._pairer = StampPairer((POSE, TWIST))
         self.answered = 0

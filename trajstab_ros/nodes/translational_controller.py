@@ -37,9 +37,9 @@ class TranslationalControllerNode(Node):
 
     def __init__(self, node_name: str = "translational_controller", **kwargs) -> None:
         super().__init__(node_name, **kwargs)
-        self._parameters = NodeParameters(self, schema.TRANSLATIONAL_CONTROLLER,
+        self._node_parameters = NodeParameters(self, schema.TRANSLATIONAL_CONTROLLER,
                                           on_change=self._on_config)
-        self._config: TranslationalConfig = self._parameters.config
+        self._config: TranslationalConfig = self._node_parameters.config
         self._pairer = StampPairer((TWIST, VELOCITY, ACCEL))
         self.answered = 0
         self._force_pub = self.create_publisher(WrenchStamped, "control/force",
