@@ -254,6 +254,24 @@ def test_ros_and_reference_engines_agree(runs, scenario):
         assert a["path_error_max"] == pytest.approx(b["path_error_max"], rel=1e-9)
 
 
+@pytest.mark.parametrize("engine", ["reference", "ros"])
+def test_a_diverging_run_exits_1_and_keeps_what_it_recorded(engine, tmp_path, monkeypatch,
+                                                            capfd):
+    # φ3 entered at 0.1 s from far away: its cubic field is far outside the 1 kHz
+    # stability region, the loop blows up within a few steps.
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(next_domain_id()))
+    code = _main(["run", "q1", "--engine", engine, "--duration", "0.3", "--out", str(tmp_path),
+                  "-p", "phi1.duration:=0.05", "-p", "phi2.duration:=0.05"])
+    assert code == cli.EXIT_RUNTIME
+    error = capfd.readouterr().err.strip().splitlines()[-1]
+    assert "diverged at t = 0.1" in error
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["failure"].startswith("closed loop diverged at t = 0.1")
+    names = [s["name"] for s in summary["metrics"]["segments"]]
+    assert names == ["phi1", "phi2", "phi3"]
+    assert png_size(tmp_path / "trajectory.png") == PNG_SIZE
+
+
 def test_rerun_into_the_same_directory_replaces_the_bag(tmp_path):
     args = ["run", "q2", "--engine", "reference", "--duration", "0.05", "--out", str(tmp_path)]
     assert _main(args) == 0

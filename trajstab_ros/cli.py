@@ -546,16 +546,11 @@ def surface_label(spec: Mapping[str, Any]) -> str:
     return str(shape)
 
 
-def display_name(name: str) -> str:
-    """Segment names for legends: 'phi1' -> 'φ1'."""
-    return name.replace("phi", "φ")
-
-
 def make_figures(run_bag, out: Path, title: str) -> list[Path]:
     """Every figure of ``run_bag`` into ``out``."""
     from trajstab_ros.plotting import ReferenceCurve, plot_all
 
-    curves = [ReferenceCurve(display_name(c.name), c.points) for c in run_bag.curves]
+    curves = [ReferenceCurve(c.name, c.points) for c in run_bag.curves]
     values = (run_bag.parameters or {}).get("trajectory_manager", {})
     speed = values.get("speed", 2.0 if values else None)
     try:
@@ -564,6 +559,21 @@ def make_figures(run_bag, out: Path, title: str) -> list[Path]:
                         speed_setpoint=speed, title=title)
     except OSError as error:
         raise CliError(f"cannot write figures to {out}: {error.strerror}") from None
+
+
+def divergence(series) -> str | None:
+    """The reference loop's divergence criterion (core.reference.DIVERGENCE_LIMIT) applied to
+    a recorded run: the laws' bounded fallbacks keep a diverged loop finite, so the plant
+    node alone does not notice. None if the run stayed within it."""
+    from trajstab_ros.core.reference import DIVERGENCE_LIMIT
+
+    state = np.hstack([series.position, series.velocity])
+    bad = ~np.all(np.isfinite(state) & (np.abs(state) <= DIVERGENCE_LIMIT), axis=1)
+    if not np.any(bad):
+        return None
+    t = float(series.t[int(np.argmax(bad))])
+    return (f"closed loop diverged at t = {t:.6g} s (state beyond {DIVERGENCE_LIMIT:g} or not "
+            "finite); a faster rate (smaller dt) or a speed limit may help")
 
 
 def _bag_title(run_bag) -> str:
@@ -611,6 +621,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     loop_wall = result.wall
     run_wall = time.monotonic() - started
     run_bag = _read_bag(bag)
+    failure = result.failure or divergence(run_bag.series)
     report = analyse(run_bag.series)
     figures = make_figures(run_bag, out, f"{setup.name} ({args.engine})")
     total_wall = time.monotonic() - started
@@ -624,7 +635,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         "steps": setup.loop.plant.steps,
         "wall_time": {"loop": loop_wall, "run_and_record": run_wall, "total": total_wall},
         "real_time_factor": simulated / loop_wall if loop_wall > 0 else None,
-        "failure": result.failure,
+        "failure": failure,
         "bag": BAG_DIR,
         "figures": [f.name for f in figures],
         "parameters": info["parameters"],
@@ -641,9 +652,8 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"{rtf:.2f}); {total_wall:.1f} s in all with recording, analysis and figures.")
     print(f"bag: {bag}\nfigures: {', '.join(str(out / f.name) for f in figures)}\n"
           f"summary: {out / SUMMARY_FILE}")
-    if result.failure is not None:
-        raise CliError(f"{result.failure}; the bag, figures and summary show the run up to "
-                       "there")
+    if failure is not None:
+        raise CliError(f"{failure}; the bag, figures and summary show the run up to there")
     return EXIT_OK
 
 

@@ -80,6 +80,11 @@ def surface_mesh(name: str, spec: Mapping[str, Any], extent: np.ndarray) -> Surf
     return None
 
 
+def display_name(name: str) -> str:
+    """Segment names as the seed writes them: 'phi1' -> 'φ1'."""
+    return name.replace("phi", "φ")
+
+
 def _new_figure(rows: int = 1):
     fig, axes = plt.subplots(rows, 1, figsize=FIGURE_SIZE, dpi=DPI, sharex=True,
                              squeeze=False)
@@ -97,7 +102,8 @@ def _mark_segments(ax, series: Series) -> None:
     changes = np.flatnonzero(np.diff(series.segment) != 0) + 1
     for index in changes:
         ax.axvline(series.t[index], color="0.5", linestyle=":", linewidth=1)
-        ax.annotate(series.segment_names[series.segment[index]], (series.t[index], 1.0),
+        ax.annotate(display_name(series.segment_names[series.segment[index]]),
+                    (series.t[index], 1.0),
                     xycoords=("data", "axes fraction"), xytext=(3, -12),
                     textcoords="offset points", fontsize=8, color="0.35")
 
@@ -118,8 +124,9 @@ def plot_trajectory(series: Series, path: Path, curves: Sequence[ReferenceCurve]
                 label="Robot trajectory")
         for curve in curves:
             ax.plot(curve.points[:, 0], curve.points[:, 1], "--", linewidth=1.5,
-                    label=curve.name)
-        ax.set_aspect("equal", adjustable="datalim")
+                    label=display_name(curve.name))
+        _planar_limits(ax, series.position, curves)
+        ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.grid(True, alpha=0.3)
@@ -135,7 +142,7 @@ def plot_trajectory(series: Series, path: Path, curves: Sequence[ReferenceCurve]
         for curve in curves:
             points = curve.points
             ax.plot(points[:, 0], points[:, 1], points[:, 2], "--", color="k", linewidth=1.2,
-                    label=curve.name)
+                    label=f"reference path ({display_name(curve.name)})")
         stride = max(1, len(series.t) // MAX_3D_POINTS)
         p = series.position[::stride]
         ax.plot(p[:, 0], p[:, 1], p[:, 2], color="tab:red", linewidth=2,
@@ -145,9 +152,22 @@ def plot_trajectory(series: Series, path: Path, curves: Sequence[ReferenceCurve]
         ax.set_ylabel("y [m]")
         ax.set_zlabel("z [m]")
         _equal_3d(ax, series.position, curves)
-    ax.legend(loc="best", fontsize=9)
+    ax.legend(loc="upper left" if not planar else "best", fontsize=9)
     ax.set_title(title or "Robot trajectory and reference path")
     return _save(fig, path)
+
+
+def _planar_limits(ax, position: np.ndarray, curves: Sequence[ReferenceCurve]) -> None:
+    """Frame the trajectory and the closed reference curves; open curves (lines, traced to
+    the edge of the marker box) are clipped instead of setting the scale."""
+    closed = [c.points for c in curves
+              if len(c.points) > 2 and np.allclose(c.points[0], c.points[-1], atol=1e-6)]
+    points = np.vstack([position[:, :2], *(p[:, :2] for p in closed)])
+    points = points[np.all(np.isfinite(points), axis=1)]
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    pad = 0.08 * max(float(np.max(hi - lo)), 1.0)
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
 
 
 def _equal_3d(ax, position: np.ndarray, curves: Sequence[ReferenceCurve]) -> None:

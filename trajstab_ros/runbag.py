@@ -379,19 +379,20 @@ def path_distances(bag: RunBag) -> np.ndarray | None:
     if not paths or any(name not in paths for name in series.segment_names):
         return None
     distance = np.empty(len(series.t))
-    for index, segment_name in enumerate(series.segment_names):
-        rows = np.flatnonzero(series.segment == index)
-        if len(rows) == 0:
-            continue
-        path = paths[segment_name]
-        positions = series.position[rows]
-        if isinstance(path, PlanarPath):
-            phi = np.array([[path.phi.value(q[:2])] for q in positions])
-            grads = np.array([[path.phi.gradient(q[:2])] for q in positions])
-        else:
-            phi = np.array([[path.phi1.value(q), path.phi2.value(q)] for q in positions])
-            grads = np.array([[path.phi1.gradient(q), path.phi2.gradient(q)]
-                              for q in positions])
-        distance[rows] = first_order_distance(phi.reshape(len(rows), -1),
-                                              grads.reshape(len(rows), phi.shape[-1], -1))
+    with np.errstate(all="ignore"):  # a diverged run has huge values: inf, not a warning
+        for index, segment_name in enumerate(series.segment_names):
+            rows = np.flatnonzero(series.segment == index)
+            if len(rows):
+                distance[rows] = _segment_distance(paths[segment_name], series.position[rows])
     return distance
+
+
+def _segment_distance(path, positions: np.ndarray) -> np.ndarray:
+    """First-order distance (m) of ``positions`` (n, 3) to one path."""
+    if isinstance(path, PlanarPath):
+        phi = np.array([[path.phi.value(q[:2])] for q in positions])
+        grads = np.array([[path.phi.gradient(q[:2])] for q in positions])
+    else:
+        phi = np.array([[path.phi1.value(q), path.phi2.value(q)] for q in positions])
+        grads = np.array([[path.phi1.gradient(q), path.phi2.gradient(q)] for q in positions])
+    return first_order_distance(phi, grads)
