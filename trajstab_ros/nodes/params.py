@@ -140,6 +140,11 @@ class NodeParameters:
         self._on_change = on_change
         overrides = parameter_overrides(node)
         self.specs = {spec.name: spec for spec in specs_for(kind, overrides)}
+        # Validate with core before declaring, so a bad value is reported by the core's
+        # rule ("must be > 0 (got -1)") rather than by rclpy's range check.
+        config_from_parameters(kind, {
+            **{name: spec.default for name, spec in self.specs.items() if not spec.required},
+            **{name: python_value(value) for name, value in overrides.items()}})
         self._declare(overrides)
         self.values = self._read()
         # Overrides no spec declared: validate_node names the first as an unknown parameter.

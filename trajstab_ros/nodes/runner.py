@@ -8,6 +8,7 @@ stderr when the configuration (parameters) is unusable.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections.abc import Callable, Sequence
 
@@ -80,6 +81,7 @@ def run_node(executable: str, description: str, make_node: Callable[[], Node],
 
 def _one_line(error: BaseException) -> str:
     text = " ".join(str(error).split())
+    text = re.sub(r"(, at /\S+:\d+)+", "", text)  # rcl's source locations
     return text or type(error).__name__
 
 

@@ -1,0 +1,200 @@
+"""The node executables as separate processes: lockstep across processes with a params file,
+clean exit on SIGINT/SIGTERM, one-line configuration errors with exit code 2.
+
+Few and short (process start-up dominates): one closed-loop run, one signal round, one
+round of bad configurations, each with all processes started at once.
+"""
+from __future__ import annotations
+
+import copy
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from rclpy.node import Node
+from rclpy.parameter_client import AsyncParameterClient
+
+from trajstab_ros.core import scenarios
+from trajstab_ros.core.config import loop_config_from_parameters
+from trajstab_ros.core.reference import run_discrete
+from trajstab_ros.nodes.collector import CollectorNode
+from trajstab_ros.nodes.graph import build_graph, run_lockstep
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config" / "q2.yaml"
+EXECUTABLES = ("plant", "trajectory_manager", "translational_controller",
+               "attitude_controller")
+DT_NS = 1_000_000
+
+
+def executable(name: str) -> str:
+    """The console script installed next to the test interpreter (the venv's bin)."""
+    path = Path(sys.executable).parent / name
+    found = str(path) if path.exists() else shutil.which(name)
+    if found is None:
+        pytest.skip(f"console script {name} is not installed")
+    return found
+
+
+class Process:
+    """A node executable with stdout/stderr in files (no pipe can fill up and block it)."""
+
+    def __init__(self, name: str, args: list[str], env: dict, directory: Path,
+                 tag: str = "") -> None:
+        self.name = name
+        self.stderr_path = directory / f"{name}{tag}.stderr"
+        self._stdout = open(directory / f"{name}{tag}.stdout", "w")  # noqa: SIM115
+        self._stderr = open(self.stderr_path, "w")  # noqa: SIM115
+        self.popen = subprocess.Popen([executable(name), *args], env=env,
+                                      stdout=self._stdout, stderr=self._stderr)
+
+    def wait(self, timeout: float) -> int:
+        try:
+            return self.popen.wait(timeout=timeout)
+        finally:
+            self._stdout.close()
+            self._stderr.close()
+
+    @property
+    def stderr(self) -> str:
+        return self.stderr_path.read_text()
+
+    def kill(self) -> None:
+        if self.popen.poll() is None:
+            self.popen.kill()
+            self.popen.wait()
+
+
+@pytest.fixture
+def processes():
+    started: list[Process] = []
+    yield started
+    for process in started:  # a failed test must not leave nodes running
+        process.kill()
+
+
+def test_four_processes_close_the_loop_and_reproduce_the_in_process_run(
+        spinner, subprocess_env, tmp_path, processes) -> None:
+    duration = 0.5
+    samples = int(round(duration * 1e9 / DT_NS)) + 1
+    collector = spinner.add(CollectorNode(context=spinner.context))
+    common = ["--ros-args", "--params-file", str(CONFIG)]
+    for name in ("trajectory_manager", "translational_controller", "attitude_controller"):
+        processes.append(Process(name, common, subprocess_env, tmp_path))
+    # plant/pose listeners: trajectory manager, attitude controller, this test's collector.
+    plant = Process("plant", [*common, "-p", f"duration:={duration}",
+                              "-p", "wait_for_subscribers:=3"], subprocess_env, tmp_path)
+    processes.append(plant)
+
+    def complete() -> bool:
+        return (plant.popen.poll() is not None
+                and all(collector.count(topic) >= samples
+                        for topic in ("pose", "twist", "error", "force", "torque")))
+
+    assert spinner.spin_until(complete, timeout=90.0), plant.stderr
+    assert plant.wait(timeout=10.0) == 0, plant.stderr
+    data = collector.data()
+
+    # Lockstep across processes: every stamp once, in order, on every topic.
+    expected = np.arange(samples, dtype=np.int64) * DT_NS
+    for topic in ("pose", "twist", "error", "force", "torque"):
+        np.testing.assert_array_equal(getattr(data, f"{topic}_stamps"), expected, topic)
+
+    # The same numbers as the core's discrete loop with the file's parameters ...
+    parameters = scenarios.load_params_file(CONFIG)
+    parameters["plant"]["duration"] = duration
+    ref = run_discrete(loop_config_from_parameters(parameters))
+    np.testing.assert_allclose(data.position, ref.position, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(data.force, ref.force, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(data.torque, ref.torque, rtol=0, atol=1e-9)
+
+    # The remaining nodes exit cleanly on a signal (0, no traceback).
+    for process, sig in zip(processes[:3], (signal.SIGINT, signal.SIGTERM, signal.SIGINT),
+                            strict=True):
+        process.popen.send_signal(sig)
+    for process in processes[:3]:
+        assert process.wait(timeout=15.0) == 0, process.stderr
+        assert "Traceback" not in process.stderr, process.stderr
+
+    # ... and as the four nodes in this process (its own namespace, after the others left).
+    graph = build_graph(spinner.context, parameters, namespace="/in_process")
+    for node in graph.nodes:
+        spinner.add(node)
+    in_process = run_lockstep(graph, spinner.executor, timeout=60.0).data
+    np.testing.assert_array_equal(in_process.pose_stamps, data.pose_stamps)
+    np.testing.assert_allclose(in_process.position, data.position, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(in_process.torque, data.torque, rtol=0, atol=1e-9)
+
+
+def test_every_node_exits_cleanly_on_sigint_and_sigterm(
+        spinner, subprocess_env, tmp_path, processes) -> None:
+    # Each executable twice, one per signal, in two namespaces. The plant waits for 100
+    # subscribers, so no loop runs and the processes only idle in their executors.
+    # Keys of a params file name nodes by their full name, so the file is re-keyed.
+    document = yaml.safe_load(CONFIG.read_text())
+    namespaced = tmp_path / "namespaced.yaml"
+    namespaced.write_text(yaml.safe_dump({
+        f"/{sig.name.lower()}/{node}": copy.deepcopy(body)
+        for sig in (signal.SIGINT, signal.SIGTERM) for node, body in document.items()}))
+    started: dict[tuple[str, int], Process] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        namespace = f"/{sig.name.lower()}"
+        for name in EXECUTABLES:
+            args = ["--ros-args", "--params-file", str(namespaced), "-r", f"__ns:={namespace}"]
+            if name == "plant":
+                args += ["-p", "wait_for_subscribers:=100"]
+            process = Process(name, args, subprocess_env, tmp_path, tag=namespace[1:])
+            processes.append(process)
+            started[(name, sig)] = process
+
+    # Spinning, not merely started: each answers a parameter-service request.
+    client_node = spinner.add(Node("signal_test", context=spinner.context))
+    for name, sig in started:
+        client = AsyncParameterClient(client_node, f"/{sig.name.lower()}/{name}")
+        assert client.wait_for_services(timeout_sec=60.0), (name, sig)
+        future = client.list_parameters([], 1)
+        assert spinner.spin_until(future.done, timeout=30.0), (name, sig)
+
+    for (_, sig), process in started.items():
+        process.popen.send_signal(sig)
+    for (name, sig), process in started.items():
+        code = process.wait(timeout=15.0)
+        assert code == 0, (name, sig.name, process.stderr)
+        assert "Traceback" not in process.stderr, (name, sig.name, process.stderr)
+
+
+def test_configuration_errors_give_one_line_and_exit_code_2(
+        subprocess_env, tmp_path, processes) -> None:
+    malformed = tmp_path / "malformed.yaml"
+    malformed.write_text("plant:\n  ros__parameters:\n    mass: [1.0, 'a'\n")
+    cases = [
+        ("plant", ["-p", "mass:=-1.0"], "mass"),
+        ("plant", ["-p", "dt:=0.0"], "dt"),
+        ("plant", ["-p", "no_such_gain:=1.0"], "no_such_gain"),
+        ("trajectory_manager", ["--params-file", str(CONFIG),
+                                "-p", "curve.surface1.shape:=hexagon"], "hexagon"),
+        ("trajectory_manager", [], "segments"),  # required, no params file
+        ("translational_controller", ["--params-file", str(tmp_path / "missing.yaml")],
+         "missing.yaml"),
+        ("attitude_controller", ["--params-file", str(malformed)], "malformed.yaml"),
+    ]
+    runs = []
+    for index, (name, args, needle) in enumerate(cases):
+        process = Process(name, ["--ros-args", *args], subprocess_env, tmp_path,
+                          tag=f"_bad{index}")
+        processes.append(process)
+        runs.append((process, needle))
+    deadline = time.monotonic() + 60.0
+    for process, needle in runs:
+        code = process.wait(timeout=max(1.0, deadline - time.monotonic()))
+        lines = [line for line in process.stderr.splitlines() if line.strip()]
+        assert code == 2, (process.name, needle, process.stderr)
+        assert len(lines) == 1, (process.name, process.stderr)
+        assert lines[0].startswith(f"{process.name}: error: "), lines
+        assert needle in lines[0], lines
