@@ -12,8 +12,10 @@ Modes (parameter ``mode``, read-only):
   held and report ERROR on /diagnostics. t_0 is published once control/force (and
   control/torque if ``expect_torque``) have a publisher and plant/pose and plant/twist have
   ``wait_for_subscribers`` subscriptions.
-- realtime: step on a wall timer at ``rate`` Hz with the latest commands (zero-order
-  hold); command latency and missed deadlines are measured and reported.
+- realtime: publish t_0 at once, then step dt on a wall timer at ``rate`` Hz with the
+  latest commands (zero-order hold; rate = 1/dt runs at wall-clock speed); command latency
+  and ticks whose command was not yet answered (missed deadlines) are measured and
+  reported every second.
 
 With ``duration`` > 0 the run ends at t_N = duration: once the commands answering t_N have
 arrived (or timed out) the plant stops, ``finished`` becomes true and ``done`` completes
@@ -112,7 +114,6 @@ class PlantNode(Node):
         if self._config.mode == "lockstep":
             self._timer = self.create_timer(WATCHDOG_PERIOD, self._on_watchdog, clock=steady)
         else:
-            self._last_tick = None
             self._timer = self.create_timer(1.0 / self._config.rate, self._on_tick,
                                             clock=steady)
             self._report_timer = self.create_timer(REALTIME_REPORT_PERIOD,
