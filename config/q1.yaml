@@ -19,6 +19,13 @@ plant:
     duration: 450.0
     wait_for_subscribers: 1
     frame_id: world
+    max_force: 1000000.0
+    max_torque: 10000.0
+    invalid_command: hold
+    envelope_position: 1000.0
+    envelope_speed: 1000.0
+    envelope_angular_rate: 100.0
+    diagnostics_period: 1.0
 trajectory_manager:
   ros__parameters:
     law: field
@@ -46,7 +53,9 @@ trajectory_manager:
       radius: 6.0
       switch: time
       duration: 0.0
+    diagnostics_period: 1.0
 translational_controller:
   ros__parameters:
     mass: 1.0
     k_q: 7.0
+    diagnostics_period: 1.0

@@ -20,6 +20,13 @@ plant:
     duration: 60.0
     wait_for_subscribers: 1
     frame_id: world
+    max_force: 1000000.0
+    max_torque: 10000.0
+    invalid_command: hold
+    envelope_position: 1000.0
+    envelope_speed: 1000.0
+    envelope_angular_rate: 100.0
+    diagnostics_period: 1.0
 trajectory_manager:
   ros__parameters:
     segments: [curve]
@@ -39,10 +46,12 @@ trajectory_manager:
     k2_e1: 10.0
     k1_e2: 1.0
     k2_e2: 10.0
+    diagnostics_period: 1.0
 translational_controller:
   ros__parameters:
     mass: 2.3
     k_q: 0.0
+    diagnostics_period: 1.0
 attitude_controller:
   ros__parameters:
     law: q2
@@ -50,3 +59,4 @@ attitude_controller:
     k_r: 50.0
     k_omega: 20.0
     target_rotvec: [0.5773502691896258, 0.5773502691896258, 0.5773502691896258]
+    diagnostics_period: 1.0

@@ -22,6 +22,13 @@ plant:
     duration: 160.0
     wait_for_subscribers: 1
     frame_id: world
+    max_force: 1000000.0
+    max_torque: 10000.0
+    invalid_command: hold
+    envelope_position: 1000.0
+    envelope_speed: 1000.0
+    envelope_angular_rate: 100.0
+    diagnostics_period: 1.0
 trajectory_manager:
   ros__parameters:
     segments: [curve]
@@ -38,10 +45,12 @@ trajectory_manager:
     speed: 1.0
     k_phi: [1.0, 1.0, 1.0]
     max_speed: 0.0
+    diagnostics_period: 1.0
 translational_controller:
   ros__parameters:
     mass: 2.3
     k_q: 0.4347826086956522
+    diagnostics_period: 1.0
 attitude_controller:
   ros__parameters:
     law: q3
@@ -49,3 +58,4 @@ attitude_controller:
     k_w: 3.0
     k_omega: 10.0
     target_rotvec: [0.5773502691896258, 0.5773502691896258, 0.5773502691896258]
+    diagnostics_period: 1.0

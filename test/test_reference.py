@@ -140,21 +140,70 @@ def test_q3_converges_to_the_path_and_the_speed_from_off_the_path():
 
 def test_a_diverging_loop_is_reported_not_integrated_with_inf():
     # q1_fast without its speed limit: the return to phi3 from ~45 m past it at 80 s diverges
-    # at 1 kHz. Started just before the switch, on the line 45 m past phi3's centre.
+    # at 1 kHz. Started just before the switch, on the line 45 m past phi3's centre; the
+    # force limit is lifted so the divergence, not the command gate, is what is tested.
+    start = {"initial_position": [31.6, 51.2, 0.0]}
     loop = _loop("q1_fast", {
         "trajectory_manager": {"max_speed": 0.0, "segments": ["phi3"]},
-        "plant": {"initial_position": [31.6, 51.2, 0.0]}})
+        "plant": {**start, "max_force": 1e15}})
     with pytest.raises(reference.LoopDiverged, match="diverged at t =") as info:
         reference.run_discrete(loop, 1.0)
-    assert np.isfinite(info.value.run.position).all()
+    divergence = info.value.divergence
+    assert divergence.quantity in ("position", "speed")
+    assert not divergence.value <= divergence.limit
+    assert divergence.parameter in str(info.value)
+    samples = info.value.run
+    assert 0 < len(samples) and np.isfinite(samples.position).all()
+    # every recorded state is inside the envelope; the one after the last is not
+    assert np.linalg.norm(samples.velocity, axis=1).max() <= loop.plant.envelope.speed
+    assert np.linalg.norm(samples.position, axis=1).max() <= loop.plant.envelope.position
+    assert info.value.t == pytest.approx(samples.t[-1] + loop.plant.dt)
     # with the preset's limit the same start converges
-    limited = _loop("q1_fast", {"trajectory_manager": {"segments": ["phi3"]},
-                                "plant": {"initial_position": [31.6, 51.2, 0.0]}})
+    limited = _loop("q1_fast", {"trajectory_manager": {"segments": ["phi3"]}, "plant": start})
     run = reference.run_discrete(limited, 4.0)
+    assert not run.command_rejected.any()
     assert np.linalg.norm(run.velocity, axis=1).max() < 20.001  # measured 20.00009 m/s
     # and settles at the seed's offset φ* = -ṡ_d sin θ / (k_e ‖∇φ3‖²), ‖∇φ3‖ = 12 on φ3
     assert run.phi1[-1] == pytest.approx(-5.0 * math.sin(math.pi / 4) / (10.0 * 144.0),
                                          rel=1e-3)
+
+
+def test_the_envelope_is_the_plant_parameter_and_the_initial_state_is_checked_too():
+    loop = _loop("q2", {"plant": {"envelope_position": 10.0}})  # starts 18 m from the origin
+    with pytest.raises(reference.LoopDiverged, match="envelope_position = 10 m") as info:
+        reference.run_discrete(loop, 0.1)
+    assert info.value.t == 0.0 and len(info.value.run) == 0
+    assert info.value.divergence.value == pytest.approx(18.0)
+    # a speed limit just below the Q2 transient's peak (21.1 m/s at ~1.5 s) trips there
+    loop = _loop("q2", {"plant": {"envelope_speed": 15.0}})
+    with pytest.raises(reference.LoopDiverged) as info:
+        reference.run_discrete(loop, 5.0)
+    assert info.value.divergence.quantity == "speed"
+    speeds = np.linalg.norm(info.value.run.velocity, axis=1)
+    assert speeds.max() <= 15.0 and speeds[-1] > 14.0
+
+
+@pytest.mark.parametrize("policy", ["hold", "zero"])
+def test_commands_above_the_limit_are_replaced_per_the_plant_policy(policy):
+    # Q2 from its state at 0.4 s: |F| rises from 62 N to a local peak of 136 N at ~0.7 s.
+    # With max_force = 120 N the samples above it are rejected and the plant integrates the
+    # last valid force (hold) or none (zero).
+    warm = reference.run_discrete(_loop("q2"), 0.4)
+    start = {"initial_position": warm.position[-1].tolist(),
+             "initial_velocity": warm.velocity[-1].tolist()}
+    loop = _loop("q2", {"plant": {**start, "max_force": 120.0, "invalid_command": policy}})
+    run = reference.run_discrete(loop, 0.5)
+    rejected = run.command_rejected
+    np.testing.assert_array_equal(rejected, np.linalg.norm(run.force, axis=1) > 120.0)
+    assert rejected.any() and not rejected[0]
+    last_valid = np.zeros(3)
+    for k in range(len(run) - 1):  # what moved the state over [t_k, t_k+1]
+        if not rejected[k]:
+            last_valid = run.force[k]
+        applied = run.force[k] if not rejected[k] else (
+            last_valid if policy == "hold" else np.zeros(3))
+        expected = run.velocity[k] + loop.plant.dt * applied / loop.plant.params.mass
+        np.testing.assert_allclose(run.velocity[k + 1], expected, rtol=0, atol=1e-12)
 
 
 def test_q1_preset_passes_both_switches_at_1khz_without_a_jump():

@@ -36,6 +36,7 @@ from trajstab_ros.core.plant import (
     seconds,
 )
 from trajstab_ros.core.schedule import Segment
+from trajstab_ros.core.validation import Envelope
 
 
 class ConfigError(ValueError):
@@ -50,10 +51,13 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True, eq=False)
 class PlantConfig:
-    """The plant node: body, initial state, stepping.
+    """The plant node: body, initial state, stepping, command limits and envelope.
 
     ``dt`` is ``seconds(dt_ns)``: the step length the integrator uses, in s, derived from the
-    integer-nanosecond step so it matches the stamps exactly.
+    integer-nanosecond step so it matches the stamps exactly. ``max_force`` (N) and
+    ``max_torque`` (N·m) bound the accepted commands, ``invalid_command`` ('hold' | 'zero')
+    says what replaces a rejected one (``validation.CommandGate``); leaving ``envelope``
+    (``validation.check_envelope``) is a divergence. ``diagnostics_period``: throttle (s).
     """
 
     params: RigidBodyParams
@@ -67,6 +71,11 @@ class PlantConfig:
     duration: float
     wait_for_subscribers: int
     frame_id: str
+    max_force: float
+    max_torque: float
+    invalid_command: str
+    envelope: Envelope
+    diagnostics_period: float
 
     @property
     def steps(self) -> int:
@@ -83,6 +92,7 @@ class TrajectoryConfig:
     task_space: TaskSpaceGains
     passivity: PassivityGains
     segments: tuple[Segment, ...]
+    diagnostics_period: float = 1.0
 
     @property
     def dim(self) -> int:
@@ -97,16 +107,17 @@ class TrajectoryConfig:
 
 @dataclass(frozen=True, eq=False)
 class TranslationalConfig:
-    """F = m (a_ff - k_q (v - v_d)): mass (kg), k_q (1/s)."""
+    """F = m (a_ff - k_q (v - v_d)): mass (kg), k_q (1/s); diagnostics throttle (s)."""
 
     mass: float
     k_q: float
+    diagnostics_period: float = 1.0
 
 
 @dataclass(frozen=True, eq=False)
 class AttitudeConfig:
     """Attitude law ('q2' | 'q3'), inertia (3x3, body, kg·m²), the gains of both laws, and the
-    default target as Euler vector (rad, body→world) and matrix."""
+    default target as Euler vector (rad, body→world) and matrix; diagnostics throttle (s)."""
 
     law: str
     inertia: np.ndarray
@@ -114,6 +125,7 @@ class AttitudeConfig:
     q3: attitude.Q3AttitudeGains
     target_rotvec: np.ndarray
     target_rotation: np.ndarray
+    diagnostics_period: float = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,7 +162,12 @@ def plant_config_from_parameters(params: Mapping[str, Any]) -> PlantConfig:
         params=body, initial_state=state, dt=seconds(step_ns), dt_ns=step_ns,
         mode=values["mode"], rate=values["rate"], command_timeout=values["command_timeout"],
         expect_torque=values["expect_torque"], duration=values["duration"],
-        wait_for_subscribers=values["wait_for_subscribers"], frame_id=values["frame_id"])
+        wait_for_subscribers=values["wait_for_subscribers"], frame_id=values["frame_id"],
+        max_force=values["max_force"], max_torque=values["max_torque"],
+        invalid_command=values["invalid_command"],
+        envelope=Envelope(values["envelope_position"], values["envelope_speed"],
+                          values["envelope_angular_rate"]),
+        diagnostics_period=values["diagnostics_period"])
 
 
 @functools.lru_cache(maxsize=256)
@@ -203,13 +220,14 @@ def trajectory_config_from_parameters(params: Mapping[str, Any]) -> TrajectoryCo
                                   k1_e2=values["k1_e2"], k2_e2=values["k2_e2"]),
         passivity=PassivityGains(speed=values["speed"], k_phi=tuple(values["k_phi"]),
                                  max_speed=values["max_speed"]),
-        segments=tuple(segments))
+        segments=tuple(segments), diagnostics_period=values["diagnostics_period"])
 
 
 def translational_config_from_parameters(params: Mapping[str, Any]) -> TranslationalConfig:
     """The translational controller's config. Raises ConfigError."""
     values = _validated(TRANSLATIONAL_CONTROLLER, params)
-    return TranslationalConfig(mass=values["mass"], k_q=values["k_q"])
+    return TranslationalConfig(mass=values["mass"], k_q=values["k_q"],
+                               diagnostics_period=values["diagnostics_period"])
 
 
 def attitude_config_from_parameters(params: Mapping[str, Any]) -> AttitudeConfig:
@@ -220,7 +238,8 @@ def attitude_config_from_parameters(params: Mapping[str, Any]) -> AttitudeConfig
         law=values["law"], inertia=parameters.inertia_matrix(values["inertia"]),
         q2=attitude.Q2AttitudeGains(k_r=values["k_r"], k_omega=values["k_omega"]),
         q3=attitude.Q3AttitudeGains(k_w=values["k_w"], k_omega=values["k_omega"]),
-        target_rotvec=target, target_rotation=attitude.rotvec_to_matrix(target))
+        target_rotvec=target, target_rotation=attitude.rotvec_to_matrix(target),
+        diagnostics_period=values["diagnostics_period"])
 
 
 CONFIG_BUILDERS = {

@@ -23,6 +23,9 @@ from typing import Any
 
 import numpy as np
 
+from trajstab_ros.core.paths import expression_problem
+from trajstab_ros.core.validation import INVALID_COMMAND_POLICIES
+
 TYPES = ("double", "integer", "bool", "string", "double_array", "string_array")
 
 PLANT = "plant"
@@ -196,6 +199,22 @@ def _non_zero_vector(values: tuple[float, ...]) -> str | None:
     return None if any(v != 0.0 for v in values) else "must not be the zero vector"
 
 
+def _expression_check(dim: int) -> Callable[[str], str | None]:
+    """The field's own load-time checks (syntax, symbols, smoothness, finite at a probe), so
+    a malformed φ is rejected as this parameter, at start and at run time alike."""
+    def check(text: str) -> str | None:
+        return _non_empty(text) or expression_problem(text, dim)
+    return check
+
+
+# Every node has it (the same spec): its DiagnosticsReporter's throttle.
+DIAGNOSTICS_PERIOD = ParamSpec(
+    "diagnostics_period", "double", 1.0,
+    "a fault that persists is re-published on /diagnostics at most once per period "
+    "(s, wall clock); a new or changed fault is published and logged at once", "s",
+    low=0.0, high=3600.0, check=_positive)
+
+
 # --- the static parameters of each node ----------------------------------------------------
 
 _INERTIA = dict(
@@ -237,6 +256,30 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
               "have at least this many subscriptions", low=0, high=1000, read_only=True),
     ParamSpec("frame_id", "string", "world", "frame of pose and twist", check=_non_empty,
               read_only=True),
+    # Command limits and the envelope: sanity bounds, not actuator models. The defaults are
+    # >= 30x above the peaks of every preset's full run (measured at 1 kHz: force 2.9e4 N
+    # in q1_fast, torque 39 N*m, |p| 64 m in q1_fast, speed 21 m/s in q2, rate 1.5 rad/s
+    # in q2), so they trip only on a fault or a diverging loop.
+    ParamSpec("max_force", "double", 1.0e6,
+              "largest accepted |control/force| (N); a larger or non-finite force is rejected "
+              "(see invalid_command) and reported", "N", low=0.0, check=_positive),
+    ParamSpec("max_torque", "double", 1.0e4,
+              "largest accepted |control/torque| (N*m); a larger or non-finite torque is "
+              "rejected (see invalid_command) and reported", "N*m", low=0.0, check=_positive),
+    ParamSpec("invalid_command", "string", "hold",
+              "what a rejected command is replaced by: hold (the last valid one) or zero",
+              choices=INVALID_COMMAND_POLICIES),
+    ParamSpec("envelope_position", "double", 1.0e3,
+              "divergence when |position| from the world origin exceeds this (m): the plant "
+              "stops integrating and the run ends with an error", "m", low=0.0,
+              check=_positive),
+    ParamSpec("envelope_speed", "double", 1.0e3,
+              "divergence when |linear velocity| exceeds this (m/s)", "m/s", low=0.0,
+              check=_positive),
+    ParamSpec("envelope_angular_rate", "double", 1.0e2,
+              "divergence when |angular velocity| exceeds this (rad/s)", "rad/s", low=0.0,
+              check=_positive),
+    DIAGNOSTICS_PERIOD,
 )
 
 TRAJECTORY_SPECS: tuple[ParamSpec, ...] = (
@@ -270,6 +313,7 @@ TRAJECTORY_SPECS: tuple[ParamSpec, ...] = (
               "names of the path segments, in the order they are followed; each is defined "
               "by parameters '<name>.*'", check=lambda names: None if names else
               "needs at least one segment"),
+    DIAGNOSTICS_PERIOD,
 )
 
 TRANSLATIONAL_SPECS: tuple[ParamSpec, ...] = (
@@ -278,6 +322,7 @@ TRANSLATIONAL_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("k_q", "double", 7.0,
               "velocity-error gain k_q in F = m(a_ff - k_q (v - v_d)) (1/s); "
               "Q1: 7, Q2: 0, Q3: K_v/m", "1/s", low=0.0),
+    DIAGNOSTICS_PERIOD,
 )
 
 ATTITUDE_SPECS: tuple[ParamSpec, ...] = (
@@ -294,6 +339,7 @@ ATTITUDE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("target_rotvec", "double_array", tuple([1.0 / math.sqrt(3.0)] * 3),
               "default desired attitude as Euler vector, body->world (rad); "
               "attitude/setpoint overrides it", "rad", lengths=(3,)),
+    DIAGNOSTICS_PERIOD,
 )
 
 NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
@@ -378,7 +424,7 @@ def _shape_key_specs(prefix: str, shape: str, dim: int) -> list[ParamSpec]:
         symbols = "x, y" if dim == 2 else "x, y, z"
         return [ParamSpec(prefix + "expression", "string", None,
                           f"{where}: phi as a formula in {symbols} (m), e.g. "
-                          "'(x-10)**2 + (y-10)**2 - 36'", check=_non_empty)]
+                          "'(x-10)**2 + (y-10)**2 - 36'", check=_expression_check(dim))]
     raise AssertionError(f"no keys for shape '{shape}'")  # shapes are validated before
 
 

@@ -10,6 +10,7 @@ The guidance laws evaluate a field every control step (1 kHz), so every field al
 from __future__ import annotations
 
 import ast
+import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -344,8 +345,12 @@ def _check_syntax(text: str, dim: int) -> None:
         raise PathError(f"unsupported syntax ({type(node).__name__}) in {text!r}")
 
 
+@functools.lru_cache(maxsize=128)
 def _compile_expression(text: str, dim: int) -> tuple[Callable[..., Any], str]:
-    """Parse, differentiate and lambdify; returns (f(*q) -> (φ, grad, hess), canonical text)."""
+    """Parse, differentiate and lambdify; returns (f(*q) -> (φ, grad, hess), canonical text).
+
+    Cached: the parameter check (``expression_problem``) and the path built from the same
+    text then compile it once (sympy takes tens of ms); the result is a pure function."""
     import sympy
     from sympy.parsing.sympy_parser import (
         auto_number,
@@ -442,6 +447,16 @@ class Expression:
 
     def hessian(self, q: np.ndarray) -> np.ndarray:
         return self.evaluate(q)[2]
+
+
+def expression_problem(text: str, dim: int) -> str | None:
+    """Why ``text`` cannot be a field of dim 2 (x, y) or 3 (x, y, z), or None if it can: the
+    reason ``Expression`` would raise, without a name prefix (for parameter validation)."""
+    try:
+        Expression(text, dim, name="")
+    except PathError as exc:
+        return str(exc).removeprefix(": ")
+    return None
 
 
 # The seed's fields: Circle((-7,-5), 2.5), Line(pi/3, 1.4), Circle((10,10), 6),

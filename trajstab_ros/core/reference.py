@@ -5,13 +5,17 @@
     sequence of computations the ROS graph performs in lockstep (same functions, same order).
 
 Per step k of ``run_discrete`` (t_k = seconds(k·dt_ns)):
+    check_envelope(state, envelope)         # plant: outside -> LoopDiverged, no more steps
     m = measure(state)                      # what plant/pose + plant/twist carry
     index, sp = logic.setpoint(t_k, m)      # trajectory_manager
     F = translational_command(cfg, sp.velocity, sp.acceleration, m)   # translational
     M = attitude_command(cfg, m).torque     # attitude_controller (zero torque without one)
-    state = step(state, body, F, M, dt)     # plant
+    F', M' = force_gate.offer(F), torque_gate.offer(M)   # plant: limits, hold/zero policy
+    state = step(state, body, F', M', dt)   # plant
 Messages carry float64, so a node sees exactly these numbers; the lockstep ROS run must
-reproduce this loop to rounding.
+reproduce this loop to rounding. The envelope and the command gates are the plant node's
+(``core.validation``, limits from the plant's parameters), so both agree on divergence
+and on which commands are rejected.
 """
 from __future__ import annotations
 
@@ -41,6 +45,7 @@ from trajstab_ros.core.plant import (
     step,
 )
 from trajstab_ros.core.schedule import Segment, path_distance
+from trajstab_ros.core.validation import FORCE, TORQUE, CommandGate, Divergence, check_envelope
 
 
 @dataclass
@@ -52,7 +57,9 @@ class Run:
     on planar paths), speed_error (ṡ_des − ṡ, m/s); velocity_setpoint (m/s),
     accel_setpoint (m/s²), force (N, world), torque (N·m, body) computed for that sample;
     attitude_error (rad, geodesic angle to the target; NaN without an attitude controller);
-    singular (the guidance law used its bounded fallback).
+    singular (the state was at or near a singular point of a law: bounded command);
+    command_rejected (the plant rejected that sample's force or torque and integrated the
+    replacement of its ``invalid_command`` policy; always False in run_continuous).
     """
 
     t: np.ndarray
@@ -70,6 +77,7 @@ class Run:
     torque: np.ndarray
     attitude_error: np.ndarray
     singular: np.ndarray
+    command_rejected: np.ndarray
 
     def __len__(self) -> int:
         return len(self.t)
@@ -82,7 +90,8 @@ class Run:
             segment=np.zeros(n, dtype=int), phi1=np.zeros(n), phi2=np.zeros(n),
             speed_error=np.zeros(n), velocity_setpoint=np.zeros((n, 3)),
             accel_setpoint=np.zeros((n, 3)), force=np.zeros((n, 3)), torque=np.zeros((n, 3)),
-            attitude_error=np.full(n, math.nan), singular=np.zeros(n, dtype=bool))
+            attitude_error=np.full(n, math.nan), singular=np.zeros(n, dtype=bool),
+            command_rejected=np.zeros(n, dtype=bool))
 
     def record(self, k: int, t: float, m: Measurement, index: int, sp: MotionSetpoint,
                force: np.ndarray, torque: np.ndarray, angle_error: float) -> None:
@@ -107,22 +116,23 @@ class Run:
         return Run(**{f.name: getattr(self, f.name)[selection] for f in fields(self)})
 
 
-# A sample whose position (m), velocity (m/s), force (N) or torque (N·m) exceeds this in norm,
-# or is not finite, means the loop diverged: no run of the presets comes within many orders
-# of magnitude of it, and beyond it the laws lose all precision long before overflowing.
+# The criterion before the plant had an envelope (norm beyond this or non-finite); kept for
+# cli.divergence, which should move to validation.first_outside_envelope with the plant's
+# envelope so recorded ROS runs are judged like this loop.
 DIVERGENCE_LIMIT = 1e12
 
 
 class LoopDiverged(RuntimeError):
-    """The closed loop diverged (a state or command beyond DIVERGENCE_LIMIT or not finite);
-    ``run`` holds the samples before that, ``t`` the time (s) of the bad sample."""
+    """The closed loop left the plant's envelope (``validation.check_envelope``): ``run``
+    holds the samples before that, ``t`` the time (s) of the state outside, ``divergence``
+    which quantity left which limit."""
 
-    def __init__(self, t: float, run: Run) -> None:
-        super().__init__(f"closed loop diverged at t = {t:.6g} s (state or command beyond "
-                         f"{DIVERGENCE_LIMIT:g} or not finite); a faster rate (smaller dt) "
-                         "or a speed limit may help")
+    def __init__(self, t: float, run: Run, divergence: Divergence) -> None:
+        super().__init__(f"closed loop diverged at t = {t:.6g} s: {divergence}; a faster "
+                         "rate (smaller dt) or a speed limit may help")
         self.t = t
         self.run = run
+        self.divergence = divergence
 
 
 def _duration(loop: LoopConfig, duration: float | None) -> float:
@@ -142,35 +152,38 @@ def _commands(loop: LoopConfig, m: Measurement, sp: MotionSetpoint
     return force, command.torque, command.angle_error
 
 
-def _bounded(*vectors: np.ndarray) -> bool:
-    limit = DIVERGENCE_LIMIT * DIVERGENCE_LIMIT
-    # NaN compares False, so it is caught too
-    return all(float(v @ v) < limit for v in vectors)
-
-
 def run_discrete(loop: LoopConfig, duration: float | None = None) -> Run:
     """The sampled closed loop over ``duration`` s (default: the plant's duration).
 
     Samples k = 0 .. N with N = round(duration/dt); every sample's commands are computed
-    (the controllers answer the last published state too), the state is stepped N times.
-    Raises LoopDiverged when the loop diverges (never steps the plant with a bad command).
+    (the controllers answer the last published state too) and recorded as computed, the
+    state is stepped N times with the commands the plant's gates let through. Raises
+    LoopDiverged when a state leaves the plant's envelope (it is neither recorded nor
+    stepped further).
     """
     n_steps = int(round(_duration(loop, duration) / loop.plant.dt))
     logic = TrajectoryLogic(loop.trajectory)
-    body = loop.plant.params
-    dt = loop.plant.dt
-    state = loop.plant.initial_state
+    plant = loop.plant
+    body = plant.params
+    dt = plant.dt
+    force_gate = CommandGate(FORCE, plant.max_force, plant.invalid_command)
+    torque_gate = CommandGate(TORQUE, plant.max_torque, plant.invalid_command)
+    state = plant.initial_state
     run = Run.empty(n_steps + 1)
     for k in range(n_steps + 1):
-        t = seconds(stamp_ns(k, loop.plant.dt_ns))
+        t = seconds(stamp_ns(k, plant.dt_ns))
+        divergence = check_envelope(state, plant.envelope)
+        if divergence is not None:
+            raise LoopDiverged(t, run.slice(slice(0, k)), divergence)
         m = measure(state)
         index, sp = logic.setpoint(t, m)
         force, torque, angle_error = _commands(loop, m, sp)
-        if not _bounded(m.position, m.linear_velocity, force, torque):
-            raise LoopDiverged(t, run.slice(slice(0, k)))
         run.record(k, t, m, index, sp, force, torque, angle_error)
+        applied_force = force_gate.offer(force)
+        applied_torque = torque_gate.offer(torque)
+        run.command_rejected[k] = not (applied_force.accepted and applied_torque.accepted)
         if k < n_steps:
-            state = step(state, body, force, torque, dt)
+            state = step(state, body, applied_force.applied, applied_torque.applied, dt)
     return run
 
 

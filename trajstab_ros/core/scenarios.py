@@ -31,9 +31,16 @@ from trajstab_ros.core.parameters import (
     PLANT,
     TRAJECTORY_MANAGER,
     TRANSLATIONAL_CONTROLLER,
+    node_specs,
 )
 
 CONTROL_DT = 0.001  # s; see the module docstring
+# Robustness parameters: the schema's defaults, written out in every preset so the files
+# show them. The defaults are >= 30x above the peaks of every preset's full run at 1 kHz
+# (see parameters.PLANT_SPECS; test_scenarios re-measures them on shortened runs).
+PLANT_LIMITS = ("max_force", "max_torque", "invalid_command", "envelope_position",
+                "envelope_speed", "envelope_angular_rate")
+DIAGNOSTICS_PERIOD = node_specs(PLANT)["diagnostics_period"].default  # s, wall clock
 ONE_OVER_SQRT3 = 1.0 / math.sqrt(3.0)
 
 
@@ -77,6 +84,8 @@ def _plant(mass: float, inertia: list[float], position: list[float], velocity: l
         "duration": duration,
         "wait_for_subscribers": 1,
         "frame_id": "world",
+        **{name: node_specs(PLANT)[name].default for name in PLANT_LIMITS},
+        "diagnostics_period": DIAGNOSTICS_PERIOD,
     }
 
 
@@ -122,6 +131,7 @@ def _q1_trajectory(speed: float, max_speed: float) -> dict[str, Any]:
         # φ3 = (x-10)² + (y-10)² - 36, from 80 s on
         "phi3.shape": "circle", "phi3.center": [10.0, 10.0], "phi3.radius": 6.0,
         "phi3.switch": "time", "phi3.duration": 0.0,
+        "diagnostics_period": DIAGNOSTICS_PERIOD,
     }
 
 
@@ -142,7 +152,8 @@ def _q1(name: str, speed: float, duration: float, max_speed: float) -> Scenario:
             PLANT: _plant(Q1_MASS, [1.0, 1.0, 1.0], Q1_INITIAL_POSITION, [0.0, 0.0, 0.0],
                           [0.0, 0.0, 0.0], duration, expect_torque=False),
             TRAJECTORY_MANAGER: _q1_trajectory(speed, max_speed),
-            TRANSLATIONAL_CONTROLLER: {"mass": Q1_MASS, "k_q": 7.0},
+            TRANSLATIONAL_CONTROLLER: {"mass": Q1_MASS, "k_q": 7.0,
+                                       "diagnostics_period": DIAGNOSTICS_PERIOD},
         })
 
 
@@ -168,6 +179,7 @@ def _curve(extra: Mapping[str, Any]) -> dict[str, Any]:
         "curve.surface2.shape": "plane", "curve.surface2.normal": [0.0, 1.0, 1.0],
         "curve.surface2.offset": -10.0,
         **extra,
+        "diagnostics_period": DIAGNOSTICS_PERIOD,
     }
 
 
@@ -188,10 +200,11 @@ def _q2() -> Scenario:
             TRAJECTORY_MANAGER: _curve({
                 "law": "task_space", "speed": 5.0, "k_s": 50.0,
                 "k1_e1": 1.0, "k2_e1": 10.0, "k1_e2": 1.0, "k2_e2": 10.0}),
-            TRANSLATIONAL_CONTROLLER: {"mass": Q23_MASS, "k_q": 0.0},
+            TRANSLATIONAL_CONTROLLER: {"mass": Q23_MASS, "k_q": 0.0,
+                                       "diagnostics_period": DIAGNOSTICS_PERIOD},
             ATTITUDE_CONTROLLER: {
                 "law": "q2", "inertia": Q23_INERTIA, "k_r": 50.0, "k_omega": 20.0,
-                "target_rotvec": Q23_TARGET_ROTVEC},
+                "target_rotvec": Q23_TARGET_ROTVEC, "diagnostics_period": DIAGNOSTICS_PERIOD},
         })
 
 
@@ -216,10 +229,11 @@ def _q3() -> Scenario:
             TRAJECTORY_MANAGER: _curve({
                 "law": "passivity", "speed": 1.0, "k_phi": [1.0, 1.0, 1.0],
                 "max_speed": 0.0}),
-            TRANSLATIONAL_CONTROLLER: {"mass": Q23_MASS, "k_q": k_v / Q23_MASS},
+            TRANSLATIONAL_CONTROLLER: {"mass": Q23_MASS, "k_q": k_v / Q23_MASS,
+                                       "diagnostics_period": DIAGNOSTICS_PERIOD},
             ATTITUDE_CONTROLLER: {
                 "law": "q3", "inertia": Q23_INERTIA, "k_w": 3.0, "k_omega": 10.0,
-                "target_rotvec": Q23_TARGET_ROTVEC},
+                "target_rotvec": Q23_TARGET_ROTVEC, "diagnostics_period": DIAGNOSTICS_PERIOD},
         })
 
 

@@ -1,0 +1,269 @@
+"""Checks of what enters the loop: commands, measurements, and the state envelope.
+
+Pure functions with explicit results, shared by the nodes and ``reference.run_discrete``:
+- ``*_problem(...)`` returns None when the input is usable, else a one-line reason naming
+  the field and the value (for /diagnostics and the log);
+- ``check_envelope`` returns a ``Divergence`` naming the quantity and the parameter whose
+  limit it left (the plant stops integrating then, the run ends non-zero);
+- ``CommandGate`` applies the plant's policy for a rejected command ('hold' the last valid
+  one, or 'zero') and counts rejections.
+
+Every comparison is written so that NaN fails it (``not norm <= limit``): a non-finite value
+is always rejected, never mistaken for a small one. Limits are Euclidean norms in SI units.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from trajstab_ros.core.plant import Measurement, RigidBodyState
+
+# Largest accepted | ‖q‖ - 1 | of an incoming orientation. The plant renormalises every step
+# (‖q‖ = 1 to ~1e-16) and a float32 round trip stays within ~1e-7; a quaternion further off
+# is not something we silently renormalise: it was produced by a bug or a foreign source.
+QUATERNION_NORM_TOLERANCE = 1e-6
+
+HOLD = "hold"
+ZERO = "zero"
+INVALID_COMMAND_POLICIES = (HOLD, ZERO)
+
+FORCE = "force"
+TORQUE = "torque"
+# kind -> (unit, name of the plant parameter that limits it)
+_COMMAND_LIMITS = {FORCE: ("N", "max_force"), TORQUE: ("N*m", "max_torque")}
+
+
+def _norm(array: np.ndarray) -> float:
+    # math.hypot: no overflow for large finite components (1e200 stays finite); NaN/inf
+    # propagate (hypot(inf, nan) is inf: still rejected).
+    return math.hypot(*array.tolist())
+
+
+def _as_vector(values: Sequence[float] | np.ndarray, what: str, size: int
+               ) -> tuple[np.ndarray | None, str | None]:
+    try:
+        array = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        return None, f"{what} is not numeric: {values!r}"
+    if array.shape != (size,):
+        return None, f"{what} must have {size} values, got shape {array.shape}"
+    if not np.isfinite(array).all():
+        return None, f"{what} is not finite: {array.tolist()}"
+    return array, None
+
+
+def vector_problem(values: Sequence[float] | np.ndarray, what: str, size: int = 3
+                   ) -> str | None:
+    """None if ``values`` are ``size`` finite numbers, else why not (naming ``what``)."""
+    return _as_vector(values, what, size)[1]
+
+
+# --- commands ------------------------------------------------------------------------------
+
+
+def command_problem(kind: str, command: Sequence[float] | np.ndarray, limit: float
+                    ) -> str | None:
+    """None if the ``kind`` ('force', N, world | 'torque', N·m, body) command is 3 finite
+    values with norm ≤ ``limit``; else the reason, naming the limit parameter."""
+    unit, parameter = _COMMAND_LIMITS[kind]
+    array, problem = _as_vector(command, kind, 3)
+    if problem:
+        return problem
+    norm = _norm(array)
+    if not norm <= limit:
+        return f"{kind} |{kind}| = {norm:.6g} {unit} exceeds {parameter} = {limit:g} {unit}"
+    return None
+
+
+def force_problem(force: Sequence[float] | np.ndarray, max_force: float) -> str | None:
+    """``command_problem('force', ...)``: finite, ‖F‖ ≤ max_force (N)."""
+    return command_problem(FORCE, force, max_force)
+
+
+def torque_problem(torque: Sequence[float] | np.ndarray, max_torque: float) -> str | None:
+    """``command_problem('torque', ...)``: finite, ‖M‖ ≤ max_torque (N·m)."""
+    return command_problem(TORQUE, torque, max_torque)
+
+
+@dataclass(frozen=True)
+class CommandDecision:
+    """What the plant integrates after being offered a command: ``applied`` (N or N·m) and
+    ``problem`` (None if the offered command was accepted and is ``applied``)."""
+
+    applied: np.ndarray
+    problem: str | None = None
+
+    @property
+    def accepted(self) -> bool:
+        return self.problem is None
+
+
+def _check_policy(policy: str) -> None:
+    if policy not in INVALID_COMMAND_POLICIES:
+        raise ValueError(f"policy must be one of {', '.join(INVALID_COMMAND_POLICIES)}, "
+                         f"got {policy!r}")
+
+
+def decide_command(kind: str, command: Sequence[float] | np.ndarray, last_valid: np.ndarray,
+                   limit: float, policy: str) -> CommandDecision:
+    """The command to integrate: ``command`` if it passes ``command_problem``, otherwise
+    ``last_valid`` (policy 'hold') or zero (policy 'zero')."""
+    _check_policy(policy)
+    problem = command_problem(kind, command, limit)
+    if problem is None:
+        return CommandDecision(np.array(command, dtype=float))
+    fallback = np.array(last_valid, dtype=float) if policy == HOLD else np.zeros(3)
+    return CommandDecision(fallback, problem)
+
+
+class CommandGate:
+    """One command input of the plant ('force' or 'torque'): its limit (N or N·m), the
+    policy for a rejected command, the last valid command and a rejection counter.
+
+    ``applied`` is what the plant integrates now (zero before the first command); a
+    command timeout keeps ``applied`` as it is (the held command).
+    """
+
+    def __init__(self, kind: str, limit: float, policy: str = HOLD) -> None:
+        if kind not in _COMMAND_LIMITS:
+            raise ValueError(f"kind must be 'force' or 'torque', got {kind!r}")
+        self.kind = kind
+        self.limit = float(limit)
+        self.policy = policy
+        self.applied = np.zeros(3)
+        self.last_valid = np.zeros(3)
+        self.rejected = 0
+        _check_policy(policy)
+
+    def reconfigure(self, limit: float, policy: str) -> None:
+        """New limit/policy from the next offer on (run-time parameter change)."""
+        _check_policy(policy)
+        self.limit, self.policy = float(limit), policy
+
+    def offer(self, command: Sequence[float] | np.ndarray) -> CommandDecision:
+        """Check ``command``; accepted -> it becomes ``applied`` and ``last_valid``;
+        rejected -> ``applied`` per the policy, ``rejected`` counts it."""
+        decision = decide_command(self.kind, command, self.last_valid, self.limit, self.policy)
+        if decision.accepted:
+            self.last_valid = decision.applied
+        else:
+            self.rejected += 1
+        self.applied = decision.applied
+        return decision
+
+
+# --- measurements --------------------------------------------------------------------------
+
+
+def quaternion_problem(quaternion: Sequence[float] | np.ndarray, what: str = "orientation",
+                       tolerance: float = QUATERNION_NORM_TOLERANCE) -> str | None:
+    """None if ``quaternion`` (x, y, z, w) is finite with | ‖q‖ - 1 | ≤ ``tolerance``."""
+    array, problem = _as_vector(quaternion, what, 4)
+    if problem:
+        return problem
+    norm = _norm(array)
+    if not abs(norm - 1.0) <= tolerance:
+        return (f"{what} is not a unit quaternion: |q| = {norm:.9g} "
+                f"(tolerance {tolerance:g})")
+    return None
+
+
+def measurement_problem(measurement: Measurement,
+                        tolerance: float = QUATERNION_NORM_TOLERANCE) -> str | None:
+    """None if a measured state is usable by the controllers: position (m), linear velocity
+    (m/s) and angular velocity (rad/s) finite, quaternion finite and unit within
+    ``tolerance``. The reason names the first bad field."""
+    return (vector_problem(measurement.position, "position")
+            or quaternion_problem(measurement.quaternion, "quaternion", tolerance)
+            or vector_problem(measurement.linear_velocity, "linear_velocity")
+            or vector_problem(measurement.angular_velocity, "angular_velocity"))
+
+
+# --- envelope ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """The region the plant's state must stay in: ‖position‖ ≤ ``position`` (m, from the
+    world origin), ‖velocity‖ ≤ ``speed`` (m/s), ‖ω‖ ≤ ``angular_rate`` (rad/s; the norm is
+    the same in body and world)."""
+
+    position: float
+    speed: float
+    angular_rate: float
+
+    def __post_init__(self) -> None:
+        for name in ("position", "speed", "angular_rate"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"envelope {name} must be finite and > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class Divergence:
+    """The state left the envelope: ``quantity`` ('position' | 'speed' | 'angular_rate' |
+    'quaternion'), its norm ``value`` (may be inf or NaN), the ``limit`` and ``unit``, and
+    the plant ``parameter`` that sets the limit ('' for a non-finite quaternion)."""
+
+    quantity: str
+    value: float
+    limit: float
+    unit: str
+    parameter: str
+
+    @property
+    def message(self) -> str:
+        if not math.isfinite(self.value):
+            return f"{self.quantity} is not finite ({self.value})"
+        return (f"{self.quantity} {self.value:.6g} {self.unit} beyond {self.parameter} = "
+                f"{self.limit:g} {self.unit}")
+
+    def __str__(self) -> str:
+        return self.message
+
+
+def check_envelope(state: RigidBodyState | Measurement, envelope: Envelope
+                   ) -> Divergence | None:
+    """None while ``state`` (the plant's state or a measurement) is inside ``envelope``;
+    else the first quantity outside (position, speed, angular rate, then a non-finite
+    quaternion)."""
+    velocity = state.velocity if isinstance(state, RigidBodyState) else state.linear_velocity
+    for quantity, vector, limit, unit, parameter in (
+            ("position", state.position, envelope.position, "m", "envelope_position"),
+            ("speed", velocity, envelope.speed, "m/s", "envelope_speed"),
+            ("angular_rate", state.angular_velocity, envelope.angular_rate, "rad/s",
+             "envelope_angular_rate")):
+        norm = _norm(np.asarray(vector, dtype=float))
+        if not norm <= limit:
+            return Divergence(quantity, norm, limit, unit, parameter)
+    quaternion = np.asarray(state.quaternion, dtype=float)
+    if not np.isfinite(quaternion).all():
+        return Divergence("quaternion", math.nan, 1.0, "", "")
+    return None
+
+
+def first_outside_envelope(position: np.ndarray, velocity: np.ndarray,
+                           angular_velocity: np.ndarray, envelope: Envelope
+                           ) -> tuple[int, Divergence] | None:
+    """The first sample (index, Divergence) of a recorded run outside ``envelope``, or None.
+    Arrays (N, 3): position (m), linear velocity (m/s), angular velocity (rad/s; body or
+    world); the same quantities and limits as ``check_envelope``, vectorised."""
+    checks = (("position", position, envelope.position, "m", "envelope_position"),
+              ("speed", velocity, envelope.speed, "m/s", "envelope_speed"),
+              ("angular_rate", angular_velocity, envelope.angular_rate, "rad/s",
+               "envelope_angular_rate"))
+    norms = [np.linalg.norm(np.asarray(values, dtype=float).reshape(-1, 3), axis=1)
+             for _, values, _, _, _ in checks]
+    outside = np.zeros(len(norms[0]), dtype=bool)
+    for norm, (_, _, limit, _, _) in zip(norms, checks, strict=True):
+        outside |= ~(norm <= limit)
+    if not outside.any():
+        return None
+    k = int(np.argmax(outside))
+    for norm, (quantity, _, limit, unit, parameter) in zip(norms, checks, strict=True):
+        if not norm[k] <= limit:
+            return k, Divergence(quantity, float(norm[k]), limit, unit, parameter)
+    raise AssertionError("unreachable")
