@@ -382,6 +382,7 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
             recorder = Recorder(bag, context=context, use_sim_time=True)
         except BagError as error:
             raise CliError(str(error)) from None
+        recorder.set_custom_data(custom_data)  # the run record, in metadata.yaml
         nodes.append(recorder)
         monitor = RunMonitorNode(_target_quaternion(setup.loop), context=context,
                                  frame_id=setup.loop.plant.frame_id)
@@ -406,7 +407,6 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
         if recorder.error is not None:
             raise CliError(f"recording failed: {recorder.error}")
         recorder.close()
-        _set_custom_data(recorder, custom_data)
         return result
     finally:
         if recorder is not None:
@@ -419,17 +419,6 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
         for node in reversed(nodes):
             node.destroy_node()
         context.try_shutdown()
-
-
-def _set_custom_data(recorder, custom: Mapping[str, str]) -> None:
-    """Store the run record in the bag's metadata.yaml custom_data (after the recorder
-    finalised it)."""
-    from trajstab_ros.bag.metadata import BagMetadata
-
-    path = Path(recorder.bag_path) / "metadata.yaml"
-    metadata = BagMetadata.from_yaml(path.read_text())
-    metadata.custom_data.update(custom)
-    path.write_text(metadata.to_yaml())
 
 
 def _spin_lockstep(graph, recorder, monitor, executor, progress: Progress,

@@ -13,8 +13,7 @@ No rclpy.init is needed: messages are (de)serialised with ``rclpy.serialization`
 from __future__ import annotations
 
 import json
-import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,7 +21,6 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PoseStamped, QuaternionStamped, TwistStamped, Vector3Stamped
 from rclpy.serialization import deserialize_message, serialize_message
-from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -30,18 +28,10 @@ from trajstab_ros.analysis import Series, first_order_distance
 from trajstab_ros.bag import BagReader, BagWriter, QosProfile
 from trajstab_ros.core import parameters as schema
 from trajstab_ros.core.config import LoopConfig, segment_path_spec
-from trajstab_ros.core.guidance import MotionSetpoint
 from trajstab_ros.core.paths import PlanarPath
-from trajstab_ros.core.plant import Measurement, seconds
+from trajstab_ros.core.plant import seconds
 from trajstab_ros.core.reference import Run
-from trajstab_ros.nodes.conversions import (
-    force_to_msg,
-    measurement_to_msgs,
-    ns_to_stamp,
-    setpoint_to_msgs,
-    stamp_to_ns,
-    torque_to_msg,
-)
+from trajstab_ros.nodes.conversions import stamp_to_ns
 from trajstab_ros.nodes.markers import path_markers
 from trajstab_ros.nodes.recorder import CONTRACT_TOPICS
 from trajstab_ros.nodes.run_monitor import attitude_setpoint_msg
@@ -67,60 +57,108 @@ def contract_qos(topic: str) -> QosProfile:
                       durability=spec.durability)
 
 
+def _stamped_layout(frame_id: str) -> tuple[bytes, int]:
+    """(frame_id bytes with NUL, offset of the first float64) of a Header-first CDR message."""
+    frame = frame_id.encode("utf-8") + b"\0"
+    end = 16 + len(frame)
+    return frame, 4 + -(-(end - 4) // 8) * 8
+
+
+def encode_stamped_fast(stamps_ns: np.ndarray, values: np.ndarray, frame_id: str
+                        ) -> list[bytes]:
+    """CDR (little endian) of n messages std_msgs/Header + ``values.shape[1]`` float64, the
+    layout of PoseStamped, TwistStamped, AccelStamped, WrenchStamped, Vector3Stamped: the
+    bytes ``serialize_message`` produces, built for all rows at once (see
+    ``decode_stamped_fast`` for the layout)."""
+    values = np.ascontiguousarray(values, dtype="<f8")
+    n, count = values.shape
+    frame, offset = _stamped_layout(frame_id)
+    length = offset + 8 * count
+    rows = np.zeros((n, length), dtype=np.uint8)
+    rows[:, 1] = 1  # encapsulation: CDR little endian
+    sec, nanosec = np.divmod(np.asarray(stamps_ns, dtype=np.int64), 1_000_000_000)
+    rows[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
+    rows[:, 8:12] = nanosec.astype("<u4").view(np.uint8).reshape(n, 4)
+    rows[:, 12:16] = np.frombuffer(np.uint32(len(frame)).astype("<u4").tobytes(), np.uint8)
+    rows[:, 16:16 + len(frame)] = np.frombuffer(frame, np.uint8)
+    rows[:, offset:] = values.view(np.uint8).reshape(n, 8 * count)
+    data = rows.tobytes()
+    return [data[i * length:(i + 1) * length] for i in range(n)]
+
+
+def encode_clock_fast(stamps_ns: np.ndarray) -> list[bytes]:
+    """CDR of rosgraph_msgs/Clock for every stamp (12 bytes each)."""
+    sec, nanosec = np.divmod(np.asarray(stamps_ns, dtype=np.int64), 1_000_000_000)
+    rows = np.zeros((len(sec), 12), dtype=np.uint8)
+    rows[:, 1] = 1
+    rows[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(-1, 4)
+    rows[:, 8:12] = nanosec.astype("<u4").view(np.uint8).reshape(-1, 4)
+    data = rows.tobytes()
+    return [data[i * 12:(i + 1) * 12] for i in range(len(sec))]
+
+
 def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[str, str],
-                  target_quaternion: np.ndarray | None = None,
-                  progress: Callable[[float, float], None] | None = None) -> int:
+                  target_quaternion: np.ndarray | None = None) -> int:
     """Write ``run`` as the graph's topics into the new bag directory ``path``.
 
-    Per sample k with stamp t_k (log time t_k): plant/pose, plant/twist, /clock,
-    trajectory/{velocity,accel}_setpoint, trajectory/error, control/force, control/torque
-    (when the loop has an attitude controller), and trajectory/segment when the active
-    segment changes; trajectory/markers and attitude/setpoint once at t_0. ``progress`` is
-    called as (t_k, path error) now and then. Returns the number of messages written.
+    Per sample k with stamp t_k (log time t_k), in the order the graph publishes them:
+    plant/pose, plant/twist, /clock, trajectory/{velocity,accel}_setpoint, trajectory/error,
+    trajectory/segment (when the active segment changes), control/force, control/torque
+    (when the loop has an attitude controller); trajectory/markers and attitude/setpoint
+    once at t_0. The values are those the nodes would publish (angular velocity in world,
+    error x = φ1, y = φ2, z = ṡ_des − ṡ). Returns the number of messages written.
     """
+    for name in ("position", "quaternion", "velocity", "angular_velocity", "phi1", "phi2",
+                 "speed_error", "velocity_setpoint", "accel_setpoint", "force", "torque"):
+        if not np.all(np.isfinite(getattr(run, name))):  # no NaN reaches a message
+            raise RunBagError(f"run.{name} is not finite: nothing written")
     frame = loop.plant.frame_id
     segments = loop.trajectory.segments
-    topics = ["plant/pose", "plant/twist", "/clock", "trajectory/velocity_setpoint",
-              "trajectory/accel_setpoint", ERROR, SEGMENT, MARKERS, "control/force"]
+    n = len(run)
+    stamps = np.arange(n, dtype=np.int64) * loop.plant.dt_ns
+    zeros = np.zeros((n, 3))
+    per_step: list[tuple[str, list[bytes]]] = [
+        ("plant/pose", encode_stamped_fast(stamps, np.hstack([run.position, run.quaternion]),
+                                           frame)),
+        ("plant/twist", encode_stamped_fast(
+            stamps, np.hstack([run.velocity, run.angular_velocity]), frame)),
+        ("/clock", encode_clock_fast(stamps)),
+        ("trajectory/velocity_setpoint", encode_stamped_fast(
+            stamps, np.hstack([run.velocity_setpoint, zeros]), frame)),
+        ("trajectory/accel_setpoint", encode_stamped_fast(
+            stamps, np.hstack([run.accel_setpoint, zeros]), frame)),
+        (ERROR, encode_stamped_fast(
+            stamps, np.stack([run.phi1, run.phi2, run.speed_error], axis=1), frame)),
+    ]
+    commands = [("control/force", encode_stamped_fast(stamps, np.hstack([run.force, zeros]),
+                                                      frame))]
     if loop.attitude is not None:
-        topics += ["control/torque", ATTITUDE_SETPOINT]
+        commands.append(("control/torque", encode_stamped_fast(
+            stamps, np.hstack([zeros, run.torque]), "body")))
+    switches = {k: run.segment[k] for k in range(n)
+                if k == 0 or run.segment[k] != run.segment[k - 1]}
+    topics = [topic for topic, _ in per_step] + [SEGMENT, MARKERS] + \
+        [topic for topic, _ in commands]
+    if loop.attitude is not None:
+        topics.append(ATTITUDE_SETPOINT)
     with BagWriter(path, custom_data=custom_data) as writer:
+        names = {topic: topic if topic.startswith("/") else "/" + topic for topic in topics}
         for topic in topics:
-            name = topic if topic.startswith("/") else "/" + topic
-            writer.add_topic(name, CONTRACT_TOPICS[topic].type, [contract_qos(topic)])
-
-        def put(topic: str, msg: Any, t_ns: int) -> None:
-            writer.write(topic if topic.startswith("/") else "/" + topic,
-                         serialize_message(msg), t_ns)
-
-        put(MARKERS, path_markers([(s.name, s.path) for s in segments], frame), 0)
+            writer.add_topic(names[topic], CONTRACT_TOPICS[topic].type, [contract_qos(topic)])
+        writer.write(names[MARKERS], serialize_message(
+            path_markers([(s.name, s.path) for s in segments], frame)), 0)
         if loop.attitude is not None:
-            put(ATTITUDE_SETPOINT, attitude_setpoint_msg(target_quaternion, 0, frame), 0)
-        step_ns = loop.plant.dt_ns
-        active = -1
-        for k in range(len(run)):
-            t_ns = k * step_ns
-            measurement = Measurement(run.position[k], run.quaternion[k], run.velocity[k],
-                                      run.angular_velocity[k])
-            pose, twist = measurement_to_msgs(measurement, t_ns, frame)
-            setpoint = MotionSetpoint(run.velocity_setpoint[k], run.accel_setpoint[k],
-                                      float(run.phi1[k]), float(run.phi2[k]),
-                                      float(run.speed_error[k]), bool(run.singular[k]))
-            velocity, accel, error = setpoint_to_msgs(setpoint, t_ns, frame)
-            put("plant/pose", pose, t_ns)
-            put("plant/twist", twist, t_ns)
-            put("/clock", Clock(clock=ns_to_stamp(t_ns)), t_ns)
-            put("trajectory/velocity_setpoint", velocity, t_ns)
-            put("trajectory/accel_setpoint", accel, t_ns)
-            put(ERROR, error, t_ns)
-            if run.segment[k] != active:
-                active = int(run.segment[k])
-                put(SEGMENT, String(data=segments[active].name), t_ns)
-            put("control/force", force_to_msg(run.force[k], t_ns, frame), t_ns)
-            if loop.attitude is not None:
-                put("control/torque", torque_to_msg(run.torque[k], t_ns, "body"), t_ns)
-            if progress is not None and k % 500 == 0:
-                progress(seconds(t_ns), math.hypot(run.phi1[k], run.phi2[k]))
+            writer.write(names[ATTITUDE_SETPOINT], serialize_message(
+                attitude_setpoint_msg(target_quaternion, 0, frame)), 0)
+        for k in range(n):
+            t_ns = int(stamps[k])
+            for topic, datas in per_step:
+                writer.write(names[topic], datas[k], t_ns)
+            if k in switches:
+                writer.write(names[SEGMENT], serialize_message(
+                    String(data=segments[int(switches[k])].name)), t_ns)
+            for topic, datas in commands:
+                writer.write(names[topic], datas[k], t_ns)
         return writer.message_count
 
 
