@@ -48,12 +48,28 @@ def console_scripts() -> list[str]:
     return sorted(names)
 
 
+def _optional_imports(tree: ast.AST) -> set[int]:
+    """ids of import nodes guarded by `try: ... except ImportError` (optional features)."""
+    guarded: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Try) and any(
+                isinstance(h.type, ast.Name) and h.type.id in ("ImportError",
+                                                               "ModuleNotFoundError")
+                for h in node.handlers):
+            guarded.update(id(inner) for stmt in node.body for inner in ast.walk(stmt))
+    return guarded
+
+
 def runtime_imports() -> set[str]:
-    """Top-level modules imported anywhere in the package, minus stdlib and itself."""
+    """Top-level modules the package needs (imported anywhere, not optional), minus stdlib
+    and itself."""
     found: set[str] = set()
     for path in (ROOT / PACKAGE).rglob("*.py"):
         tree = ast.parse(path.read_text(), filename=str(path))
+        optional = _optional_imports(tree)
         for node in ast.walk(tree):
+            if id(node) in optional:
+                continue
             if isinstance(node, ast.Import):
                 found.update(alias.name.split(".")[0] for alias in node.names)
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
