@@ -47,7 +47,8 @@ class Series:
     ``error`` (N, 3): φ1, φ2, ṡ_des − ṡ as on trajectory/error; ``segment`` (N,) int
     indices into ``segment_names``; ``quaternion`` (N, 4) x, y, z, w body→world or None;
     ``target_quaternion`` (N, 4) the attitude target in force at each step, or None;
-    ``distance`` (N,) m, first-order distance to the active path, or None.
+    ``distance`` (N,) m, first-order distance to the active path, or None;
+    ``angular_velocity`` (N, 3) rad/s, world, as on plant/twist, or None.
     """
 
     t: np.ndarray
@@ -59,11 +60,12 @@ class Series:
     quaternion: np.ndarray | None = None
     target_quaternion: np.ndarray | None = None
     distance: np.ndarray | None = None
+    angular_velocity: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.t)
         for name in ("position", "velocity", "error", "segment", "quaternion",
-                     "target_quaternion", "distance"):
+                     "target_quaternion", "distance", "angular_velocity"):
             value = getattr(self, name)
             if value is not None and len(value) != n:
                 raise ValueError(f"Series.{name} has {len(value)} rows, t has {n}")

@@ -550,19 +550,19 @@ def make_figures(run_bag, out: Path, title: str) -> list[Path]:
         raise CliError(f"cannot write figures to {out}: {error.strerror}") from None
 
 
-def divergence(series) -> str | None:
-    """The reference loop's divergence criterion (core.reference.DIVERGENCE_LIMIT) applied to
-    a recorded run: the laws' bounded fallbacks keep a diverged loop finite, so the plant
-    node alone does not notice. None if the run stayed within it."""
-    from trajstab_ros.core.reference import DIVERGENCE_LIMIT
+def divergence(series, envelope) -> str | None:
+    """The first recorded state outside the plant's envelope (``core.validation``, the
+    criterion of the reference loop), as the reference loop words it; None if inside."""
+    from trajstab_ros.core.validation import first_outside_envelope
 
-    state = np.hstack([series.position, series.velocity])
-    bad = ~np.all(np.isfinite(state) & (np.abs(state) <= DIVERGENCE_LIMIT), axis=1)
-    if not np.any(bad):
+    angular = (series.angular_velocity if series.angular_velocity is not None
+               else np.zeros_like(series.position))
+    outside = first_outside_envelope(series.position, series.velocity, angular, envelope)
+    if outside is None:
         return None
-    t = float(series.t[int(np.argmax(bad))])
-    return (f"closed loop diverged at t = {t:.6g} s (state beyond {DIVERGENCE_LIMIT:g} or not "
-            "finite); a faster rate (smaller dt) or a speed limit may help")
+    k, reason = outside
+    return (f"closed loop diverged at t = {series.t[k]:.6g} s: {reason}; a faster rate "
+            "(smaller dt) or a speed limit may help")
 
 
 def _bag_title(run_bag) -> str:
@@ -610,7 +610,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     loop_wall = result.wall
     run_wall = time.monotonic() - started
     run_bag = _read_bag(bag)
-    failure = result.failure or divergence(run_bag.series)
+    failure = result.failure or divergence(run_bag.series, setup.loop.plant.envelope)
     report = analyse(run_bag.series)
     figures = make_figures(run_bag, out, f"{setup.name} ({args.engine})")
     total_wall = time.monotonic() - started

@@ -12,6 +12,7 @@ No rclpy.init is needed: messages are (de)serialised with ``rclpy.serialization`
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -352,7 +353,7 @@ def read_run_bag(path: str | Path) -> RunBag:
     t = np.array([seconds(int(s)) for s in stamps])
     series = Series(t=t, position=pose_v[:, :3], velocity=twist_v[:, :3], error=error_v,
                     segment=segment, segment_names=tuple(names), quaternion=pose_v[:, 3:7],
-                    target_quaternion=target)
+                    target_quaternion=target, angular_velocity=twist_v[:, 3:6])
     bag = RunBag(path=path, series=series, curves=curves, info=info, namespace=namespace,
                  message_counts={n: s.message_count for n, s in reader.topics.items()})
     distance = path_distances(bag)
@@ -363,10 +364,7 @@ def read_run_bag(path: str | Path) -> RunBag:
 
 
 def _with_distance(series: Series, distance: np.ndarray) -> Series:
-    return Series(t=series.t, position=series.position, velocity=series.velocity,
-                  error=series.error, segment=series.segment,
-                  segment_names=series.segment_names, quaternion=series.quaternion,
-                  target_quaternion=series.target_quaternion, distance=distance)
+    return dataclasses.replace(series, distance=distance)
 
 
 # ---------------------------------------------------------------- geometry from parameters
