@@ -254,22 +254,37 @@ def test_ros_and_reference_engines_agree(runs, scenario):
         assert a["path_error_max"] == pytest.approx(b["path_error_max"], rel=1e-9)
 
 
-@pytest.mark.parametrize("engine", ["reference", "ros"])
-def test_a_diverging_run_exits_1_and_keeps_what_it_recorded(engine, tmp_path, monkeypatch,
-                                                            capfd):
-    # φ3 entered at 0.1 s from far away: its cubic field is far outside the 1 kHz
-    # stability region, the loop blows up within a few steps.
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(next_domain_id()))
-    code = _main(["run", "q1", "--engine", engine, "--duration", "0.3", "--out", str(tmp_path),
-                  "-p", "phi1.duration:=0.05", "-p", "phi2.duration:=0.05"])
-    assert code == cli.EXIT_RUNTIME
-    error = capfd.readouterr().err.strip().splitlines()[-1]
-    assert "diverged at t = 0.1" in error
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["failure"].startswith("closed loop diverged at t = 0.1")
-    names = [s["name"] for s in summary["metrics"]["segments"]]
-    assert names == ["phi1", "phi2", "phi3"]
-    assert png_size(tmp_path / "trajectory.png") == PNG_SIZE
+def test_a_run_leaving_the_envelope_exits_1_and_keeps_what_it_recorded(tmp_path, capfd,
+                                                                       monkeypatch):
+    # The plant's envelope defines divergence. From (-7, -2) (|p| = 7.28 m) the Q1 field
+    # takes the body through |p| = 7.35 m early on: a deterministic "divergence".
+    envelope = 7.35
+    failures, outs = {}, {}
+    for engine in ("reference", "ros"):
+        monkeypatch.setenv("ROS_DOMAIN_ID", str(next_domain_id()))
+        outs[engine] = tmp_path / engine
+        code = _main(["run", "q1", "--engine", engine, "--duration", "0.3",
+                      "--out", str(outs[engine]), "-p", f"plant.envelope_position:={envelope}",
+                      "-p", "plant.initial_position:=[-7, -2, 0]"])
+        assert code == cli.EXIT_RUNTIME
+        error = capfd.readouterr().err.strip().splitlines()[-1]
+        summary = json.loads((outs[engine] / "summary.json").read_text())
+        failures[engine] = summary["failure"]
+        assert failures[engine] in error
+        assert png_size(outs[engine] / "trajectory.png") == PNG_SIZE
+    assert failures["reference"] == failures["ros"]
+    # The time in the message is the first recorded state outside (the ROS plant records
+    # it; the reference loop stops before it), computed here from the ROS bag.
+    poses = read_mcap_ros2(outs["ros"] / "bag")["/plant/pose"]
+    norms = [(np.linalg.norm([m.pose.position.x, m.pose.position.y, m.pose.position.z]),
+              _stamp(m)) for _, m in poses]
+    first_outside = next(stamp for norm, stamp in norms if norm > envelope) / 1e9
+    assert 0.0 < first_outside < 0.3
+    assert failures["ros"].startswith(f"closed loop diverged at t = {first_outside:.6g} s: "
+                                      f"position")
+    assert f"beyond envelope_position = {envelope:g} m" in failures["ros"]
+    reference_poses = read_mcap_ros2(outs["reference"] / "bag")["/plant/pose"]
+    assert _stamp(reference_poses[-1][1]) / 1e9 < first_outside
 
 
 def test_rerun_into_the_same_directory_replaces_the_bag(tmp_path):
