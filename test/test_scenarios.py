@@ -110,3 +110,26 @@ def test_missing_file_and_unknown_scenario():
         scenarios.load_params_file("/nonexistent/params.yaml")
     with pytest.raises(ScenarioError, match="known: q1, q1_fast, q2, q3"):
         scenarios.get_scenario("q4")
+
+
+@pytest.mark.parametrize("name", sorted(scenarios.SCENARIOS))
+def test_preset_transients_stay_far_inside_the_command_limits_and_the_envelope(name):
+    """The first 2 s hold the start-up transients (q2 peaks there: 1854 N, 21 m/s). Full
+    runs, measured once (parameters.PLANT_SPECS): no rejection, no envelope exit, margins
+    >= 30x; here at least 10x on the shortened runs."""
+    from trajstab_ros.core import reference
+
+    loop = config.loop_config_from_parameters(scenarios.get_scenario(name).parameters)
+    run = reference.run_discrete(loop, 2.0)
+    assert not run.command_rejected.any() and not run.singular.any()
+    peaks = {
+        "force": (np.linalg.norm(run.force, axis=1).max(), loop.plant.max_force),
+        "torque": (np.linalg.norm(run.torque, axis=1).max(), loop.plant.max_torque),
+        "position": (np.linalg.norm(run.position, axis=1).max(),
+                     loop.plant.envelope.position),
+        "speed": (np.linalg.norm(run.velocity, axis=1).max(), loop.plant.envelope.speed),
+        "angular_rate": (np.linalg.norm(run.angular_velocity, axis=1).max(),
+                         loop.plant.envelope.angular_rate),
+    }
+    for quantity, (peak, limit) in peaks.items():
+        assert peak * 10.0 <= limit, (quantity, peak, limit)

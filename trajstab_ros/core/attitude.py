@@ -232,6 +232,19 @@ def _zero_command() -> AttitudeCommand:
     return AttitudeCommand(np.zeros(3), 0.0, np.zeros(3), True)
 
 
+def _finite_command(command: AttitudeCommand) -> AttitudeCommand:
+    """The command, or the zero (singular) command if anything in it overflowed (ω×Jω for
+    absurd rates): a non-finite torque never leaves a law."""
+    values = (*command.torque.tolist(), command.angle_error, *command.error.tolist())
+    return command if all(map(math.isfinite, values)) else _zero_command()
+
+
+# Q3: ω_d = k_w (1 - nᵀn_c)(n_c × n) vanishes where n ∥ n_c or n ≈ 0 (the identity attitude)
+# although the attitude is off the target: no desired rate, no restoring torque. Flagged
+# singular when ‖n × n_c‖ < this (rad²) while ‖n - n_c‖ and |1 - nᵀn_c| exceed it.
+_Q3_NO_RATE = 1e-3
+
+
 # --------------------------------------------------------------------------- laws
 
 
@@ -266,7 +279,7 @@ def q2_torque(inertia: np.ndarray, rotation: np.ndarray, omega_body: np.ndarray,
     torque = _cross(omega, inertia @ omega) - gains.k_omega * omega - gains.k_r * error
     angle = geodesic_angle(rotation, target)
     # At π from the target e_r = -sin(π)·axis = 0: no restoring torque (unstable equilibrium).
-    return AttitudeCommand(torque, angle, error, math.pi - angle < _NEAR_PI)
+    return _finite_command(AttitudeCommand(torque, angle, error, math.pi - angle < _NEAR_PI))
 
 
 def q3_desired_rate(rotvec: np.ndarray, target_rotvec: np.ndarray, k_w: float,
@@ -312,9 +325,16 @@ def q3_torque(inertia: np.ndarray, rotation: np.ndarray, omega_body: np.ndarray,
     n = matrix_to_rotvec(rotation)
     # The log map (and so n and ṅ) jumps at π: flag it.
     singular = math.pi - math.sqrt(float(n @ n)) < _NEAR_PI
+    gap = 1.0 - float(n @ n_c)
+    n_cross_target = _cross(n, n_c)
+    offset = n - n_c
+    if (math.sqrt(float(n_cross_target @ n_cross_target)) < _Q3_NO_RATE
+            and abs(gap) > _Q3_NO_RATE and math.sqrt(float(offset @ offset)) > _Q3_NO_RATE):
+        singular = True
     omega_d, omega_d_dot = q3_desired_rate(n, n_c, gains.k_w, omega)
     torque = (_cross(omega, inertia @ omega) + inertia @ omega_d_dot
               - gains.k_omega * (omega - omega_d))
     angle = geodesic_angle(rotation, _target_matrix(float(n_c[0]), float(n_c[1]),
                                                      float(n_c[2])))
-    return AttitudeCommand(torque, angle, np.array([1.0 - float(n @ n_c), 0.0, 0.0]), singular)
+    return _finite_command(AttitudeCommand(torque, angle, np.array([gap, 0.0, 0.0]),
+                                           singular))

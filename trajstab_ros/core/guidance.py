@@ -24,6 +24,24 @@ GRADIENT_EPS = 1e-6
 # Below this sine of the angle between ∇φ1 and ∇φ2 the surfaces are tangent: the space
 # curve's tangent is undefined and J is not invertible (handled as above).
 SINE_EPS = 1e-6
+# Near a singular point the seed's laws are exact but ill-conditioned: Q1's u_s = ṡ_d/‖∇φ‖
+# in size, Q2's J⁻¹ and every normal's rate grow like 1/‖∇φ‖ or 1/sin. ``singular`` is
+# reported there too (the nodes warn), not only where the fallback acts: within
+# NEAR_CRITICAL_DISTANCE (m) of a critical point of a field, estimated as
+# ‖∇φ‖/‖∇²φ‖∞ (exactly the distance to a circle's centre or a cylinder's axis; inf on lines
+# and planes, scale-free in φ), and where the surfaces' normals are within NEAR_SINE of
+# parallel (0.06°). At 1 cm from a circle's centre Q1 asks ~ṡ_d/(2·0.01) = 100 m/s.
+NEAR_CRITICAL_DISTANCE = 0.01
+NEAR_SINE = 1e-3
+# Hard bounds on every setpoint (m/s, m/s²), a numerical guard rather than a physical
+# limit (that is ``max_speed`` here and the plant's ``max_force``): between the fallback
+# threshold and the near band the exact laws can ask for ~ṡ/GRADIENT_EPS and accelerations
+# ~1/GRADIENT_EPS² larger still; beyond these bounds the setpoint is scaled down (velocity
+# with its consistent derivative, see saturate_velocity) and ``singular`` is reported.
+# Far above what the seed's fields ask anywhere in the presets' workspace (its cubic Q1
+# field asks ~1e6 m/s 20 m off phi1; the preset runs peak at 21 m/s and 2.9e4 m/s²).
+SETPOINT_SPEED_LIMIT = 1e8
+SETPOINT_ACCEL_LIMIT = 1e12
 
 
 @dataclass(frozen=True)
@@ -64,8 +82,10 @@ class MotionSetpoint:
 
     ``velocity`` v_d (m/s) and ``acceleration`` feed-forward (m/s²), shape (3,);
     ``phi1``/``phi2`` the path errors (phi2 = 0 on planar paths); ``speed_error`` ṡ_des - ṡ;
-    ``singular`` True when the law hit a singular point and returned a bounded fallback.
-    Never contains NaN or inf.
+    ``singular`` True when the state is at or near a singular point (a bounded fallback, the
+    near band, a setpoint bound, or unusable input: see the module constants). Never
+    contains NaN or inf; ‖velocity‖ ≤ SETPOINT_SPEED_LIMIT, ‖acceleration‖ ≤
+    SETPOINT_ACCEL_LIMIT.
     """
 
     velocity: np.ndarray
@@ -86,17 +106,54 @@ def _unusable(phi1: float = 0.0, phi2: float = 0.0) -> MotionSetpoint:
     return MotionSetpoint(np.zeros(3), np.zeros(3), phi1, phi2, 0.0, True)
 
 
+def _overflow_safe_unit(vector: np.ndarray) -> np.ndarray:
+    """vector/‖vector‖ for finite components whose norm overflows float64."""
+    scaled = vector / float(np.abs(vector).max())
+    return scaled / math.hypot(*scaled.tolist())
+
+
+def _bounded_setpoint(velocity: np.ndarray, acceleration: np.ndarray, phi1: float,
+                      phi2: float, speed_error: float, singular: bool) -> MotionSetpoint:
+    """The last step of every law: a non-finite result (overflow for absurd states) becomes
+    the zero command, a setpoint beyond the hard bounds is scaled to them; both singular."""
+    values = (*velocity.tolist(), *acceleration.tolist(), phi1, phi2, speed_error)
+    if not all(map(math.isfinite, values)):
+        return _unusable(phi1, phi2)
+    if math.hypot(*values[:3]) > SETPOINT_SPEED_LIMIT:
+        velocity, acceleration = saturate_velocity(velocity, acceleration, SETPOINT_SPEED_LIMIT)
+        singular = True
+    accel_norm = math.hypot(*acceleration.tolist())
+    if accel_norm > SETPOINT_ACCEL_LIMIT:
+        acceleration = (acceleration * (SETPOINT_ACCEL_LIMIT / accel_norm)
+                        if math.isfinite(accel_norm)
+                        else _overflow_safe_unit(acceleration) * SETPOINT_ACCEL_LIMIT)
+        singular = True
+    if not (np.isfinite(velocity).all() and np.isfinite(acceleration).all()):
+        return _unusable(phi1, phi2)  # the scaling itself overflowed (inf·0)
+    return MotionSetpoint(velocity, acceleration, phi1, phi2, speed_error, singular)
+
+
+def _near_critical(gradient_norm: float, hessian_inf_norm: float) -> bool:
+    """‖∇φ‖/‖∇²φ‖∞ < NEAR_CRITICAL_DISTANCE, without dividing."""
+    return gradient_norm < NEAR_CRITICAL_DISTANCE * hessian_inf_norm
+
+
 def saturate_velocity(velocity: np.ndarray, velocity_rate: np.ndarray,
                       max_speed: float) -> tuple[np.ndarray, np.ndarray]:
     """Scale ``velocity`` to at most ``max_speed`` (0 = off) and return the consistent time
     derivative: for ‖v‖ > max, d/dt(v max/‖v‖) = (I - v̂v̂ᵀ) v̇ max/‖v‖."""
     if max_speed <= 0.0:
         return velocity, velocity_rate
-    norm = math.sqrt(float(velocity @ velocity))
-    if norm <= max_speed:
+    norm = math.hypot(*velocity.tolist())
+    if norm <= max_speed or math.isnan(norm):  # (NaN, inf: left to the caller's guard)
         return velocity, velocity_rate
-    unit = velocity / norm
-    scale = max_speed / norm
+    if math.isinf(norm):
+        if not np.isfinite(velocity).all():
+            return velocity, velocity_rate
+        unit = _overflow_safe_unit(velocity)
+    else:
+        unit = velocity / norm
+    scale = max_speed / norm  # 0 if the norm overflowed: the rate term vanishes
     return unit * max_speed, (velocity_rate - unit * float(unit @ velocity_rate)) * scale
 
 
@@ -127,14 +184,16 @@ def field_setpoint(path: PlanarPath, position: np.ndarray, velocity: np.ndarray,
     grad_sq = gx * gx + gy * gy
     # At a critical point of φ (e.g. a circle's centre) J is not invertible, the tangent and
     # the normalised field are undefined: drop u_s, use the plain field, report it.
-    singular = grad_sq < GRADIENT_EPS * GRADIENT_EPS
+    fallback = grad_sq < GRADIENT_EPS * GRADIENT_EPS
+    singular = fallback or _near_critical(
+        math.sqrt(grad_sq), max(abs(hxx) + abs(hxy), abs(hyx) + abs(hyy)))
     # Rates along the motion: ∇φ̇ = ∇²φ q̇, φ̇ = ∇φ·q̇, d‖∇φ‖²/dt = 2 ∇φ·∇φ̇, τ = (φ_y, -φ_x).
     gx_dot, gy_dot = hxx * x_dot + hxy * y_dot, hyx * x_dot + hyy * y_dot
     phi_dot = gx * x_dot + gy * y_dot
     grad_sq_dot = 2.0 * (gx * gx_dot + gy * gy_dot)
     tx, ty, tx_dot, ty_dot = gy, -gx, gy_dot, -gx_dot
 
-    if singular:
+    if fallback:
         usx = usy = usx_dot = usy_dot = 0.0
     else:
         # u_s = ṡ_d R(θ) τ/‖∇φ‖², R(θ) = [[cos θ, sin θ], [-sin θ, cos θ]].
@@ -145,7 +204,7 @@ def field_setpoint(path: PlanarPath, position: np.ndarray, velocity: np.ndarray,
         ratio = grad_sq_dot / grad_sq
         usx, usy = scale * rx, scale * ry
         usx_dot, usy_dot = scale * (rx_dot - rx * ratio), scale * (ry_dot - ry * ratio)
-    if gains.normalized and not singular:
+    if gains.normalized and not fallback:
         # u_e = -k_e φ ∇φ/‖∇φ‖²
         a = -gains.k_e * phi / grad_sq
         a_dot = -gains.k_e * (phi_dot - phi * grad_sq_dot / grad_sq) / grad_sq
@@ -158,7 +217,7 @@ def field_setpoint(path: PlanarPath, position: np.ndarray, velocity: np.ndarray,
                           usy_dot + a_dot * gy + a * gy_dot, 0.0])
     v_bar, v_bar_dot = saturate_velocity(v_bar, v_bar_dot, gains.max_speed)
     speed_error = gains.speed - (tx * x_dot + ty * y_dot)
-    return MotionSetpoint(v_bar, v_bar_dot, float(phi), 0.0, speed_error, singular)
+    return _bounded_setpoint(v_bar, v_bar_dot, float(phi), 0.0, speed_error, singular)
 
 
 # --------------------------------------------------------------------------- Q2 / Q3
@@ -196,7 +255,8 @@ class CurveFrame:
     ``jacobian`` rows: t̂ = (∇φ1×∇φ2)/‖∇φ1×∇φ2‖, ∇φ1/‖∇φ1‖, ∇φ2/‖∇φ2‖; ``jacobian_rate`` J̇
     along the velocity (each row's d/dt via the Hessians: d/dt(w/‖w‖) = (I - ŵŵᵀ) ẇ/‖w‖).
     At singular points (``singular``) the norms are regularised and the rate of an
-    undefined direction is taken as zero, so everything stays bounded.
+    undefined direction is taken as zero, so everything stays bounded; ``near_singular``
+    also covers the near band, where the exact frame is used but is ill-conditioned.
     Tuples of floats: the laws run every control step and numpy is slow on 3-vectors.
     """
 
@@ -213,6 +273,7 @@ class CurveFrame:
     normal1_rate: Vec3
     normal2_rate: Vec3
     singular: bool
+    near_singular: bool = False  # singular, or within the near band (see NEAR_*)
 
     @property
     def jacobian(self) -> np.ndarray:
@@ -247,24 +308,31 @@ def _field_at(phi, position: np.ndarray, velocity: Vec3):
     g = tuple(grad.tolist())
     h = hess.tolist()
     hv = (_dot(h[0], velocity), _dot(h[1], velocity), _dot(h[2], velocity))
-    return float(value), g, hv
+    h_inf = max(abs(h[0][0]) + abs(h[0][1]) + abs(h[0][2]),
+                abs(h[1][0]) + abs(h[1][1]) + abs(h[1][2]),
+                abs(h[2][0]) + abs(h[2][1]) + abs(h[2][2]))
+    return float(value), g, hv, h_inf
 
 
 def curve_frame(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray) -> CurveFrame | None:
     """J(q), J̇(q, q̇) and the fields of a space curve; None if a field is not finite there."""
     q = np.asarray(position, dtype=float)
     v: Vec3 = (float(velocity[0]), float(velocity[1]), float(velocity[2]))
-    phi1, grad1, hess1_v = _field_at(path.phi1, q, v)
-    phi2, grad2, hess2_v = _field_at(path.phi2, q, v)
-    if not all(map(math.isfinite, (phi1, phi2, *grad1, *grad2, *hess1_v, *hess2_v))):
-        return None
+    phi1, grad1, hess1_v, h1_inf = _field_at(path.phi1, q, v)
+    phi2, grad2, hess2_v, h2_inf = _field_at(path.phi2, q, v)
     norm1 = math.sqrt(_dot(grad1, grad1))
     norm2 = math.sqrt(_dot(grad2, grad2))
     cross = _cross3(grad1, grad2)
     norm_c = math.sqrt(_dot(cross, cross))
+    # (the norms overflow to inf for absurd states: no usable frame there either)
+    if not all(map(math.isfinite, (phi1, phi2, *grad1, *grad2, *hess1_v, *hess2_v, h1_inf,
+                                   h2_inf, norm1, norm2, norm_c))):
+        return None
     # ‖∇φ1×∇φ2‖ = ‖∇φ1‖‖∇φ2‖ sin(angle): compare the sine, not the raw product.
     sine_floor = SINE_EPS * max(norm1, GRADIENT_EPS) * max(norm2, GRADIENT_EPS)
     singular = norm1 < GRADIENT_EPS or norm2 < GRADIENT_EPS or norm_c < sine_floor
+    near_singular = (_near_critical(norm1, h1_inf) or _near_critical(norm2, h2_inf)
+                     or norm_c < NEAR_SINE * norm1 * norm2)
     tangent = _scaled(1.0 / max(norm_c, sine_floor), cross)
     normal1 = _scaled(1.0 / max(norm1, GRADIENT_EPS), grad1)
     normal2 = _scaled(1.0 / max(norm2, GRADIENT_EPS), grad2)
@@ -276,7 +344,8 @@ def curve_frame(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray) ->
     normal1_rate = _ZERO3 if norm1 < GRADIENT_EPS else _unit_rate(normal1, hess1_v, norm1)
     normal2_rate = _ZERO3 if norm2 < GRADIENT_EPS else _unit_rate(normal2, hess2_v, norm2)
     return CurveFrame(phi1, phi2, grad1, grad2, hess1_v, hess2_v, tangent, normal1, normal2,
-                      tangent_rate, normal1_rate, normal2_rate, singular)
+                      tangent_rate, normal1_rate, normal2_rate, singular,
+                      singular or near_singular)
 
 
 def _finite_state(position: np.ndarray, velocity: np.ndarray) -> bool:
@@ -303,9 +372,13 @@ def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.nda
     u_e1 = -gains.k1_e1 * _dot(frame.grad1, v) - gains.k2_e1 * frame.phi1
     u_e2 = -gains.k1_e2 * _dot(frame.grad2, v) - gains.k2_e2 * frame.phi2
     rate = frame.rate_times(v)
-    acceleration = frame.solve((u_s - rate[0], u_e1 - rate[1], u_e2 - rate[2]))
-    return MotionSetpoint(np.array(_scaled(gains.speed, frame.tangent)), acceleration,
-                          frame.phi1, frame.phi2, gains.speed - speed_along, frame.singular)
+    rhs = (u_s - rate[0], u_e1 - rate[1], u_e2 - rate[2])
+    if not all(map(math.isfinite, rhs)):  # overflow for absurd states
+        return _unusable(frame.phi1, frame.phi2)
+    acceleration = frame.solve(rhs)
+    return _bounded_setpoint(np.array(_scaled(gains.speed, frame.tangent)), acceleration,
+                             frame.phi1, frame.phi2, gains.speed - speed_along,
+                             frame.near_singular)
 
 
 def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray,
@@ -331,7 +404,8 @@ def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndar
                                                        + e2_dot * g2[i] + phi2 * h2v[i])
                         for i in range(3)])
     v_d, v_d_dot = saturate_velocity(v_d, v_d_dot, gains.max_speed)
-    return MotionSetpoint(v_d, v_d_dot, phi1, phi2, speed - _dot(t, v), frame.singular)
+    return _bounded_setpoint(v_d, v_d_dot, phi1, phi2, speed - _dot(t, v),
+                             frame.near_singular)
 
 
 def translational_force(mass: float, k_q: float, velocity_setpoint: np.ndarray,

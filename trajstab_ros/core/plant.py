@@ -195,7 +195,8 @@ def step(state: RigidBodyState, params: RigidBodyParams, force_world: np.ndarray
     x1 = [x + sixth * (a + 2.0 * (b + c) + d)
           for x, a, b, c, d in zip(x0, k1, k2, k3, k4, strict=True)]
     quaternion = np.array(x1[:4])
-    quaternion /= math.sqrt(x1[0] ** 2 + x1[1] ** 2 + x1[2] ** 2 + x1[3] ** 2)
+    # x*x, not x**2: float ** raises OverflowError where * gives inf
+    quaternion /= math.sqrt(x1[0] * x1[0] + x1[1] * x1[1] + x1[2] * x1[2] + x1[3] * x1[3])
     return RigidBodyState(position, velocity, quaternion, np.array(x1[4:]))
 
 
