@@ -19,7 +19,7 @@ Categories, from the sample's innermost frame:
 - conversions: trajstab_ros/nodes/conversions.py (message fields <-> numpy, checks);
 - node callbacks: the rest of trajstab_ros/nodes (pairing, diagnostics, bookkeeping);
 - core math: trajstab_ros/core (laws, plant step), numpy calls made from it included;
-- interpreter time in numpy and libpython goes to the Python code that called it.
+- time in numpy, libpython and libc (malloc, locks) goes to the code that called it.
 """
 from __future__ import annotations
 
@@ -68,14 +68,14 @@ def _python_owner(frame: str) -> str | None:
 
 
 def _native_category(frame: str) -> str | None:
-    """The category of a native frame, or None when its caller owns it (numpy, libpython)."""
+    """The category of a native frame, or None when its caller owns it (numpy, libpython,
+    libc/libstdc++: malloc, locks, condition variables)."""
     if "convert_to_py" in frame or "convert_from_py" in frame or "rosidl_generator_py" in frame:
         return ROSIDL
     if "typesupport" in frame or "fastcdr" in frame or "serialize" in frame.lower():
         return CDR
     if any(lib in frame for lib in ("fastrtps", "fastdds", "eprosima", "librmw", "rmw_",
-                                    "librcl.so", "librcutils", "pthread", "libc.so",
-                                    "libstdc++", "[vdso]")):
+                                    "librcl.so", "librcutils")):
         return DDS
     if "_rclpy_pybind11" in frame:
         return EXECUTOR
@@ -105,25 +105,38 @@ def read_raw(path: Path) -> list[tuple[list[str], int]]:
     return samples
 
 
+def in_numpy(stack: list[str]) -> bool:
+    """The sample is inside numpy (its C core or its Python wrappers)."""
+    return any("numpy/" in frame or "openblas" in frame for frame in stack)
+
+
 def breakdown(samples: list[tuple[list[str], int]]) -> tuple[int, collections.Counter,
+                                                             collections.Counter,
                                                              collections.Counter]:
-    """(total samples, samples per category, self samples per leaf frame)."""
+    """(total samples, samples per category, of those inside numpy per category, self
+    samples per leaf frame)."""
     categories: collections.Counter = collections.Counter()
+    numpy_share: collections.Counter = collections.Counter()
     leaves: collections.Counter = collections.Counter()
     total = 0
     for stack, count in samples:
         total += count
-        categories[categorise(stack)] += count
+        category = categorise(stack)
+        categories[category] += count
+        if in_numpy(stack):
+            numpy_share[category] += count
         leaves[stack[-1]] += count
-    return total, categories, leaves
+    return total, categories, numpy_share, leaves
 
 
 def report(samples: list[tuple[list[str], int]], top: int = 15) -> str:
-    total, categories, leaves = breakdown(samples)
+    total, categories, numpy_share, leaves = breakdown(samples)
     if total == 0:
         return "no samples"
-    lines = [f"{total} samples", "", "share  category"]
-    lines += [f"{100 * n / total:5.1f}%  {name}" for name, n in categories.most_common()]
+    lines = [f"{total} samples", "", "share  numpy  category"]
+    lines += [f"{100 * n / total:5.1f}%  {100 * numpy_share[name] / total:4.1f}%  {name}"
+              for name, n in categories.most_common()]
+    lines.append(f"numpy in all: {100 * sum(numpy_share.values()) / total:.1f}%")
     lines += ["", f"top {top} self time"]
     lines += [f"{100 * n / total:5.1f}%  {name}" for name, n in leaves.most_common(top)]
     return "\n".join(lines)

@@ -118,5 +118,7 @@ def test_profiler_categories() -> None:
     }
     for expected, stack in cases.items():
         assert profile.categorise(stack) == expected, stack
-    total, categories, _ = profile.breakdown([(stack, 2) for stack in cases.values()])
+    total, categories, numpy_share, _ = profile.breakdown(
+        [(stack, 2) for stack in cases.values()])
     assert total == 2 * len(cases) and sum(categories.values()) == total
+    assert numpy_share == {profile.CORE: 2, profile.CONVERSIONS: 2}

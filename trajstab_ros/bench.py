@@ -98,6 +98,13 @@ METRICS: tuple[Metric, ...] = (
     Metric("monolithic_over_inprocess", "x"),
 )
 METRIC_NAMES = tuple(metric.name for metric in METRICS)
+#: Informational figures (EventsExecutor): the floor with serialized messages only (no
+#: Python message objects: what a raw-CDR node design could approach), and the in-process
+#: run with the recorder.
+INFO_METRICS: tuple[Metric, ...] = (
+    Metric("floor_raw_steps_per_s", "steps/s"),
+    Metric("recording_steps_per_s", "steps/s"),
+)
 #: Figures measured per executor (in-process cases).
 PER_EXECUTOR = ("floor_steps_per_s", "lockstep_inprocess_steps_per_s", "floor_over_inprocess")
 
@@ -224,17 +231,20 @@ def _scenario_parameters(steps: int, **plant_overrides: Any) -> dict[str, dict[s
 # --------------------------------------------------------------------------- floor graph
 # The lockstep graph with nothing computed: prebuilt messages, stamps copied through, inputs
 # joined by stamp. Same topics, types, QoS and fan-out as the real nodes (see nodes/).
+# Typed: rclpy builds a Python message per delivery and converts each published one, as
+# for the real nodes. Raw (informational): serialized CDR in and out, no Python messages.
+
+_CDR_STAMP = slice(4, 12)  # after the 4-byte encapsulation header: int32 sec, uint32 nanosec
 
 
 class _StampJoin:
-    """Counts arrivals per stamp; ``arrived`` is true once all ``inputs`` are in."""
+    """Counts arrivals per stamp key; ``arrived`` is true once all ``inputs`` are in."""
 
     def __init__(self, inputs: int) -> None:
         self._inputs = inputs
-        self._counts: dict[tuple[int, int], int] = {}
+        self._counts: dict[Any, int] = {}
 
-    def arrived(self, stamp) -> bool:
-        key = (stamp.sec, stamp.nanosec)
+    def arrived(self, key: Any) -> bool:
         count = self._counts.get(key, 0) + 1
         if count == self._inputs:
             self._counts.pop(key, None)
@@ -243,8 +253,43 @@ class _StampJoin:
         return False
 
 
-def _floor_nodes(context, steps: int, dt_ns: int) -> tuple[Any, list[Any]]:
+class _Outgoing:
+    """One prebuilt message of a floor node, sent with a given stamp.
+
+    Typed: the stamp (builtin_interfaces/Time) goes in ``header.stamp`` and the message
+    object is published. Raw: the stamp (its 8 CDR bytes) is spliced into the serialized
+    message and the bytes are published."""
+
+    def __init__(self, node, msg_type, topic: str, qos_profile, raw: bool) -> None:
+        from rclpy.serialization import serialize_message
+
+        self._publisher = node.create_publisher(msg_type, topic, qos_profile)
+        self._msg = msg_type()
+        # The stamp is the first field: header.stamp, or rosgraph_msgs/Clock's clock.
+        self._holder, self._field = ((self._msg.header, "stamp") if hasattr(self._msg, "header")
+                                     else (self._msg, "clock"))
+        if hasattr(self._msg, "header"):
+            self._msg.header.frame_id = "world"
+        self._raw = raw
+        data = serialize_message(self._msg)
+        self._prefix, self._suffix = data[:_CDR_STAMP.start], data[_CDR_STAMP.stop:]
+
+    @property
+    def subscriptions(self) -> int:
+        return self._publisher.get_subscription_count()
+
+    def send(self, stamp) -> None:
+        if self._raw:
+            self._publisher.publish(self._prefix + stamp + self._suffix)
+        else:
+            setattr(self._holder, self._field, stamp)
+            self._publisher.publish(self._msg)
+
+
+def _floor_nodes(context, steps: int, dt_ns: int, raw: bool = False) -> tuple[Any, list[Any]]:
     """(floor plant, all floor nodes) on ``context``; the plant runs ``steps`` steps."""
+    import struct
+
     from builtin_interfaces.msg import Time
     from geometry_msgs.msg import (
         AccelStamped,
@@ -263,6 +308,26 @@ def _floor_nodes(context, steps: int, dt_ns: int) -> tuple[Any, list[Any]]:
 
     from trajstab_ros.nodes import qos
 
+    if raw:
+        def stamp_of(data: bytes) -> bytes:
+            return data[_CDR_STAMP]
+
+        def make_stamp(t_ns: int) -> bytes:
+            return struct.pack("<iI", *divmod(t_ns, 10**9))
+    else:
+        def stamp_of(msg) -> Any:
+            return msg.header.stamp
+
+        def make_stamp(t_ns: int) -> Time:
+            sec, nanosec = divmod(t_ns, 10**9)
+            return Time(sec=sec, nanosec=nanosec)
+
+    def key_of(stamp) -> Any:
+        return stamp if raw else (stamp.sec, stamp.nanosec)
+
+    def subscribe(node, msg_type, topic: str, callback) -> None:
+        node.create_subscription(msg_type, topic, callback, qos.CHAIN_SUBSCRIPTION, raw=raw)
+
     class FloorPlant(Node):
         """Publishes pose, twist, /clock for t_k; steps when force and torque for t_k are in."""
 
@@ -273,18 +338,12 @@ def _floor_nodes(context, steps: int, dt_ns: int) -> tuple[Any, list[Any]]:
             self.finished = False
             self.done = Future()
             self._join = _StampJoin(2)
-            self._pose, self._twist, self._clock = PoseStamped(), TwistStamped(), ClockMsg()
-            self._pose.header.frame_id = self._twist.header.frame_id = "world"
-            self._pose.pose.orientation.w = 1.0
-            self._pose_pub = self.create_publisher(PoseStamped, "plant/pose",
-                                                   qos.CHAIN_PUBLISHER)
-            self._twist_pub = self.create_publisher(TwistStamped, "plant/twist",
-                                                    qos.CHAIN_PUBLISHER)
-            self._clock_pub = self.create_publisher(ClockMsg, "/clock", qos.CLOCK)
-            self.create_subscription(WrenchStamped, "control/force", self._on_command,
-                                     qos.CHAIN_SUBSCRIPTION)
-            self.create_subscription(WrenchStamped, "control/torque", self._on_command,
-                                     qos.CHAIN_SUBSCRIPTION)
+            self._pose = _Outgoing(self, PoseStamped, "plant/pose", qos.CHAIN_PUBLISHER, raw)
+            self._twist = _Outgoing(self, TwistStamped, "plant/twist", qos.CHAIN_PUBLISHER,
+                                    raw)
+            self._clock = _Outgoing(self, ClockMsg, "/clock", qos.CLOCK, raw)
+            subscribe(self, WrenchStamped, "control/force", self._on_command)
+            subscribe(self, WrenchStamped, "control/torque", self._on_command)
             # The real plant's start gate and watchdog period.
             self._timer = self.create_timer(0.01, self._on_watchdog,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -294,13 +353,12 @@ def _floor_nodes(context, steps: int, dt_ns: int) -> tuple[Any, list[Any]]:
                 return
             if (self.count_publishers("control/force") >= 1
                     and self.count_publishers("control/torque") >= 1
-                    and self._pose_pub.get_subscription_count() >= 2
-                    and self._twist_pub.get_subscription_count() >= 2):
+                    and self._pose.subscriptions >= 2 and self._twist.subscriptions >= 2):
                 self.started = True
                 self._publish()
 
-        def _on_command(self, msg: WrenchStamped) -> None:
-            if not self._join.arrived(msg.header.stamp):
+        def _on_command(self, msg) -> None:
+            if not self._join.arrived(key_of(stamp_of(msg))):
                 return
             if self.steps >= steps:
                 self.finished = True
@@ -311,12 +369,10 @@ def _floor_nodes(context, steps: int, dt_ns: int) -> tuple[Any, list[Any]]:
             self._publish()
 
         def _publish(self) -> None:
-            sec, nanosec = divmod(self.steps * dt_ns, 10**9)
-            stamp = Time(sec=sec, nanosec=nanosec)
-            self._pose.header.stamp = self._twist.header.stamp = self._clock.clock = stamp
-            self._pose_pub.publish(self._pose)
-            self._twist_pub.publish(self._twist)
-            self._clock_pub.publish(self._clock)
+            stamp = make_stamp(self.steps * dt_ns)
+            self._pose.send(stamp)
+            self._twist.send(stamp)
+            self._clock.send(stamp)
 
     class FloorTrajectoryManager(Node):
         """(pose, twist) for a stamp -> velocity, accel setpoints and error, same stamp."""
@@ -324,31 +380,24 @@ def _floor_nodes(context, steps: int, dt_ns: int) -> tuple[Any, list[Any]]:
         def __init__(self) -> None:
             super().__init__("trajectory_manager", context=context)
             self._join = _StampJoin(2)
-            self._velocity, self._accel, self._error = (TwistStamped(), AccelStamped(),
-                                                        Vector3Stamped())
-            self._velocity_pub = self.create_publisher(
-                TwistStamped, "trajectory/velocity_setpoint", qos.CHAIN_PUBLISHER)
-            self._accel_pub = self.create_publisher(
-                AccelStamped, "trajectory/accel_setpoint", qos.CHAIN_PUBLISHER)
-            self._error_pub = self.create_publisher(Vector3Stamped, "trajectory/error",
-                                                    qos.CHAIN_PUBLISHER)
+            self._outputs = [
+                _Outgoing(self, TwistStamped, "trajectory/velocity_setpoint",
+                          qos.CHAIN_PUBLISHER, raw),
+                _Outgoing(self, AccelStamped, "trajectory/accel_setpoint", qos.CHAIN_PUBLISHER,
+                          raw),
+                _Outgoing(self, Vector3Stamped, "trajectory/error", qos.CHAIN_PUBLISHER, raw)]
             self.create_publisher(String, "trajectory/segment", qos.LATCHED).publish(
                 String(data="curve"))
             self.create_publisher(MarkerArray, "trajectory/markers", qos.LATCHED).publish(
                 MarkerArray())
-            self.create_subscription(PoseStamped, "plant/pose", self._on_state,
-                                     qos.CHAIN_SUBSCRIPTION)
-            self.create_subscription(TwistStamped, "plant/twist", self._on_state,
-                                     qos.CHAIN_SUBSCRIPTION)
+            subscribe(self, PoseStamped, "plant/pose", self._on_state)
+            subscribe(self, TwistStamped, "plant/twist", self._on_state)
 
         def _on_state(self, msg) -> None:
-            if self._join.arrived(msg.header.stamp):
-                stamp = msg.header.stamp
-                self._velocity.header.stamp = self._accel.header.stamp = stamp
-                self._error.header.stamp = stamp
-                self._velocity_pub.publish(self._velocity)
-                self._accel_pub.publish(self._accel)
-                self._error_pub.publish(self._error)
+            stamp = stamp_of(msg)
+            if self._join.arrived(key_of(stamp)):
+                for output in self._outputs:
+                    output.send(stamp)
 
     class FloorTranslationalController(Node):
         """(twist, velocity setpoint, accel setpoint) for a stamp -> force, same stamp."""
@@ -356,20 +405,16 @@ def _floor_nodes(context, steps: int, dt_ns: int) -> tuple[Any, list[Any]]:
         def __init__(self) -> None:
             super().__init__("translational_controller", context=context)
             self._join = _StampJoin(3)
-            self._force = WrenchStamped()
-            self._force_pub = self.create_publisher(WrenchStamped, "control/force",
-                                                    qos.CHAIN_PUBLISHER)
-            self.create_subscription(TwistStamped, "plant/twist", self._on_input,
-                                     qos.CHAIN_SUBSCRIPTION)
-            self.create_subscription(TwistStamped, "trajectory/velocity_setpoint",
-                                     self._on_input, qos.CHAIN_SUBSCRIPTION)
-            self.create_subscription(AccelStamped, "trajectory/accel_setpoint",
-                                     self._on_input, qos.CHAIN_SUBSCRIPTION)
+            self._force = _Outgoing(self, WrenchStamped, "control/force", qos.CHAIN_PUBLISHER,
+                                    raw)
+            subscribe(self, TwistStamped, "plant/twist", self._on_input)
+            subscribe(self, TwistStamped, "trajectory/velocity_setpoint", self._on_input)
+            subscribe(self, AccelStamped, "trajectory/accel_setpoint", self._on_input)
 
         def _on_input(self, msg) -> None:
-            if self._join.arrived(msg.header.stamp):
-                self._force.header.stamp = msg.header.stamp
-                self._force_pub.publish(self._force)
+            stamp = stamp_of(msg)
+            if self._join.arrived(key_of(stamp)):
+                self._force.send(stamp)
 
     class FloorAttitudeController(Node):
         """(pose, twist) for a stamp -> torque, same stamp."""
@@ -377,20 +422,16 @@ def _floor_nodes(context, steps: int, dt_ns: int) -> tuple[Any, list[Any]]:
         def __init__(self) -> None:
             super().__init__("attitude_controller", context=context)
             self._join = _StampJoin(2)
-            self._torque = WrenchStamped()
-            self._torque_pub = self.create_publisher(WrenchStamped, "control/torque",
-                                                     qos.CHAIN_PUBLISHER)
-            self.create_subscription(PoseStamped, "plant/pose", self._on_state,
-                                     qos.CHAIN_SUBSCRIPTION)
-            self.create_subscription(TwistStamped, "plant/twist", self._on_state,
-                                     qos.CHAIN_SUBSCRIPTION)
-            self.create_subscription(QuaternionStamped, "attitude/setpoint",
-                                     lambda _msg: None, qos.CHAIN_SUBSCRIPTION)
+            self._torque = _Outgoing(self, WrenchStamped, "control/torque",
+                                     qos.CHAIN_PUBLISHER, raw)
+            subscribe(self, PoseStamped, "plant/pose", self._on_state)
+            subscribe(self, TwistStamped, "plant/twist", self._on_state)
+            subscribe(self, QuaternionStamped, "attitude/setpoint", lambda _msg: None)
 
         def _on_state(self, msg) -> None:
-            if self._join.arrived(msg.header.stamp):
-                self._torque.header.stamp = msg.header.stamp
-                self._torque_pub.publish(self._torque)
+            stamp = stamp_of(msg)
+            if self._join.arrived(key_of(stamp)):
+                self._torque.send(stamp)
 
     nodes = [FloorAttitudeController(), FloorTranslationalController(),
              FloorTrajectoryManager()]
@@ -453,15 +494,15 @@ def bench_monolithic(duration: float) -> float:
     return (len(run) - 1) / wall
 
 
-def bench_floor(executor_name: str, steps: int, domain_id: int) -> float:
-    """Steps/s of the floor graph in one process."""
+def bench_floor(executor_name: str, steps: int, domain_id: int, raw: bool = False) -> float:
+    """Steps/s of the floor graph in one process (``raw``: serialized messages only)."""
     from trajstab_ros.core.plant import dt_ns
 
     context = _context(domain_id)
     nodes: list[Any] = []
     executor = None
     try:
-        plant, nodes = _floor_nodes(context, steps, dt_ns(0.001))
+        plant, nodes = _floor_nodes(context, steps, dt_ns(0.001), raw)
         executor = _executor(executor_name, context)
         for node in nodes:
             executor.add_node(node)
@@ -821,6 +862,10 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
         if "floor" in cases:
             measure(prefix + "floor_steps_per_s", lambda e=executor: bench_floor(
                 e, sizes.floor_steps[e], options.domain_id), "steps/s")
+            if executor == EVENTS:
+                measure("floor_raw_steps_per_s", lambda: bench_floor(
+                    EVENTS, sizes.floor_steps[EVENTS], options.domain_id, raw=True),
+                    "steps/s")
         if "inprocess" in cases or ("recording" in cases and executor == EVENTS):
             measure(prefix + "lockstep_inprocess_steps_per_s",
                     lambda e=executor: bench_inprocess(e, sizes.inprocess_steps[e],
@@ -865,6 +910,10 @@ def _document(options: BenchOptions, sizes: Sizes, samples: Samples,
         value = samples.median(key)
         if math.isfinite(value):
             document[name] = value
+    for metric in INFO_METRICS:
+        value = samples.median(metric.name)
+        if math.isfinite(value):
+            document[metric.name] = value
     document["executor"] = EVENTS
     document["executors"] = {
         executor: {name: samples.median(f"{executor}/{name}") for name in PER_EXECUTOR
@@ -902,6 +951,8 @@ def format_table(document: Mapping[str, Any]) -> str:
     for metric in METRICS:
         key = f"{EVENTS}/{metric.name}" if metric.name in PER_EXECUTOR else metric.name
         row(metric.name, metric, key)
+    for metric in INFO_METRICS:
+        row(f"({metric.name})", metric, metric.name)
     for executor in document.get("executors", {}):
         for metric in METRICS:
             if metric.name in PER_EXECUTOR:
