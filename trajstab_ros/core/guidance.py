@@ -116,21 +116,30 @@ def _bounded_setpoint(velocity: np.ndarray, acceleration: np.ndarray, phi1: floa
                       phi2: float, speed_error: float, singular: bool) -> MotionSetpoint:
     """The last step of every law: a non-finite result (overflow for absurd states) becomes
     the zero command, a setpoint beyond the hard bounds is scaled to them; both singular."""
-    values = (*velocity.tolist(), *acceleration.tolist(), phi1, phi2, speed_error)
-    if not all(map(math.isfinite, values)):
+    vx, vy, vz = velocity.tolist()
+    ax, ay, az = acceleration.tolist()
+    # Hot path in scalars: a sum is finite only if every term is (the exact check runs only
+    # when the sum is not, which also covers a sum of large finite terms overflowing).
+    if not math.isfinite(vx + vy + vz + ax + ay + az + phi1 + phi2 + speed_error) and not all(
+            map(math.isfinite, (vx, vy, vz, ax, ay, az, phi1, phi2, speed_error))):
         return _unusable(phi1, phi2)
-    if math.hypot(*values[:3]) > SETPOINT_SPEED_LIMIT:
+    if (vx * vx + vy * vy + vz * vz <= _SPEED_LIMIT_SQ
+            and ax * ax + ay * ay + az * az <= _ACCEL_LIMIT_SQ):
+        return MotionSetpoint(velocity, acceleration, phi1, phi2, speed_error, singular)
+    if math.hypot(vx, vy, vz) > SETPOINT_SPEED_LIMIT:
         velocity, acceleration = saturate_velocity(velocity, acceleration, SETPOINT_SPEED_LIMIT)
-        singular = True
     accel_norm = math.hypot(*acceleration.tolist())
     if accel_norm > SETPOINT_ACCEL_LIMIT:
         acceleration = (acceleration * (SETPOINT_ACCEL_LIMIT / accel_norm)
                         if math.isfinite(accel_norm)
                         else _overflow_safe_unit(acceleration) * SETPOINT_ACCEL_LIMIT)
-        singular = True
     if not (np.isfinite(velocity).all() and np.isfinite(acceleration).all()):
         return _unusable(phi1, phi2)  # the scaling itself overflowed (inf·0)
-    return MotionSetpoint(velocity, acceleration, phi1, phi2, speed_error, singular)
+    return MotionSetpoint(velocity, acceleration, phi1, phi2, speed_error, True)
+
+
+_SPEED_LIMIT_SQ = SETPOINT_SPEED_LIMIT * SETPOINT_SPEED_LIMIT
+_ACCEL_LIMIT_SQ = SETPOINT_ACCEL_LIMIT * SETPOINT_ACCEL_LIMIT
 
 
 def _near_critical(gradient_norm: float, hessian_inf_norm: float) -> bool:
