@@ -104,6 +104,7 @@ METRIC_NAMES = tuple(metric.name for metric in METRICS)
 INFO_METRICS: tuple[Metric, ...] = (
     Metric("floor_raw_steps_per_s", "steps/s"),
     Metric("recording_steps_per_s", "steps/s"),
+    Metric("realtime_latency_median_ms", "ms"),
 )
 #: Figures measured per executor (in-process cases).
 PER_EXECUTOR = ("floor_steps_per_s", "lockstep_inprocess_steps_per_s", "floor_over_inprocess")
@@ -688,6 +689,10 @@ def _step_of(msg) -> int:
 
 @dataclass
 class RealtimeResult:
+    """Over the window: command latency (ms) median and 99th percentile, share of ticks
+    stepped with a stale force, ticks."""
+
+    latency_median_ms: float
     latency_p99_ms: float
     missed_ratio: float
     ticks: int
@@ -747,8 +752,8 @@ def bench_realtime(warmup: float, window: float, domain_id: int,
         if ticks <= 0 or not latencies:
             raise BenchError(f"realtime run: {ticks} ticks, {len(latencies)} commands "
                              "received in the window")
-        p99 = float(np.percentile(np.asarray(latencies), 99.0)) * 1e3
-        return RealtimeResult(p99, missed / ticks, ticks)
+        median, p99 = np.percentile(np.asarray(latencies), [50.0, 99.0]) * 1e3
+        return RealtimeResult(float(median), float(p99), missed / ticks, ticks)
     finally:
         processes.stop()
         _teardown(executor, [plant] if plant is not None else [], context)
@@ -831,6 +836,7 @@ def run_benchmark(options: BenchOptions) -> dict[str, Any]:
     multiprocess_domain = domain_after(options.domain_id, 1)
     realtime_domain = domain_after(options.domain_id, 2)
     started = time.monotonic()
+    load_before = os.getloadavg()
     work_root = Path(tempfile.mkdtemp(prefix="trajstab_bench_", dir=options.work_dir))
     try:
         for round_index in range(options.repeats):
@@ -840,7 +846,11 @@ def run_benchmark(options: BenchOptions) -> dict[str, Any]:
                        round_index)
     finally:
         shutil.rmtree(work_root, ignore_errors=True)
-    return _document(options, sizes, samples, time.monotonic() - started)
+    document = _document(options, sizes, samples, time.monotonic() - started)
+    # Other work on the machine shifts every figure: say how busy it was.
+    document["settings"]["load_average_1min_before_after"] = [load_before[0],
+                                                             os.getloadavg()[0]]
+    return document
 
 
 def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path,
@@ -892,8 +902,10 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
         result = bench_realtime(sizes.realtime_warmup, sizes.realtime_window,
                                 realtime_domain, work)
         samples.add("realtime_latency_p99_ms", result.latency_p99_ms)
+        samples.add("realtime_latency_median_ms", result.latency_median_ms)
         samples.add("realtime_missed_deadline_ratio", result.missed_ratio)
-        _progress(f"{label} realtime: p99 {result.latency_p99_ms:.3f} ms, missed "
+        _progress(f"{label} realtime: latency median {result.latency_median_ms:.3f} ms, "
+                  f"p99 {result.latency_p99_ms:.3f} ms, missed "
                   f"{result.missed_ratio:.4%} of {result.ticks} ticks")
     if "bag" in cases:
         measure("bag_write_msgs_per_s", lambda: bench_bag_write(sizes.bag_messages, work),
@@ -1042,8 +1054,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("trajstab bench: interrupted", file=sys.stderr)
         return 130
     print(format_table(document))
-    print(f"\n{document['settings']['repeats']} round(s) in "
-          f"{document['settings']['wall_s']:.0f} s; JSON: {options.out}")
+    settings = document["settings"]
+    before, after = settings["load_average_1min_before_after"]
+    print(f"\n{settings['repeats']} round(s) in {settings['wall_s']:.0f} s on "
+          f"{settings['cpu_count']} CPUs (load average {before:.1f} before, {after:.1f} "
+          f"after); JSON: {options.out}")
     return 0
 
 
