@@ -5,6 +5,14 @@ Pairs ``plant/pose`` and ``plant/twist`` by identical stamp and publishes ``cont
 (parameter ``law``: q2 | q3) is ``core.controllers.attitude_command``. The target attitude
 is the parameter ``target_rotvec`` or the latest ``attitude/setpoint`` (QuaternionStamped,
 body→world), whichever was set last.
+
+On ``/diagnostics`` (once per episode, cleared when it ends): ``invalid_state`` ERROR for a
+pose/twist pair that is not finite or has a non-unit quaternion (rejected, nothing published
+for its stamp: in lockstep the plant holds the last torque after its ``command_timeout``),
+``invalid_setpoint`` ERROR for such an attitude/setpoint (ignored, the target stays), and
+``singular`` WARN where the law has no well-defined restoring torque (Q2 at π from the
+target, Q3 where its desired rate vanishes or the log map jumps): the core returns a
+bounded torque there, which is published.
 """
 from __future__ import annotations
 
@@ -25,7 +33,7 @@ from trajstab_ros.nodes.conversions import (
     stamp_to_ns,
     torque_to_msg,
 )
-from trajstab_ros.nodes.diagnostics import ERROR, DiagnosticsReporter
+from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import StampPairer
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
@@ -48,7 +56,7 @@ class AttitudeControllerNode(Node):
         self.last_angle_error = float("nan")
         self._torque_pub = self.create_publisher(WrenchStamped, "control/torque",
                                                  qos.CHAIN_PUBLISHER)
-        self.diagnostics = DiagnosticsReporter(self)
+        self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
         self.create_subscription(PoseStamped, "plant/pose", self._on_pose,
                                  qos.CHAIN_SUBSCRIPTION)
         self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
@@ -60,14 +68,18 @@ class AttitudeControllerNode(Node):
         if not np.array_equal(config.target_rotvec, self._config.target_rotvec):
             self._target_rotation = None  # the parameter was set last: it is the target
         self._config = config
+        self.diagnostics.throttle = config.diagnostics_period
 
     def _on_setpoint(self, msg: QuaternionStamped) -> None:
         try:
             quaternion = quaternion_to_array(msg.quaternion, "attitude/setpoint.quaternion")
         except InvalidMessage as problem:
             self.diagnostics.report("invalid_setpoint", ERROR,
-                                    f"ignored attitude/setpoint: {problem}")
+                                    f"ignored attitude/setpoint: {problem}; target unchanged",
+                                    stamp_ns=stamp_to_ns(msg.header.stamp))
             return
+        if self.diagnostics.level("invalid_setpoint") != OK:
+            self.diagnostics.clear("invalid_setpoint", "attitude/setpoint valid again")
         self._target_rotation = attitude.quat_to_matrix(quaternion)
 
     def _on_pose(self, msg: PoseStamped) -> None:
@@ -84,13 +96,29 @@ class AttitudeControllerNode(Node):
         t_ns = stamp_to_ns(pose.header.stamp)
         try:
             measurement = measurement_from_msgs(pose, twist)
-            command = attitude_command(self._config, measurement, self._target_rotation)
-            msg = torque_to_msg(command.torque, t_ns, "body")
         except InvalidMessage as problem:
-            self.diagnostics.report("invalid_state", ERROR,
-                                    f"no torque for t = {seconds(t_ns):.6f} s: {problem}",
-                                    stamp_ns=t_ns)
+            self.diagnostics.report(
+                "invalid_state", ERROR,
+                f"rejected plant/pose + plant/twist: {problem}; no torque for that stamp",
+                {"t": seconds(t_ns), "stamp_ns": t_ns}, stamp_ns=t_ns)
             return
+        if self.diagnostics.level("invalid_state") != OK:
+            self.diagnostics.clear("invalid_state", "states valid again", stamp_ns=t_ns)
+        command = attitude_command(self._config, measurement, self._target_rotation)
+        try:
+            msg = torque_to_msg(command.torque, t_ns, "body")
+        except InvalidMessage as problem:  # the core guarantees a finite torque; a guard
+            self.diagnostics.report("invalid_torque", ERROR, f"not published: {problem}",
+                                    {"t": seconds(t_ns)}, stamp_ns=t_ns)
+            return
+        if command.singular:
+            self.diagnostics.report(
+                "singular", WARN,
+                f"attitude at or near a singular point of the {self._config.law} law: "
+                "bounded torque",
+                {"t": seconds(t_ns), "angle_error_rad": command.angle_error}, stamp_ns=t_ns)
+        elif self.diagnostics.level("singular") != OK:
+            self.diagnostics.clear("singular", "away from singular attitudes", stamp_ns=t_ns)
         self._torque_pub.publish(msg)
         self.answered += 1
         self.last_angle_error = command.angle_error

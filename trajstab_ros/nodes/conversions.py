@@ -1,12 +1,12 @@
 """Messages <-> numpy / core dataclasses.
 
 Stamps are integer nanoseconds everywhere (t_k = k·dt_ns), so the graph and the reference
-loop see identical times. Incoming vectors are checked: a NaN, an inf or a non-unit
-quaternion raises ``InvalidMessage`` naming the field, so it never reaches a law.
+loop see identical times. Incoming vectors are checked with ``core.validation`` (the checks
+the reference loop uses too): a NaN, an inf or a non-unit quaternion raises
+``InvalidMessage`` naming the message field, so it never reaches a law. Outgoing vectors
+are checked too (``require_finite``): no NaN leaves a node.
 """
 from __future__ import annotations
-
-import math
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -22,9 +22,7 @@ from geometry_msgs.msg import (
 
 from trajstab_ros.core.guidance import MotionSetpoint
 from trajstab_ros.core.plant import Measurement, join_ns, split_ns
-
-#: Largest accepted deviation of |q| from 1 for an incoming orientation.
-QUATERNION_NORM_TOLERANCE = 1e-6
+from trajstab_ros.core.validation import quaternion_problem, vector_problem
 
 
 class InvalidMessage(ValueError):
@@ -46,12 +44,18 @@ def ns_to_stamp(t_ns: int) -> Time:
 
 # ---------------------------------------------------------------- vectors
 
+def vector3_values(vector: Vector3) -> np.ndarray:
+    """A Vector3-like message (x, y, z) -> array (3,), unchecked (may hold NaN/inf)."""
+    return np.array((vector.x, vector.y, vector.z))
+
+
 def vector3_to_array(vector: Vector3, field: str) -> np.ndarray:
     """A Vector3-like message (x, y, z) -> array (3,); InvalidMessage if not finite."""
-    x, y, z = vector.x, vector.y, vector.z
-    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
-        raise InvalidMessage(f"{field} is not finite: ({x}, {y}, {z})")
-    return np.array((x, y, z))
+    values = vector3_values(vector)
+    problem = vector_problem(values, field)
+    if problem:
+        raise InvalidMessage(problem)
+    return values
 
 
 def array_to_vector3(values: np.ndarray, out: Vector3 | None = None) -> Vector3:
@@ -64,11 +68,9 @@ def array_to_vector3(values: np.ndarray, out: Vector3 | None = None) -> Vector3:
 def quaternion_to_array(quaternion: Quaternion, field: str) -> np.ndarray:
     """Quaternion message -> array (x, y, z, w); InvalidMessage if not finite or not unit."""
     q = np.array((quaternion.x, quaternion.y, quaternion.z, quaternion.w))
-    if not np.all(np.isfinite(q)):
-        raise InvalidMessage(f"{field} is not finite: {q.tolist()}")
-    norm = math.sqrt(float(q @ q))
-    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
-        raise InvalidMessage(f"{field} is not a unit quaternion: |q| = {norm:.9g}")
+    problem = quaternion_problem(q, field)
+    if problem:
+        raise InvalidMessage(problem)
     return q
 
 
@@ -179,6 +181,16 @@ def torque_to_msg(torque: np.ndarray, t_ns: int, frame_id: str) -> WrenchStamped
     msg.header.frame_id = frame_id
     array_to_vector3(torque, msg.wrench.torque)
     return msg
+
+
+def force_values(msg: WrenchStamped) -> np.ndarray:
+    """Force (N, world) of control/force, unchecked: the plant's command gate judges it."""
+    return vector3_values(msg.wrench.force)
+
+
+def torque_values(msg: WrenchStamped) -> np.ndarray:
+    """Torque (N·m, body) of control/torque, unchecked: the plant's command gate judges it."""
+    return vector3_values(msg.wrench.torque)
 
 
 def force_from_msg(msg: WrenchStamped) -> np.ndarray:

@@ -1,10 +1,17 @@
 """Throttled /diagnostics reports (diagnostic_msgs/DiagnosticArray), one episode at a time.
 
-A node reports a condition under a key (``"command_timeout"``, ``"singular"``, ...). The
-first report of a new (level, message) for a key is published and logged at once; repeats
-of the same condition are published at most every ``throttle`` wall seconds (with a count),
-so a fault that persists for thousands of steps makes a handful of messages, not thousands.
-``clear(key)`` ends an episode with one OK report.
+A node reports a condition under a key (``"command_timeout"``, ``"singular"``, ...). An
+*episode* of a key starts with its first report at a level (or a change of level) and ends
+with ``clear(key)``. The start of an episode is published and logged at once; further
+reports of the same episode (the fault persists, possibly with new details in the message)
+are published at most every ``throttle`` wall seconds, with the latest message and the
+number of reports so far, and are not logged again. So a fault that persists for thousands
+of steps makes one log line and a handful of messages, not thousands. ``clear`` publishes
+one OK status (and logs it) when the episode was not OK.
+
+Status names follow the ROS convention ``"<node name>: <key>"`` (the node name first, so an
+aggregator groups by node, and one status per condition, so two faults of a node do not
+overwrite each other); ``hardware_id`` is the node's fully qualified name.
 """
 from __future__ import annotations
 
@@ -36,43 +43,53 @@ class _Episode:
 class DiagnosticsReporter:
     """Publishes throttled DiagnosticStatus reports on ``/diagnostics`` for ``node``.
 
-    Status names follow the ROS convention ``"<node name>: <key>"``; ``hardware_id`` is the
-    node's fully qualified name. ``stamp_ns`` (optional) is the simulated stamp the
-    condition refers to; it goes in the header so reports line up with the data.
+    ``throttle`` (wall s) is the least time between two publications of one episode
+    (a node sets it from its ``diagnostics_period`` parameter). ``stamp_ns`` (optional) is
+    the simulated stamp the condition refers to; it goes in the header so reports line up
+    with the data (else the node clock's now).
     """
 
     def __init__(self, node: Node, throttle: float = 1.0, topic: str = "/diagnostics") -> None:
         self._node = node
-        self._throttle = throttle
+        self.throttle = throttle
         self._publisher = node.create_publisher(DiagnosticArray, topic, qos.DIAGNOSTICS)
         self._episodes: dict[str, _Episode] = {}
         self.published = 0
 
     def report(self, key: str, level: bytes, message: str,
                values: Mapping[str, object] | None = None, stamp_ns: int | None = None) -> None:
-        """Report condition ``key``; published now if new, else at most every ``throttle``."""
+        """Report condition ``key``: published (and logged) now if it starts an episode
+        (new key or new level), else published at most every ``throttle`` s."""
         now = time.monotonic()
         episode = self._episodes.get(key)
-        changed = episode is None or episode.level != level or episode.message != message
-        if changed:
+        starts = episode is None or episode.level != level
+        if starts:
             episode = self._episodes[key] = _Episode(level, message)
             self._log(key, level, message)
+        episode.message = message
         episode.count += 1
-        if changed or now - episode.last_published >= self._throttle:
+        if starts or now - episode.last_published >= self.throttle:
             episode.last_published = now
             merged = {"count": episode.count, **(values or {})}
             self._publish(key, level, message, merged, stamp_ns)
 
-    def clear(self, key: str, message: str = "ok", stamp_ns: int | None = None) -> None:
-        """End the episode of ``key`` (one OK report if it was not OK)."""
+    def clear(self, key: str, message: str = "ok", values: Mapping[str, object] | None = None,
+              stamp_ns: int | None = None) -> None:
+        """End the episode of ``key``: one OK report (and log line) if it was not OK."""
         episode = self._episodes.pop(key, None)
         if episode is not None and episode.level != OK:
-            self._publish(key, OK, message, {"previous_count": episode.count}, stamp_ns)
+            self._log(key, OK, message)
+            self._publish(key, OK, message,
+                          {"previous_count": episode.count, **(values or {})}, stamp_ns)
 
     def level(self, key: str) -> bytes:
         """Current level of ``key`` (OK when never reported or cleared)."""
         episode = self._episodes.get(key)
         return OK if episode is None else episode.level
+
+    def active(self) -> dict[str, tuple[bytes, str]]:
+        """The open episodes: key -> (level, latest message)."""
+        return {key: (e.level, e.message) for key, e in self._episodes.items()}
 
     def _log(self, key: str, level: bytes, message: str) -> None:
         logger = self._node.get_logger()
@@ -100,6 +117,13 @@ class DiagnosticsReporter:
             array.header.stamp = self._node.get_clock().now().to_msg()
         self._publisher.publish(array)
         self.published += 1
+
+    def wait_for_delivery(self, timeout: float) -> bool:
+        """Block until every published report is acknowledged by the subscribers (or
+        ``timeout`` wall s passed): a node about to exit calls it so its last words arrive."""
+        from rclpy.duration import Duration
+
+        return self._publisher.wait_for_all_acked(Duration(nanoseconds=int(timeout * 1e9)))
 
 
 def level_name(level: bytes) -> str:

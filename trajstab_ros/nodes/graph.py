@@ -64,11 +64,13 @@ class Graph:
 
 @dataclass
 class RunResult:
-    """Collected data (None without a collector), steps done and wall time (s)."""
+    """Collected data (None without a collector), steps done and wall time (s);
+    ``failure`` says why the plant ended the run early (it diverged), else None."""
 
     data: RunData | None
     steps: int
     wall_time: float
+    failure: str | None = None
 
     @property
     def steps_per_second(self) -> float:
@@ -115,7 +117,8 @@ def build_graph(context: Context, parameters: Mapping[str, Mapping[str, Any]],
 def run_lockstep(graph: Graph, executor, timeout: float = 600.0) -> RunResult:
     """Spin ``executor`` (the graph's nodes are added to it) until the plant finishes, then
     until the collector holds the answers to the last state. ``timeout`` (wall s) is a
-    safety net: TimeoutError if the run did not finish in time."""
+    safety net: TimeoutError if the run did not finish in time. A run the plant ended early
+    (divergence) returns normally with ``failure`` set and the data up to its last state."""
     for node in graph.nodes:
         if node not in executor.get_nodes():
             executor.add_node(node)
@@ -130,8 +133,9 @@ def run_lockstep(graph: Graph, executor, timeout: float = 600.0) -> RunResult:
         raise TimeoutError(f"lockstep run did not finish within {timeout:g} s wall "
                            f"(at step {graph.plant.step_count})")
     collector = graph.collector
+    failure = graph.plant.failure
     if collector is None:
-        return RunResult(None, graph.plant.stats.steps, wall)
+        return RunResult(None, graph.plant.stats.steps, wall, failure)
     samples = graph.plant.step_count + 1
     topics = ["pose", "twist", "error", "force"]
     if graph.attitude_controller is not None:
@@ -140,4 +144,4 @@ def run_lockstep(graph: Graph, executor, timeout: float = 600.0) -> RunResult:
     while (any(collector.count(topic) < samples for topic in topics)
            and time.monotonic() < deadline):
         executor.spin_once(timeout_sec=0.05)
-    return RunResult(collector.data(), graph.plant.stats.steps, wall)
+    return RunResult(collector.data(), graph.plant.stats.steps, wall, failure)

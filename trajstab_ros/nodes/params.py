@@ -129,15 +129,20 @@ class NodeParameters:
 
     ``config`` is the core config built from the current values; ``on_change(config)`` is
     called after an accepted change (from the executor thread, between two callbacks, so
-    the node sees the new config at its next step). Raises ConfigError at construction when
-    the initial values are unusable (the node must not start then).
+    the node sees the new config at its next step). ``check(config)`` (optional) is the
+    node's own rule on a whole config that the schema cannot know (e.g. the plant's state
+    must be inside its envelope); it raises ConfigError. Raises ConfigError at construction
+    when the initial values are unusable (the node must not start then); at run time the
+    same errors reject the change with their reason.
     """
 
     def __init__(self, node: Node, kind: str,
-                 on_change: Callable[[Any], None] | None = None) -> None:
+                 on_change: Callable[[Any], None] | None = None,
+                 check: Callable[[Any], None] | None = None) -> None:
         self._node = node
         self.kind = kind
         self._on_change = on_change
+        self._check = check
         overrides = parameter_overrides(node)
         self.specs = {spec.name: spec for spec in specs_for(kind, overrides)}
         # Validate with core before declaring, so a bad value is reported by the core's
@@ -151,6 +156,8 @@ class NodeParameters:
         unknown = {name: python_value(value) for name, value in overrides.items()
                    if name not in self.specs and not schema.is_ros_builtin(name)}
         self.config = config_from_parameters(kind, {**self.values, **unknown})
+        if check is not None:
+            check(self.config)
         self._pending: tuple[dict[str, Any], Any] | None = None
         node.add_pre_set_parameters_callback(self._coerce)
         node.add_on_set_parameters_callback(self._validate)
@@ -207,6 +214,8 @@ class NodeParameters:
                 candidate[parameter.name] = python_value(parameter.value)
         try:
             config = config_from_parameters(self.kind, candidate)
+            if self._check is not None:
+                self._check(config)
         except ConfigError as error:
             return SetParametersResult(successful=False, reason=str(error))
         self._pending = (candidate, config)

@@ -15,7 +15,23 @@ Modes (parameter ``mode``, read-only):
 - realtime: publish t_0 at once, then step dt on a wall timer at ``rate`` Hz with the
   latest commands (zero-order hold; rate = 1/dt runs at wall-clock speed); command latency
   and ticks whose command was not yet answered (missed deadlines) are measured and
-  reported every second.
+  reported every second. Stale commands are detected by their stamps: a command whose
+  stamp lags the current state by more than ``command_timeout`` (wall s at ``rate``) is
+  reported ERROR (and held, there is nothing newer); one older than the newest already
+  applied, or for a state not yet published, is ignored.
+
+Faults (``core.validation``; each reported on /diagnostics and logged once per episode,
+cleared with one OK report when it ends):
+- a command that is not finite or beyond ``max_force`` / ``max_torque`` never reaches the
+  integrator: the last valid one (``invalid_command`` = hold) or zero is integrated instead;
+- a command missing after ``command_timeout`` (lockstep): the last one is held, the plant
+  keeps stepping at that pace, and resumes at full speed when the controller answers again
+  (a restarted controller gets the latest state through the transient-local QoS);
+- the state leaving the envelope (``envelope_position``, ``envelope_speed``,
+  ``envelope_angular_rate``): that state is not published, the plant stops, ``failure``
+  says why and ``exit_code`` is 1 (main() exits 1). An initial state outside the envelope
+  is a configuration error (exit 2), and so is, at run time, an envelope that excludes the
+  current state (rejected with the reason).
 
 With ``duration`` > 0 the run ends at t_N = duration: once the commands answering t_N have
 arrived (or timed out) the plant stops, ``finished`` becomes true and ``done`` completes
@@ -37,22 +53,27 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from trajstab_ros.core import parameters as schema
 from trajstab_ros.core import plant as rigid_body
-from trajstab_ros.core.config import PlantConfig
+from trajstab_ros.core.config import ConfigError, PlantConfig
+from trajstab_ros.core.validation import (
+    FORCE,
+    HOLD,
+    TORQUE,
+    CommandGate,
+    Divergence,
+    check_envelope,
+)
 from trajstab_ros.nodes import qos
 from trajstab_ros.nodes.conversions import (
-    InvalidMessage,
-    force_from_msg,
+    force_values,
     measurement_to_msgs,
     ns_to_stamp,
     stamp_to_ns,
-    torque_from_msg,
+    torque_values,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
-FORCE = "force"
-TORQUE = "torque"
 # Wall period (s) of the lockstep watchdog: start-up gating and command timeouts.
 WATCHDOG_PERIOD = 0.01
 # Wall period (s) of the realtime timing report.
@@ -64,8 +85,9 @@ LATENCY_HISTORY = 100_000
 @dataclass
 class PlantStats:
     """Counters of one run. ``steps``: integration steps done; ``timeouts``: steps taken
-    with a held command; ``stale``: commands for another stamp than the awaited one;
-    ``invalid``: rejected commands (NaN/inf). Realtime: ``missed`` ticks where the answer
+    with a held command; ``stale``: commands for another stamp than the awaited one
+    (lockstep) or older than the newest applied (realtime); ``invalid``: rejected commands
+    (not finite or beyond the limits). Realtime: ``missed`` ticks where the answer
     to the previous state had not arrived; latency (wall s) from publishing a state to
     receiving a command for it; ``latencies`` keeps the most recent ones (for percentiles)."""
 
@@ -85,27 +107,32 @@ class PlantNode(Node):
 
     def __init__(self, node_name: str = "plant", **kwargs) -> None:
         super().__init__(node_name, **kwargs)
-        self._node_parameters = NodeParameters(self, schema.PLANT, on_change=self._on_config)
+        self._state: rigid_body.RigidBodyState | None = None  # before the config is checked
+        self._node_parameters = NodeParameters(self, schema.PLANT, on_change=self._on_config,
+                                               check=self._check_config)
         self._config: PlantConfig = self._node_parameters.config
         self._state = self._config.initial_state
         self._k = 0
-        self._force = np.zeros(3)
-        self._torque = np.zeros(3)
+        self._gates = {FORCE: CommandGate(FORCE, self._config.max_force,
+                                          self._config.invalid_command),
+                       TORQUE: CommandGate(TORQUE, self._config.max_torque,
+                                           self._config.invalid_command)}
         self._received: set[str] = set()
         self._waiting = False  # lockstep: t_k published, commands outstanding
         self._published_at = 0.0  # wall (monotonic) time t_k was published
         self._publish_times: deque[tuple[int, float]] = deque(maxlen=256)  # realtime
-        self._answered_stamp = -1  # realtime: newest stamp a force answered
+        self._newest_stamp = {FORCE: -1, TORQUE: -1}  # realtime: newest applied command
         self.stats = PlantStats()
         self.finished = False
         self.exit_code = 0
+        self.failure: str | None = None  # why the run ended early (divergence)
         self.done = Future()
 
         self._pose_pub = self.create_publisher(PoseStamped, "plant/pose", qos.CHAIN_PUBLISHER)
         self._twist_pub = self.create_publisher(TwistStamped, "plant/twist",
                                                 qos.CHAIN_PUBLISHER)
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", qos.CLOCK)
-        self.diagnostics = DiagnosticsReporter(self)
+        self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
         self.create_subscription(WrenchStamped, "control/force", self._on_force,
                                  qos.CHAIN_SUBSCRIPTION)
         self.create_subscription(WrenchStamped, "control/torque", self._on_torque,
@@ -144,11 +171,34 @@ class PlantNode(Node):
     def started(self) -> bool:
         return self._k > 0 or self._waiting or self.finished
 
+    @property
+    def applied_force(self) -> np.ndarray:
+        """The force (N, world) the next step integrates."""
+        return self._gates[FORCE].applied
+
+    @property
+    def applied_torque(self) -> np.ndarray:
+        """The torque (N·m, body) the next step integrates."""
+        return self._gates[TORQUE].applied
+
     # ------------------------------------------------------------------ parameters
 
+    def _check_config(self, config: PlantConfig) -> None:
+        """The state (initial, or current once running) must be inside the envelope."""
+        state = config.initial_state if self._state is None else self._state
+        divergence = check_envelope(state, config.envelope)
+        if divergence is not None:
+            which = "initial" if self._state is None else "current"
+            raise ConfigError(schema.PLANT, divergence.parameter or "initial_rotvec",
+                              f"the {which} state is outside the envelope: {divergence}")
+
     def _on_config(self, config: PlantConfig) -> None:
-        """New mass/inertia/timeout/duration: used from the next step on."""
+        """New mass/inertia/limits/timeout/duration: used from the next step on."""
         self._config = config
+        for gate, limit in ((self._gates[FORCE], config.max_force),
+                            (self._gates[TORQUE], config.max_torque)):
+            gate.reconfigure(limit, config.invalid_command)
+        self.diagnostics.throttle = config.diagnostics_period
         if self._config.steps and self._k >= self._config.steps and not self._waiting:
             self._finish()
 
@@ -165,30 +215,39 @@ class PlantNode(Node):
 
     def _on_command(self, kind: str, msg: WrenchStamped) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
-        try:
-            value = force_from_msg(msg) if kind == FORCE else torque_from_msg(msg)
-        except InvalidMessage as error:
-            # Never integrate it: hold the last valid command (the step still happens).
-            self.stats.invalid += 1
-            self.diagnostics.report(f"invalid_{kind}", ERROR,
-                                    f"rejected control/{kind}: {error}; holding last command",
-                                    {"stamp_ns": stamp}, stamp_ns=stamp)
-            value = None
+        values = force_values(msg) if kind == FORCE else torque_values(msg)
         if self._config.mode == "realtime":
-            self._on_realtime_command(kind, stamp, value)
+            self._on_realtime_command(kind, stamp, values)
             return
         if not self._waiting or stamp != self.stamp_ns or kind in self._received:
-            self.stats.stale += 1
+            self.stats.stale += 1  # late (after a timeout), duplicate, or not ours
             return
-        if value is not None:
-            if kind == FORCE:
-                self._force = value
-            else:
-                self._torque = value
+        self._offer(kind, stamp, values)
         self._received.add(kind)
         if all(name in self._received for name in self._expected()):
-            self.diagnostics.clear("command_timeout", stamp_ns=stamp)
+            if self.diagnostics.level("command_timeout") != OK:
+                self.diagnostics.clear(
+                    "command_timeout", "every command answers in time again",
+                    {"timeouts": self.stats.timeouts}, stamp_ns=stamp)
             self._advance()
+
+    def _offer(self, kind: str, stamp: int, values: np.ndarray) -> None:
+        """Pass a command through its gate: a rejected one never reaches the integrator."""
+        gate = self._gates[kind]
+        decision = gate.offer(values)
+        key = f"invalid_{kind}"
+        if decision.accepted:
+            if self.diagnostics.level(key) != OK:
+                self.diagnostics.clear(key, f"control/{kind} valid again",
+                                       {"rejected": gate.rejected}, stamp_ns=stamp)
+            return
+        self.stats.invalid += 1
+        replacement = "the last valid one" if gate.policy == HOLD else "zero"
+        self.diagnostics.report(
+            key, ERROR, f"rejected control/{kind}: {decision.problem}; integrating "
+            f"{replacement} instead",
+            {"t": rigid_body.seconds(stamp), "rejected": gate.rejected,
+             "invalid_command": gate.policy}, stamp_ns=stamp)
 
     # ------------------------------------------------------------------ lockstep
 
@@ -211,15 +270,18 @@ class PlantNode(Node):
                 self._publish_state()
             return
         waited = time.monotonic() - self._published_at
-        if self._waiting and waited > self._config.command_timeout:
+        timeout = self._config.command_timeout
+        if self._waiting and waited > timeout:
             missing = [name for name in self._expected() if name not in self._received]
             self.stats.timeouts += 1
+            # One message per episode (the stamp and counts are in the values), so a dead
+            # controller makes one log line, not one per held step.
             self.diagnostics.report(
                 "command_timeout", ERROR,
-                f"no control/{' or control/'.join(missing)} for t = "
-                f"{rigid_body.seconds(self.stamp_ns):.6f} s after {waited:.3f} s wall; "
-                "stepping with the last command held",
-                {"missing": ",".join(missing), "timeouts": self.stats.timeouts},
+                f"no control/{' or control/'.join(missing)} within command_timeout = "
+                f"{timeout:g} s; stepping with the last command held",
+                {"missing": ",".join(missing), "t": rigid_body.seconds(self.stamp_ns),
+                 "waited_s": waited, "timeouts": self.stats.timeouts},
                 stamp_ns=self.stamp_ns)
             self._advance()
 
@@ -235,15 +297,16 @@ class PlantNode(Node):
 
     # ------------------------------------------------------------------ realtime
 
-    def _on_realtime_command(self, kind: str, stamp: int, value: np.ndarray | None) -> None:
-        if value is not None:
-            if kind == FORCE:
-                self._force = value
-            else:
-                self._torque = value
-        if kind != FORCE or stamp <= self._answered_stamp:
+    def _on_realtime_command(self, kind: str, stamp: int, values: np.ndarray) -> None:
+        # Out of order (older than the newest applied) or for a state not yet published:
+        # applying it would step with a command computed for the wrong state.
+        if stamp <= self._newest_stamp[kind] or stamp > self.stamp_ns:
+            self.stats.stale += 1
             return
-        self._answered_stamp = stamp
+        self._newest_stamp[kind] = stamp
+        self._offer(kind, stamp, values)
+        if kind != FORCE:
+            return
         for published_stamp, published_at in reversed(self._publish_times):
             if published_stamp == stamp:
                 latency = time.monotonic() - published_at
@@ -256,13 +319,40 @@ class PlantNode(Node):
     def _on_tick(self) -> None:
         if self.finished:
             return
-        if self._answered_stamp < self.stamp_ns:
+        if self._newest_stamp[FORCE] < self.stamp_ns:
             self.stats.missed += 1  # stepping with a command computed for an older state
+        self._check_staleness()
         if self._config.steps and self._k >= self._config.steps:
             self._finish()
             return
         if self._integrate():
             self._publish_state()
+
+    def _check_staleness(self) -> None:
+        """Realtime: ERROR while the newest command of a kind answers a state older than
+        command_timeout (its stamp lag in steps, at ``rate`` steps per wall second)."""
+        config = self._config
+        stale = []
+        for kind in self._expected():
+            newest = self._newest_stamp[kind]
+            # States published since the one it answers (since t_0 if none arrived yet).
+            lag_steps = self._k - newest // config.dt_ns if newest >= 0 else self._k
+            age = lag_steps / config.rate
+            if age > config.command_timeout:
+                stale.append((kind, newest, age))
+        if not stale:
+            if self.diagnostics.level("stale_command") != OK:
+                self.diagnostics.clear("stale_command", "commands are current again",
+                                       stamp_ns=self.stamp_ns)
+            return
+        kinds = " and control/".join(kind for kind, _, _ in stale)
+        self.diagnostics.report(
+            "stale_command", ERROR,
+            f"control/{kinds} older than command_timeout = {config.command_timeout:g} s "
+            "(by its stamp); holding the last command",
+            {f"{kind}_age_s": age for kind, _, age in stale}
+            | {f"{kind}_stamp_ns": newest for kind, newest, _ in stale},
+            stamp_ns=self.stamp_ns)
 
     def _report_realtime(self) -> None:
         count = self.stats.latency_count
@@ -278,24 +368,36 @@ class PlantNode(Node):
     # ------------------------------------------------------------------ both modes
 
     def _integrate(self) -> bool:
-        """One zero-order-hold step; False (and the run ends) if the state is not finite."""
+        """One zero-order-hold step under the gated commands; False (and the run ends,
+        exit code 1) if the new state is outside the envelope: it is never published."""
         config = self._config
-        state = rigid_body.step(self._state, config.params, self._force, self._torque,
-                                config.dt)
-        if not all(np.all(np.isfinite(x)) for x in (state.position, state.velocity,
-                                                     state.quaternion,
-                                                     state.angular_velocity)):
-            self.diagnostics.report("diverged", ERROR,
-                                    f"state not finite after t = "
-                                    f"{rigid_body.seconds(self.stamp_ns):.6f} s; stopped",
-                                    stamp_ns=self.stamp_ns)
-            self.exit_code = 1
-            self._finish()
+        t_next = rigid_body.seconds(rigid_body.stamp_ns(self._k + 1, config.dt_ns))
+        try:
+            state = rigid_body.step(self._state, config.params, self._gates[FORCE].applied,
+                                    self._gates[TORQUE].applied, config.dt)
+        except ArithmeticError as error:  # overflow inside the integrator
+            self._diverge(t_next, f"the integrator failed ({error})")
+            return False
+        divergence = check_envelope(state, config.envelope)
+        if divergence is not None:
+            self._diverge(t_next, str(divergence), divergence)
             return False
         self._state = state
         self._k += 1
         self.stats.steps += 1
         return True
+
+    def _diverge(self, t: float, reason: str, divergence: Divergence | None = None) -> None:
+        self.failure = (f"closed loop diverged at t = {t:.6g} s: {reason}; stopped "
+                        "integrating (a faster rate, smaller gains or a speed limit may help)")
+        values: dict[str, object] = {"t": t, "steps": self.stats.steps}
+        if divergence is not None:
+            values |= {"quantity": divergence.quantity, "value": divergence.value,
+                       "limit": divergence.limit, "parameter": divergence.parameter}
+        self.diagnostics.report("diverged", ERROR, self.failure, values,
+                                stamp_ns=self.stamp_ns)
+        self.exit_code = 1
+        self._finish()
 
     def _publish_state(self) -> None:
         t_ns = self.stamp_ns
@@ -316,11 +418,26 @@ class PlantNode(Node):
         self.finished = True
         self._waiting = False
         self._timer.cancel()
-        self.get_logger().info(
-            f"finished at t = {rigid_body.seconds(self.stamp_ns):g} s after "
-            f"{self.stats.steps} steps ({self.stats.timeouts} with a held command)")
+        summary = (f"at t = {rigid_body.seconds(self.stamp_ns):g} s after {self.stats.steps} "
+                   f"steps ({self.stats.timeouts} with a held command, "
+                   f"{self.stats.invalid} commands rejected)")
+        if self.failure is None:
+            self.get_logger().info(f"finished {summary}")
+        else:
+            self.get_logger().error(f"stopped {summary}: {self.failure}")
         if not self.done.done():
             self.done.set_result(self.exit_code)
+
+    def flush(self, timeout: float = 1.0) -> None:
+        """Wait (at most ``timeout`` wall s per publisher) until the subscribers have
+        acknowledged the last state and reports: called before the process exits, so a
+        recorder in another process gets everything up to the end."""
+        from rclpy.duration import Duration
+
+        wait = Duration(nanoseconds=int(timeout * 1e9))
+        for publisher in (self._pose_pub, self._twist_pub, self._clock_pub):
+            publisher.wait_for_all_acked(wait)
+        self.diagnostics.wait_for_delivery(timeout)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -3,7 +3,12 @@
 ``run_node`` parses the node's own command line (after ``remove_ros_args``) so ``--help``
 works without starting rclpy, builds the node, spins it with an EventsExecutor, and exits
 cleanly: 0 on Ctrl-C (SIGINT), SIGTERM or when the node says it is done, 2 with one line on
-stderr when the configuration (parameters) is unusable.
+stderr when the configuration (parameters) is unusable, and the node's ``exit_code`` when it
+ended the run itself (the plant: 1 when the loop diverged, with its ``failure`` as the last
+line on stderr).
+
+A node that completes ``done`` may offer ``flush(timeout)``: called before the node is
+destroyed, so its last messages reach the subscribers of other processes.
 """
 from __future__ import annotations
 
@@ -17,6 +22,7 @@ from rclpy.node import Node
 EXIT_OK = 0
 EXIT_CONFIG_ERROR = 2
 SPIN_SLICE = 0.1  # s wall; how soon a signal is noticed
+FLUSH_TIMEOUT = 1.0  # s wall; longest wait for the last messages to be acknowledged
 
 
 def _config_exceptions() -> tuple[type[BaseException], ...]:
@@ -70,7 +76,11 @@ def run_node(executable: str, description: str, make_node: Callable[[], Node],
         except _config_exceptions() as error:
             print(f"{executable}: error: {_one_line(error)}", file=sys.stderr)
             return EXIT_CONFIG_ERROR
-        return _spin(node)
+        code = _spin(node)
+        failure = getattr(node, "failure", None)
+        if failure:
+            print(f"{executable}: error: {failure}", file=sys.stderr)
+        return code
     except KeyboardInterrupt:  # Ctrl-C while the node was being built
         return EXIT_OK
     finally:
@@ -98,6 +108,9 @@ def _spin(node: Node) -> int:
         # down; between slices the shutdown (and a Python KeyboardInterrupt) is seen.
         while node.context.ok() and not done.done():
             executor.spin_until_future_complete(done, timeout_sec=SPIN_SLICE)
+        flush = getattr(node, "flush", None)
+        if done.done() and node.context.ok() and flush is not None:
+            flush(FLUSH_TIMEOUT)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

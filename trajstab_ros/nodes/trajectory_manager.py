@@ -6,8 +6,17 @@ For every (plant/pose, plant/twist) pair with the same stamp it runs
 (AccelStamped, feed-forward acceleration, world) and ``trajectory/error`` (Vector3Stamped:
 x = φ1, y = φ2, z = ṡ_des − ṡ). Latched: ``trajectory/segment`` (std_msgs/String, on change)
 and ``trajectory/markers`` (MarkerArray: each segment's path as a LINE_STRIP, re-published
-when the geometry changes). Singular geometry (bounded fallback of the law) and rejected
-states are reported on ``/diagnostics``.
+when the geometry changes).
+
+On ``/diagnostics`` (once per episode, cleared when it ends):
+- ``invalid_state`` ERROR: a pose/twist pair that is not finite or has a non-unit
+  quaternion (``core.validation``) is rejected and nothing is published for its stamp. In
+  lockstep that is safe: the plant gets no command for that stamp, steps after its
+  ``command_timeout`` with the last valid commands held (and reports that), and the next
+  state is answered normally; a NaN never reaches a law or a topic.
+- ``singular`` WARN: the state is at or near a singular point of the active path (a
+  circle's centre, a cylinder's axis, parallel surface normals): the core's law returns a
+  bounded setpoint there, which is published.
 """
 from __future__ import annotations
 
@@ -27,7 +36,7 @@ from trajstab_ros.nodes.conversions import (
     setpoint_to_msgs,
     stamp_to_ns,
 )
-from trajstab_ros.nodes.diagnostics import ERROR, WARN, DiagnosticsReporter
+from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import StampPairer
 from trajstab_ros.nodes.markers import path_markers
 from trajstab_ros.nodes.params import NodeParameters, describe
@@ -58,7 +67,7 @@ class TrajectoryManagerNode(Node):
         self._segment_pub = self.create_publisher(String, "trajectory/segment", qos.LATCHED)
         self._markers_pub = self.create_publisher(MarkerArray, "trajectory/markers",
                                                   qos.LATCHED)
-        self.diagnostics = DiagnosticsReporter(self)
+        self.diagnostics = DiagnosticsReporter(self, self._logic.config.diagnostics_period)
         self.create_subscription(PoseStamped, "plant/pose", self._on_pose,
                                  qos.CHAIN_SUBSCRIPTION)
         self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
@@ -79,6 +88,7 @@ class TrajectoryManagerNode(Node):
         """New gains/geometry/segment list from the next state on (schedule state kept)."""
         old_paths = [(s.name, s.path) for s in self._logic.config.segments]
         self._logic.reconfigure(config)
+        self.diagnostics.throttle = config.diagnostics_period
         if [(s.name, s.path) for s in config.segments] != old_paths:
             self._publish_markers()
 
@@ -99,25 +109,35 @@ class TrajectoryManagerNode(Node):
         self._frame_id = pose.header.frame_id or self._frame_id
         try:
             measurement = measurement_from_msgs(pose, twist)
-            index, setpoint = self._logic.setpoint(seconds(t_ns), measurement)
-            velocity, accel, error = setpoint_to_msgs(setpoint, t_ns, self._frame_id)
         except InvalidMessage as problem:
-            self.diagnostics.report("invalid_state", ERROR,
-                                    f"no setpoint for t = {seconds(t_ns):.6f} s: {problem}",
+            self.diagnostics.report(
+                "invalid_state", ERROR,
+                f"rejected plant/pose + plant/twist: {problem}; no setpoint for that stamp",
+                {"t": seconds(t_ns), "stamp_ns": t_ns}, stamp_ns=t_ns)
+            return
+        if self.diagnostics.level("invalid_state") != OK:
+            self.diagnostics.clear("invalid_state", "states valid again", stamp_ns=t_ns)
+        index, setpoint = self._logic.setpoint(seconds(t_ns), measurement)
+        name = self._logic.config.segments[index].name
+        try:
+            velocity, accel, error = setpoint_to_msgs(setpoint, t_ns, self._frame_id)
+        except InvalidMessage as problem:  # the core guarantees finite setpoints; a guard
+            self.diagnostics.report("invalid_setpoint", ERROR,
+                                    f"not published: {problem}", {"segment": name},
                                     stamp_ns=t_ns)
             return
         if setpoint.singular:
-            self.diagnostics.report("singular", WARN,
-                                    "state at a singular point of the path: bounded fallback",
-                                    {"segment": self._logic.config.segments[index].name},
-                                    stamp_ns=t_ns)
-        else:
-            self.diagnostics.clear("singular", stamp_ns=t_ns)
+            self.diagnostics.report(
+                "singular", WARN,
+                f"state at or near a singular point of segment '{name}': bounded setpoint",
+                {"segment": name, "t": seconds(t_ns),
+                 "position": measurement.position.tolist()}, stamp_ns=t_ns)
+        elif self.diagnostics.level("singular") != OK:
+            self.diagnostics.clear("singular", "away from singular points", stamp_ns=t_ns)
         self._velocity_pub.publish(velocity)
         self._accel_pub.publish(accel)
         self._error_pub.publish(error)
         self.answered += 1
-        name = self._logic.config.segments[index].name
         if name != self._active_name:
             self._active_name = name
             self._segment_pub.publish(String(data=name))

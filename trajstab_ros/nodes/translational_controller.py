@@ -3,6 +3,10 @@
 Pairs ``plant/twist``, ``trajectory/velocity_setpoint`` and ``trajectory/accel_setpoint`` by
 identical stamp and publishes ``control/force`` (WrenchStamped, frame ``world``) with that
 stamp, exactly once per stamp. The law is ``core.controllers.translational_command``.
+
+An input that is not finite (``core.validation``) is rejected with an ``invalid_input``
+ERROR on ``/diagnostics`` and nothing is published for its stamp (in lockstep the plant
+then holds the last force after its ``command_timeout``); no NaN is ever published.
 """
 from __future__ import annotations
 
@@ -22,7 +26,7 @@ from trajstab_ros.nodes.conversions import (
     stamp_to_ns,
     velocity_setpoint_from_msg,
 )
-from trajstab_ros.nodes.diagnostics import ERROR, DiagnosticsReporter
+from trajstab_ros.nodes.diagnostics import ERROR, OK, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import StampPairer
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
@@ -44,7 +48,7 @@ class TranslationalControllerNode(Node):
         self.answered = 0
         self._force_pub = self.create_publisher(WrenchStamped, "control/force",
                                                 qos.CHAIN_PUBLISHER)
-        self.diagnostics = DiagnosticsReporter(self)
+        self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
         self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
                                  qos.CHAIN_SUBSCRIPTION)
         self.create_subscription(TwistStamped, "trajectory/velocity_setpoint",
@@ -54,6 +58,7 @@ class TranslationalControllerNode(Node):
 
     def _on_config(self, config: TranslationalConfig) -> None:
         self._config = config
+        self.diagnostics.throttle = config.diagnostics_period
 
     def _on_twist(self, msg: TwistStamped) -> None:
         self._add(TWIST, msg)
@@ -73,17 +78,25 @@ class TranslationalControllerNode(Node):
         t_ns = stamp_to_ns(inputs[TWIST].header.stamp)
         try:
             velocity = linear_velocity_from_twist(inputs[TWIST])
-            # Only the linear velocity enters the law; the rest of Measurement is unused.
-            measurement = Measurement(position=None, quaternion=None,
-                                      linear_velocity=velocity, angular_velocity=None)
-            force = translational_command(
-                self._config, velocity_setpoint_from_msg(inputs[VELOCITY]),
-                accel_setpoint_from_msg(inputs[ACCEL]), measurement)
-            msg = force_to_msg(force, t_ns, "world")
+            velocity_setpoint = velocity_setpoint_from_msg(inputs[VELOCITY])
+            accel_setpoint = accel_setpoint_from_msg(inputs[ACCEL])
         except InvalidMessage as problem:
-            self.diagnostics.report("invalid_input", ERROR,
-                                    f"no force for t = {seconds(t_ns):.6f} s: {problem}",
-                                    stamp_ns=t_ns)
+            self.diagnostics.report(
+                "invalid_input", ERROR, f"rejected input: {problem}; no force for that stamp",
+                {"t": seconds(t_ns), "stamp_ns": t_ns}, stamp_ns=t_ns)
+            return
+        if self.diagnostics.level("invalid_input") != OK:
+            self.diagnostics.clear("invalid_input", "inputs valid again", stamp_ns=t_ns)
+        # Only the linear velocity enters the law; the rest of Measurement is unused.
+        measurement = Measurement(position=None, quaternion=None, linear_velocity=velocity,
+                                  angular_velocity=None)
+        force = translational_command(self._config, velocity_setpoint, accel_setpoint,
+                                      measurement)
+        try:
+            msg = force_to_msg(force, t_ns, "world")
+        except InvalidMessage as problem:  # finite inputs, overflow in the law: a guard
+            self.diagnostics.report("invalid_force", ERROR, f"not published: {problem}",
+                                    {"t": seconds(t_ns)}, stamp_ns=t_ns)
             return
         self._force_pub.publish(msg)
         self.answered += 1
