@@ -50,7 +50,9 @@ def _as_vector(values: Sequence[float] | np.ndarray, what: str, size: int
         return None, f"{what} is not numeric: {values!r}"
     if array.shape != (size,):
         return None, f"{what} must have {size} values, got shape {array.shape}"
-    if not np.isfinite(array).all():
+    # math.isfinite over the values: same test as np.isfinite, ~5x faster on 3-vectors
+    # (this runs on every message field of every step).
+    if not all(map(math.isfinite, array.tolist())):
         return None, f"{what} is not finite: {array.tolist()}"
     return array, None
 
