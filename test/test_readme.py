@@ -1,0 +1,45 @@
+"""The README stays true: its parameter tables, topics and example file match the code."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from trajstab_ros import docs
+from trajstab_ros.core.config import loop_config_from_parameters
+from trajstab_ros.core.parameters import NODE_NAMES
+from trajstab_ros.core.reference import run_discrete
+from trajstab_ros.core.scenarios import load_params_file
+
+ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
+EXAMPLE = ROOT / "examples" / "custom_paths.yaml"
+
+
+@pytest.mark.parametrize("node", NODE_NAMES)
+def test_readme_parameter_table_equals_the_schema(node: str) -> None:
+    assert docs.parameter_table(node) in README, (
+        f"README's table for {node} is stale: paste `python -m trajstab_ros.docs`")
+
+
+def test_readme_names_every_contract_topic() -> None:
+    from trajstab_ros.nodes.recorder import CONTRACT_TOPICS
+
+    for topic in CONTRACT_TOPICS:
+        assert f"`{topic}`" in README, f"README does not document topic {topic}"
+
+
+def test_readme_shows_the_example_params_file_and_it_runs() -> None:
+    text = EXAMPLE.read_text()
+    assert f"```yaml\n{text}```" in README
+    params = load_params_file(EXAMPLE)
+    config = loop_config_from_parameters(params)
+    run = run_discrete(config, duration=1.5)
+    assert run.segment[-1] == 1, "the example should reach its second segment"
+    assert abs(run.phi1[0]) > 10 * abs(run.phi1[-1])
+
+
+def test_readme_figures_exist() -> None:
+    for image in re.findall(r"\]\((docs/figures/[^)]+\.png)\)", README):
+        assert (ROOT / image).stat().st_size > 10_000, image
