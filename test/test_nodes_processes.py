@@ -87,6 +87,12 @@ def test_four_processes_close_the_loop_and_reproduce_the_in_process_run(
     common = ["--ros-args", "--params-file", str(CONFIG)]
     for name in ("trajectory_manager", "translational_controller", "attitude_controller"):
         processes.append(Process(name, common, subprocess_env, tmp_path))
+    # The plant only waits for its own subscribers: the collector's subscriptions to the
+    # controllers' topics must be matched before it starts, or their first answers are
+    # missed (a late match gets only the latest sample).
+    assert spinner.spin_until(lambda: all(
+        subscription.get_publisher_count() >= 1 for subscription in collector.subscriptions
+        if not subscription.topic_name.startswith("/plant/")), timeout=60.0)
     # plant/pose listeners: trajectory manager, attitude controller, this test's collector.
     plant = Process("plant", [*common, "-p", f"duration:={duration}",
                               "-p", "wait_for_subscribers:=3"], subprocess_env, tmp_path)

@@ -215,6 +215,16 @@ DIAGNOSTICS_PERIOD = ParamSpec(
     low=0.0, high=3600.0, check=_positive)
 
 
+# The trajectory manager and the controllers (the same spec): when a (re)started node may
+# publish its first answer (nodes/lockstep.OutputGate), so a recorder in another process
+# misses none of its messages.
+OUTPUT_SUBSCRIBERS = ParamSpec(
+    "wait_for_subscribers", "integer", 0,
+    "hold the first answer until every subscription the graph shows on the node's command "
+    "or setpoint topics is matched, and at least this many are (e.g. the plant and a "
+    "recorder, for a node restarted mid-run)", low=0, high=1000, read_only=True)
+
+
 # --- the static parameters of each node ----------------------------------------------------
 
 _INERTIA = dict(
@@ -245,7 +255,8 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
               low=0.0, high=100000.0, check=_positive, read_only=True),
     ParamSpec("command_timeout", "double", 1.0,
               "lockstep: wall time to wait for the commands of a stamp before stepping with "
-              "the last ones (s, wall clock)", "s", low=0.0, check=_positive),
+              "the last ones held; realtime: a command whose stamp lags the state by more "
+              "than this is reported stale (s, wall clock)", "s", low=0.0, check=_positive),
     ParamSpec("expect_torque", "bool", True,
               "wait for control/torque in lockstep (false when no attitude controller runs)",
               read_only=True),
@@ -314,6 +325,7 @@ TRAJECTORY_SPECS: tuple[ParamSpec, ...] = (
               "by parameters '<name>.*'", check=lambda names: None if names else
               "needs at least one segment"),
     DIAGNOSTICS_PERIOD,
+    OUTPUT_SUBSCRIBERS,
 )
 
 TRANSLATIONAL_SPECS: tuple[ParamSpec, ...] = (
@@ -323,6 +335,7 @@ TRANSLATIONAL_SPECS: tuple[ParamSpec, ...] = (
               "velocity-error gain k_q in F = m(a_ff - k_q (v - v_d)) (1/s); "
               "Q1: 7, Q2: 0, Q3: K_v/m", "1/s", low=0.0),
     DIAGNOSTICS_PERIOD,
+    OUTPUT_SUBSCRIBERS,
 )
 
 ATTITUDE_SPECS: tuple[ParamSpec, ...] = (
@@ -340,6 +353,7 @@ ATTITUDE_SPECS: tuple[ParamSpec, ...] = (
               "default desired attitude as Euler vector, body->world (rad); "
               "attitude/setpoint overrides it", "rad", lengths=(3,)),
     DIAGNOSTICS_PERIOD,
+    OUTPUT_SUBSCRIBERS,
 )
 
 NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {

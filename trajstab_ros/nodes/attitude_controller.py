@@ -34,7 +34,7 @@ from trajstab_ros.nodes.conversions import (
     torque_to_msg,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import StampPairer
+from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -57,6 +57,9 @@ class AttitudeControllerNode(Node):
         self._torque_pub = self.create_publisher(WrenchStamped, "control/torque",
                                                  qos.CHAIN_PUBLISHER)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
+        self._output_gate = OutputGate(
+            self, [self._torque_pub],
+            self._node_parameters.values["wait_for_subscribers"], self._answer)
         self.create_subscription(PoseStamped, "plant/pose", self._on_pose,
                                  qos.CHAIN_SUBSCRIPTION)
         self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
@@ -85,12 +88,12 @@ class AttitudeControllerNode(Node):
     def _on_pose(self, msg: PoseStamped) -> None:
         pair = self._pairer.add(POSE, stamp_to_ns(msg.header.stamp), msg)
         if pair is not None:
-            self._answer(pair[POSE], pair[TWIST])
+            self._output_gate.submit(pair[POSE], pair[TWIST])
 
     def _on_twist(self, msg: TwistStamped) -> None:
         pair = self._pairer.add(TWIST, stamp_to_ns(msg.header.stamp), msg)
         if pair is not None:
-            self._answer(pair[POSE], pair[TWIST])
+            self._output_gate.submit(pair[POSE], pair[TWIST])
 
     def _answer(self, pose: PoseStamped, twist: TwistStamped) -> None:
         t_ns = stamp_to_ns(pose.header.stamp)

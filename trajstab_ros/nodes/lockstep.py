@@ -4,10 +4,12 @@ Every controller answers each plant stamp t_k exactly once. Its inputs arrive on
 topics in any order; ``StampPairer`` completes a set when every input slot holds a message
 with the identical stamp (integer nanoseconds), and never completes the same or an older
 stamp again (a redelivered latched sample is a duplicate, not a new step).
+``OutputGate`` holds a (re)started node's first answer until its outputs are matched.
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -78,3 +80,76 @@ class StampPairer:
         """Forget all history (e.g. after the plant restarted at t = 0)."""
         self._pending.clear()
         self.last_completed = None
+
+
+class OutputGate:
+    """Holds a node's first answer until its lockstep outputs are matched.
+
+    A (re)started node must not publish before the subscribers of its outputs (the plant,
+    a recorder in another process) have matched its new publishers: with keep-last-1
+    transient-local publishers a late match gets only the latest sample and an earlier one
+    would be missing from the bag. ``ready()`` is true once every publisher has as many
+    matched subscriptions as the graph shows for its topic, and each of ``publishers`` at
+    least ``minimum`` (``observed`` publishers: no minimum, e.g. a topic only recorders
+    read); it then stays open (one check per answer until then, none after).
+
+    ``submit(*inputs)`` calls ``answer(*inputs)`` at once when ready, else keeps the latest
+    inputs (in lockstep only the newest stamp is awaited) and answers them from a
+    ``poll_period`` (wall s) timer as soon as the gate opens, or after ``max_wait`` wall s
+    with a warning (a subscription that can never match must not stop the loop).
+    """
+
+    def __init__(self, node: Any, publishers: Sequence[Any], minimum: int,
+                 answer: Callable[..., None], observed: Sequence[Any] = (),
+                 poll_period: float = 0.01, max_wait: float = 10.0) -> None:
+        self._node = node
+        self._required = {publisher: minimum for publisher in publishers}
+        self._required.update({publisher: 0 for publisher in observed})
+        self.minimum = minimum
+        self._answer = answer
+        self._poll_period = poll_period
+        self._max_wait = max_wait
+        self._open = False
+        self._since: float | None = None  # wall (monotonic) time of the first held answer
+        self._held: tuple[Any, ...] | None = None
+        self._timer = None
+        self.held = 0  # answers given up because newer inputs superseded them
+
+    def ready(self) -> bool:
+        if self._open:
+            return True
+        unmatched = [publisher.topic_name for publisher, minimum in self._required.items()
+                     if publisher.get_subscription_count()
+                     < max(minimum, self._node.count_subscribers(publisher.topic_name))]
+        if unmatched and self._since is not None \
+                and time.monotonic() - self._since > self._max_wait:
+            self._node.get_logger().warning(
+                f"publishing although {', '.join(unmatched)} lack matched subscriptions "
+                f"after {self._max_wait:g} s (wait_for_subscribers = {self.minimum})")
+            unmatched = []
+        self._open = not unmatched
+        return self._open
+
+    def submit(self, *inputs: Any) -> None:
+        if self.ready():
+            self._answer(*inputs)
+            return
+        if self._held is not None:
+            self.held += 1
+        elif self._since is None:
+            self._since = time.monotonic()
+        self._held = inputs
+        if self._timer is None:
+            from rclpy.clock import Clock, ClockType
+
+            self._timer = self._node.create_timer(
+                self._poll_period, self._on_poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _on_poll(self) -> None:
+        if not self.ready():
+            return
+        self._timer.cancel()
+        self._node.destroy_timer(self._timer)
+        inputs, self._held = self._held, None
+        if inputs is not None:
+            self._answer(*inputs)

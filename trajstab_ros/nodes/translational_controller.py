@@ -27,7 +27,7 @@ from trajstab_ros.nodes.conversions import (
     velocity_setpoint_from_msg,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import StampPairer
+from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -49,6 +49,9 @@ class TranslationalControllerNode(Node):
         self._force_pub = self.create_publisher(WrenchStamped, "control/force",
                                                 qos.CHAIN_PUBLISHER)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
+        self._output_gate = OutputGate(
+            self, [self._force_pub],
+            self._node_parameters.values["wait_for_subscribers"], self._answer)
         self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
                                  qos.CHAIN_SUBSCRIPTION)
         self.create_subscription(TwistStamped, "trajectory/velocity_setpoint",
@@ -72,7 +75,7 @@ class TranslationalControllerNode(Node):
     def _add(self, slot: str, msg) -> None:
         inputs = self._pairer.add(slot, stamp_to_ns(msg.header.stamp), msg)
         if inputs is not None:
-            self._answer(inputs)
+            self._output_gate.submit(inputs)
 
     def _answer(self, inputs: dict) -> None:
         t_ns = stamp_to_ns(inputs[TWIST].header.stamp)
