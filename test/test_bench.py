@@ -79,6 +79,17 @@ def test_unwritable_output_is_a_clear_error(tmp_path) -> None:
     assert code == 1
 
 
+def test_a_domain_in_use_is_refused(ros_context, domain_id) -> None:
+    from rclpy.node import Node
+
+    node = Node("someone_else", context=ros_context)
+    try:
+        with pytest.raises(bench.BenchError, match="in use by /someone_else"):
+            bench.check_domain_free(domain_id)
+    finally:
+        node.destroy_node()
+
+
 def test_domains_wrap_within_the_valid_range() -> None:
     assert bench.domain_after(77, 1) == 78
     assert bench.domain_after(232, 1) == 1  # 0 is everyone's default: never picked

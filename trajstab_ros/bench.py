@@ -455,26 +455,66 @@ class LockstepTiming:
         return self.steps / self.wall
 
 
+#: Wall seconds between two checks for command timeouts during a lockstep run.
+_CHECK_PERIOD = 0.5
+
+
 def spin_lockstep(executor, plant, steps_done: Callable[[], int], timeout: float,
                   on_start: Callable[[], None] | None = None) -> LockstepTiming:
     """Spin until ``plant.started`` (t_0 out: start-up excluded), then until ``plant.done``.
-    ``on_start`` is called once t_0 is out (the profiler attaches then)."""
+    ``on_start`` is called once t_0 is out (the profiler attaches then). A real plant that
+    steps on a command timeout ends the run at once: that is no lockstep measurement."""
     deadline = time.monotonic() + timeout
     while not plant.started:
         if time.monotonic() > deadline:
-            raise BenchError(f"the lockstep graph did not start within {timeout:g} s")
+            raise BenchError(f"the lockstep graph did not start within {timeout:g} s"
+                             f"{_CROSS_TALK_HINT}")
         executor.spin_once(timeout_sec=0.01)
     if on_start is not None:
         on_start()
     start = time.perf_counter()
     first = steps_done()
-    executor.spin_until_future_complete(plant.done,
-                                        timeout_sec=max(0.1, deadline - time.monotonic()))
+    stats = getattr(plant, "stats", None)  # the floor plant has no timeouts
+    while not plant.done.done() and time.monotonic() < deadline:
+        executor.spin_until_future_complete(plant.done, timeout_sec=_CHECK_PERIOD)
+        if stats is not None and stats.timeouts:
+            raise BenchError(f"command timeout at step {steps_done()} of the in-process "
+                             f"lockstep run{_CROSS_TALK_HINT}")
     wall = time.perf_counter() - start
     if not plant.finished:
         raise BenchError(f"the lockstep run did not finish within {timeout:g} s "
-                         f"(at step {steps_done()})")
+                         f"(at step {steps_done()}){_CROSS_TALK_HINT}")
     return LockstepTiming(steps_done() - first, wall)
+
+
+_CROSS_TALK_HINT = ("; is another ROS graph on this domain? (set ROS_DOMAIN_ID or "
+                    "--domain-id to a free one)")
+
+
+def check_domain_free(domain_id: int, settle: float = 1.0) -> None:
+    """BenchError if nodes other than ours are on ``domain_id`` (their topics would mix
+    with the benchmark's), after ``settle`` s of discovery."""
+    from rclpy.node import Node
+    from rclpy.task import Future
+
+    context = _context(domain_id)
+    probe = None
+    executor = None
+    try:
+        probe = Node("trajstab_bench_probe", context=context)
+        executor = _executor(EVENTS, context)
+        executor.add_node(probe)
+        executor.spin_until_future_complete(Future(), timeout_sec=settle)
+        others = sorted(f"{namespace.rstrip('/')}/{name}" for name, namespace in
+                        probe.get_node_names_and_namespaces()
+                        if name != "trajstab_bench_probe")
+    finally:
+        _teardown(executor, [probe] if probe is not None else [], context)
+    if others:
+        raise BenchError(f"ROS domain {domain_id} is in use by {', '.join(others[:5])}"
+                         f"{' ...' if len(others) > 5 else ''}: set ROS_DOMAIN_ID or "
+                         f"--domain-id to a free domain (the benchmark uses it and the "
+                         f"next two)")
 
 
 def _timeout(steps: int) -> float:
@@ -538,9 +578,6 @@ def bench_inprocess(executor_name: str, steps: int, domain_id: int,
             executor.add_node(node)
         timing = spin_lockstep(executor, graph.plant, lambda: graph.plant.stats.steps,
                                _timeout(steps), on_start)
-        if graph.plant.stats.timeouts:
-            raise BenchError(f"{graph.plant.stats.timeouts} command timeouts in the "
-                             f"in-process run: not a lockstep measurement")
         return timing.steps_per_s
     finally:
         _teardown(executor, nodes, context)
@@ -663,8 +700,8 @@ def bench_multiprocess(steps: int, domain_id: int, work_dir: Path) -> float:
         while plant.poll() is None:
             processes.check_running()
             if time.monotonic() > deadline:
-                raise BenchError(f"the multi-process run did not finish in time:\n"
-                                 f"{processes.log_tail('plant')}")
+                raise BenchError(f"the multi-process run did not finish in time"
+                                 f"{_CROSS_TALK_HINT}:\n{processes.log_tail('plant')}")
             executor.spin_once(timeout_sec=0.05)
         processes.check_running()
         if len(arrivals) < 2:
@@ -675,7 +712,8 @@ def bench_multiprocess(steps: int, domain_id: int, work_dir: Path) -> float:
         k_last = _step_of(deserialize_message(last, PoseStamped))
         executor.spin_once(timeout_sec=0.05)  # the last diagnostics, if any
         if faults:
-            raise BenchError("the multi-process run reported faults: " + "; ".join(faults[:3]))
+            raise BenchError("the multi-process run reported faults: " + "; ".join(faults[:3])
+                             + _CROSS_TALK_HINT)
         return (k_last - k_first) / (t_last - t_first)
     finally:
         processes.stop()
@@ -837,6 +875,13 @@ def run_benchmark(options: BenchOptions) -> dict[str, Any]:
     realtime_domain = domain_after(options.domain_id, 2)
     started = time.monotonic()
     load_before = os.getloadavg()
+    in_process = {"floor", "inprocess", "recording"} & set(options.cases)
+    used = [domain for domain, needed in ((options.domain_id, in_process),
+                                          (multiprocess_domain, "multiprocess" in options.cases),
+                                          (realtime_domain, "realtime" in options.cases))
+            if needed]
+    for domain in dict.fromkeys(used):
+        check_domain_free(domain)
     work_root = Path(tempfile.mkdtemp(prefix="trajstab_bench_", dir=options.work_dir))
     try:
         for round_index in range(options.repeats):
