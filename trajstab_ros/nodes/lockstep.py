@@ -91,7 +91,11 @@ class OutputGate:
     would be missing from the bag. ``ready()`` is true once every publisher has as many
     matched subscriptions as the graph shows for its topic, and each of ``publishers`` at
     least ``minimum`` (``observed`` publishers: no minimum, e.g. a topic only recorders
-    read); it then stays open (one check per answer until then, none after).
+    read); it then stays open (one check per answer until then, none after). With
+    ``minimum`` > 0 (a restart that must lose nothing) the gate opens only ``settle`` wall
+    s after the publishers first saw enough subscriptions: each subscriber matches the new
+    publisher on its own side independently, a moment later or earlier, and a sample sent
+    before that is dropped by it.
 
     ``submit(*inputs)`` calls ``answer(*inputs)`` at once when ready, else keeps the latest
     inputs (in lockstep only the newest stamp is awaited) and answers them from a
@@ -101,7 +105,8 @@ class OutputGate:
 
     def __init__(self, node: Any, publishers: Sequence[Any], minimum: int,
                  answer: Callable[..., None], observed: Sequence[Any] = (),
-                 poll_period: float = 0.01, max_wait: float = 10.0) -> None:
+                 poll_period: float = 0.01, max_wait: float = 10.0,
+                 settle: float = 0.05) -> None:
         self._node = node
         self._required = {publisher: minimum for publisher in publishers}
         self._required.update({publisher: 0 for publisher in observed})
@@ -109,6 +114,8 @@ class OutputGate:
         self._answer = answer
         self._poll_period = poll_period
         self._max_wait = max_wait
+        self._settle = settle if minimum > 0 else 0.0
+        self._matched_at: float | None = None  # wall time enough subscriptions were seen
         self._open = False
         self._since: float | None = None  # wall (monotonic) time of the first held answer
         self._held: tuple[Any, ...] | None = None
@@ -118,11 +125,18 @@ class OutputGate:
     def ready(self) -> bool:
         if self._open:
             return True
+        now = time.monotonic()
         unmatched = [publisher.topic_name for publisher, minimum in self._required.items()
                      if publisher.get_subscription_count()
                      < max(minimum, self._node.count_subscribers(publisher.topic_name))]
-        if unmatched and self._since is not None \
-                and time.monotonic() - self._since > self._max_wait:
+        if unmatched:
+            self._matched_at = None
+        elif self._settle > 0.0:
+            if self._matched_at is None:
+                self._matched_at = now
+            if now - self._matched_at < self._settle:
+                return False
+        if unmatched and self._since is not None and now - self._since > self._max_wait:
             self._node.get_logger().warning(
                 f"publishing although {', '.join(unmatched)} lack matched subscriptions "
                 f"after {self._max_wait:g} s (wait_for_subscribers = {self.minimum})")

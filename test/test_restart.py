@@ -1,0 +1,298 @@
+"""Faults across processes (issue 8): a translational controller killed mid-run and started
+again, a diverging plant process, bad parameter files.
+
+The nodes run as their console scripts with a params file; the recorder and a listener run
+in this test's process. The listener counts what the publishers sent; the bag must hold
+exactly that (and the plant/trajectory-manager topics exactly one message per step).
+"""
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import (
+    AccelStamped,
+    PoseStamped,
+    TwistStamped,
+    Vector3Stamped,
+    WrenchStamped,
+)
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+
+from trajstab_ros.bag import BagReader
+from trajstab_ros.core import scenarios
+from trajstab_ros.core.config import loop_config_from_parameters
+from trajstab_ros.core.reference import LoopDiverged, run_discrete
+from trajstab_ros.nodes.conversions import stamp_to_ns
+from trajstab_ros.nodes.recorder import CONTRACT_TOPICS, Recorder, _import_message
+
+DT_NS = 1_000_000
+OK, ERROR = DiagnosticStatus.OK, DiagnosticStatus.ERROR
+STAMPED = ("/plant/pose", "/plant/twist", "/trajectory/velocity_setpoint",
+           "/trajectory/accel_setpoint", "/trajectory/error", "/control/force",
+           "/control/torque")
+CONTROLLERS = ("trajectory_manager", "translational_controller", "attitude_controller")
+
+
+def executable(name: str) -> str:
+    """The console script installed next to the test interpreter (the venv's bin)."""
+    path = Path(sys.executable).parent / name
+    found = str(path) if path.exists() else shutil.which(name)
+    if found is None:
+        pytest.skip(f"console script {name} is not installed")
+    return found
+
+
+class Process:
+    """A node executable with stdout/stderr in files (no pipe can fill up and block it)."""
+
+    def __init__(self, name: str, args: list[str], env: dict, directory: Path,
+                 tag: str = "") -> None:
+        self.name = name
+        self.stderr_path = directory / f"{name}{tag}.stderr"
+        with open(directory / f"{name}{tag}.stdout", "w") as stdout, \
+                open(self.stderr_path, "w") as stderr:
+            self.popen = subprocess.Popen([executable(name), *args], env=env, stdout=stdout,
+                                          stderr=stderr)
+
+    @property
+    def stderr(self) -> str:
+        return self.stderr_path.read_text()
+
+    def running(self) -> bool:
+        return self.popen.poll() is None
+
+    def stop(self) -> None:
+        if self.running():
+            self.popen.kill()
+            self.popen.wait()
+
+
+@pytest.fixture
+def processes():
+    started: list[Process] = []
+    yield started
+    for process in started:  # a failed test must not leave nodes running
+        process.stop()
+
+
+def params_file(directory: Path, name: str, overrides: dict, drop: tuple[str, ...] = (),
+                file_name: str | None = None) -> Path:
+    """A preset's params file with {node: {...}} overrides and '<node>/<key>' keys dropped."""
+    scenario = scenarios.get_scenario(name).with_parameters(overrides)
+    parameters = {node: {key: value for key, value in values.items()
+                         if f"{node}/{key}" not in drop}
+                  for node, values in scenario.parameters.items()}
+    path = directory / (file_name or f"{name}.yaml")
+    path.write_text(scenarios.params_yaml(dataclasses.replace(scenario, parameters=parameters)))
+    return path
+
+
+KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class Counter(Node):
+    """What the publishers sent: every message of the contract topics, raw, in arrival
+    order (the recorder's QoS: reliable, keep-all, transient-local where offered)."""
+
+    def __init__(self, context) -> None:
+        super().__init__("restart_counter", context=context)
+        self.messages: dict[str, list[bytes]] = {}
+        for name, spec in CONTRACT_TOPICS.items():
+            topic = "/" + name.lstrip("/")
+            self.messages[topic] = []
+            profile = KEEP_ALL if spec.durability == "transient_local" else QoSProfile(
+                history=HistoryPolicy.KEEP_ALL, depth=1000,
+                reliability=ReliabilityPolicy.RELIABLE)
+            self.create_subscription(_import_message(spec.type), topic,
+                                     lambda data, topic=topic: self.messages[topic].append(data),
+                                     profile, raw=True)
+
+    def stamps(self, topic: str, message_type) -> list[int]:
+        return [stamp_to_ns(deserialize_message(data, message_type).header.stamp)
+                for data in self.messages[topic]]
+
+    def statuses(self, name: str) -> list[DiagnosticStatus]:
+        return [status for data in self.messages["/diagnostics"]
+                for status in deserialize_message(data, DiagnosticArray).status
+                if status.name == name]
+
+
+def matched(node: Node, publishers: dict[str, int]) -> bool:
+    """Every subscription of ``node`` on these topics matched at least that many publishers."""
+    counts = {sub.topic_name: sub.get_publisher_count() for sub in node.subscriptions}
+    return all(counts.get(topic, 0) >= n for topic, n in publishers.items())
+
+
+def bag_messages(path: Path) -> dict[str, list[bytes]]:
+    by_topic: dict[str, list[bytes]] = {}
+    for message in BagReader(path).messages():
+        by_topic.setdefault(message.topic, []).append(message.data)
+    return by_topic
+
+
+def test_killed_translational_controller_restarts_and_the_bag_loses_nothing(
+        spinner, subprocess_env, tmp_path, processes) -> None:
+    duration, timeout = 1.0, 0.2
+    config = params_file(tmp_path, "q2", {"plant": {"duration": duration,
+                                                    "command_timeout": timeout}})
+    common = ["--ros-args", "--params-file", str(config)]
+    recorder = spinner.add(Recorder(tmp_path / "bag", context=spinner.context))
+    counter = spinner.add(Counter(spinner.context))
+    started = {name: Process(name, common, subprocess_env, tmp_path) for name in CONTROLLERS}
+    processes.extend(started.values())
+    # The plant gates t_0 on its own subscribers only: the recorder's and the counter's
+    # subscriptions to the controllers' topics must be matched before it starts.
+    controller_topics = {topic: 1 for topic in STAMPED if not topic.startswith("/plant/")}
+    controller_topics["/diagnostics"] = 3
+    assert spinner.spin_until(lambda: matched(recorder, controller_topics)
+                              and matched(counter, controller_topics), timeout=60.0)
+    # plant/pose listeners: trajectory manager, attitude controller, recorder, counter.
+    plant = Process("plant", [*common, "-p", "wait_for_subscribers:=4"], subprocess_env,
+                    tmp_path)
+    processes.append(plant)
+
+    pose = counter.messages["/plant/pose"]
+    assert spinner.spin_until(lambda: len(pose) >= 300, timeout=60.0), plant.stderr
+    started["translational_controller"].popen.send_signal(signal.SIGKILL)
+    started["translational_controller"].popen.wait()
+    killed_at = len(pose)
+    assert spinner.spin_until(
+        lambda: any(s.level == ERROR for s in counter.statuses("plant: command_timeout")),
+        timeout=30.0), plant.stderr
+    # A new process: it gets the latest state through the transient-local QoS and holds
+    # its first answer until the plant, the recorder and the counter have matched it.
+    reborn = Process("translational_controller", [*common, "-p", "wait_for_subscribers:=3"],
+                     subprocess_env, tmp_path, tag="_reborn")
+    processes.append(reborn)
+
+    samples = int(round(duration * 1e9 / DT_NS)) + 1
+    assert spinner.spin_until(lambda: not plant.running() and len(pose) >= samples,
+                              timeout=90.0), plant.stderr
+    assert plant.popen.wait() == 0, plant.stderr
+    assert "Traceback" not in plant.stderr + reborn.stderr
+    # Nothing else was restarted.
+    assert started["trajectory_manager"].running() and started["attitude_controller"].running()
+
+    # The plant reported the gap once and its end once (the throttle is 1 s, the gap
+    # shorter than that or reported again with the same message).
+    reports = counter.statuses("plant: command_timeout")
+    assert reports[0].level == ERROR and reports[-1].level == OK
+    assert "no control/force within command_timeout = 0.2 s" in reports[0].message
+    assert all(s.level == ERROR and s.message == reports[0].message for s in reports[:-1])
+    held_steps = int(dict((kv.key, kv.value) for kv in reports[-1].values)["timeouts"])
+
+    # What the publishers sent: one state, setpoint, error and torque per step; the forces
+    # of both controller processes, every stamp once, with one gap where none ran.
+    types = dict(zip(STAMPED, (PoseStamped, TwistStamped, TwistStamped, AccelStamped,
+                               Vector3Stamped, WrenchStamped, WrenchStamped), strict=True))
+    everything = list(range(0, samples * DT_NS, DT_NS))
+    for topic in STAMPED:
+        if topic != "/control/force":
+            assert counter.stamps(topic, types[topic]) == everything, topic
+    forces = counter.stamps("/control/force", WrenchStamped)
+    missing = sorted(set(everything) - set(forces))
+    assert forces == sorted(set(forces))
+    assert missing and missing == list(range(missing[0], missing[-1] + DT_NS, DT_NS))
+    assert missing[0] >= (killed_at - 50) * DT_NS  # the gap is where the kill was
+    assert len(missing) <= held_steps <= len(missing) + 1
+
+    # The bag holds exactly what was sent, per topic, in the same order.
+    contract = [topic for topic in counter.messages if counter.messages[topic]]
+    assert spinner.spin_until(lambda: all(
+        recorder.message_counts.get(topic, 0) >= len(counter.messages[topic])
+        for topic in contract), timeout=30.0)
+    recorder.close()
+    bag = bag_messages(recorder.bag_path)
+    assert sorted(bag) == sorted(contract)
+    for topic in contract:
+        assert bag[topic] == counter.messages[topic], topic
+
+
+def test_diverging_plant_process_exits_1_and_the_bag_holds_the_run_until_then(
+        spinner, subprocess_env, tmp_path, processes) -> None:
+    overrides = {"plant": {"duration": 0.5, "envelope_speed": 17.0}}
+    with pytest.raises(LoopDiverged) as diverged:
+        run_discrete(loop_config_from_parameters(
+            scenarios.get_scenario("q2").with_parameters(overrides).parameters))
+    config = params_file(tmp_path, "q2", overrides)
+    common = ["--ros-args", "--params-file", str(config)]
+    recorder = spinner.add(Recorder(tmp_path / "bag", context=spinner.context))
+    controllers = [Process(name, common, subprocess_env, tmp_path) for name in CONTROLLERS]
+    processes.extend(controllers)
+    assert spinner.spin_until(lambda: matched(recorder, {
+        "/control/force": 1, "/control/torque": 1, "/trajectory/error": 1}), timeout=60.0)
+    plant = Process("plant", [*common, "-p", "wait_for_subscribers:=3"], subprocess_env,
+                    tmp_path)
+    processes.append(plant)
+    assert spinner.spin_until(lambda: not plant.running(), timeout=60.0), plant.stderr
+    assert plant.popen.wait() == 1, plant.stderr
+    lines = [line for line in plant.stderr.splitlines() if line.strip()]
+    assert "Traceback" not in plant.stderr
+    assert lines[-1].startswith(
+        f"plant: error: closed loop diverged at t = {diverged.value.t:.6g} s: "
+        f"{diverged.value.divergence}"), lines[-1]
+
+    samples = len(diverged.value.run)  # the states the reference loop accepted
+    # The plant waited for its last messages to be acknowledged before it exited.
+    assert spinner.spin_until(
+        lambda: recorder.message_counts.get("/plant/pose", 0) >= samples
+        and recorder.message_counts.get("/control/force", 0) >= samples
+        and recorder.message_counts.get("/diagnostics", 0) > 0, timeout=30.0)
+    recorder.close()
+    bag = bag_messages(recorder.bag_path)
+    stamps = [stamp_to_ns(deserialize_message(data, PoseStamped).header.stamp)
+              for data in bag["/plant/pose"]]
+    assert stamps == list(range(0, samples * DT_NS, DT_NS))
+    statuses = [status for data in bag["/diagnostics"]
+                for status in deserialize_message(data, DiagnosticArray).status]
+    diverged_reports = [s for s in statuses if s.name == "plant: diverged"]
+    assert len(diverged_reports) == 1 and diverged_reports[0].level == ERROR
+    for process in controllers:
+        process.popen.send_signal(signal.SIGINT)
+    for process in controllers:
+        assert process.popen.wait(timeout=15.0) == 0, process.stderr
+
+
+def test_bad_params_files_stop_each_node_at_start_with_one_line(
+        subprocess_env, tmp_path, processes) -> None:
+    cases = [
+        ("trajectory_manager", "q1", {"trajectory_manager": {"phi2.shape": "hexagon"}}, (),
+         "'phi2.shape'"),
+        ("trajectory_manager", "q1", {"trajectory_manager": {
+            "phi3.shape": "expression", "phi3.expression": "(x-10)**2 + (y-10"}},
+         ("trajectory_manager/phi3.center", "trajectory_manager/phi3.radius"),
+         "'phi3.expression'"),
+        ("trajectory_manager", "q1", {}, ("trajectory_manager/phi1.radius",),
+         "'phi1.radius': is required"),
+        ("trajectory_manager", "q1", {"trajectory_manager": {"k_e": -10.0}}, (), "'k_e'"),
+        ("attitude_controller", "q2", {"attitude_controller": {"k_r": -50.0}}, (), "'k_r'"),
+        ("plant", "q2", {"plant": {"envelope_position": 5.0}}, (),
+         "the initial state is outside the envelope"),
+        ("plant", "q2", {"plant": {"invalid_command": "ignore"}}, (), "'invalid_command'"),
+    ]
+    runs = []
+    for index, (name, scenario, overrides, drop, needle) in enumerate(cases):
+        path = params_file(tmp_path, scenario, overrides, drop, file_name=f"bad{index}.yaml")
+        process = Process(name, ["--ros-args", "--params-file", str(path)], subprocess_env,
+                          tmp_path, tag=f"_bad{index}")
+        processes.append(process)
+        runs.append((process, needle))
+    for process, needle in runs:
+        code = process.popen.wait(timeout=60.0)
+        lines = [line for line in process.stderr.splitlines() if line.strip()]
+        assert code == 2, (process.name, needle, process.stderr)
+        assert len(lines) == 1, (process.name, process.stderr)
+        assert lines[0].startswith(f"{process.name}: error: {process.name}: parameter "), \
+            lines
+        assert needle in lines[0], lines
