@@ -19,6 +19,7 @@ Categories, from the sample's innermost frame:
 - conversions: trajstab_ros/nodes/conversions.py (message fields <-> numpy, checks);
 - node callbacks: the rest of trajstab_ros/nodes (pairing, diagnostics, bookkeeping);
 - core math: trajstab_ros/core (laws, plant step), numpy calls made from it included;
+- recorder and bag writer (with ``--record``: a Recorder on every contract topic);
 - time in numpy, libpython and libc (malloc, locks) goes to the code that called it.
 """
 from __future__ import annotations
@@ -44,6 +45,7 @@ EXECUTOR = "executor and rclpy C++ (pybind)"
 ROSIDL = "rosidl py<->C message conversion"
 CDR = "CDR (de)serialization"
 DDS = "DDS / rmw / rcl (write, deliver, take, wake-ups)"
+RECORDING = "recorder and bag writer (nodes/recorder.py, bag/, mcap)"
 OTHER = "other"
 
 
@@ -52,6 +54,9 @@ def _python_owner(frame: str) -> str | None:
     if "(" not in frame or ".py:" not in frame:
         return None
     path = frame.rsplit("(", 1)[1]
+    if any(part in path for part in ("trajstab_ros/nodes/recorder.py", "trajstab_ros/bag/",
+                                     "mcap/")):
+        return RECORDING
     if "trajstab_ros/core/" in path:
         return CORE
     if "trajstab_ros/nodes/conversions.py" in path:
@@ -146,9 +151,11 @@ def _child(args: argparse.Namespace) -> int:
     """Run the in-process lockstep graph; print STARTED when t_0 is out."""
     import trajstab_ros.bench as bench
 
-    steps_per_s = bench.bench_inprocess(
-        args.executor, args.steps, args.domain_id,
-        on_start=lambda: print("STARTED", flush=True))
+    with tempfile.TemporaryDirectory() as directory:
+        bag = Path(directory) / "bag" if args.record else None
+        steps_per_s = bench.bench_inprocess(
+            args.executor, args.steps, args.domain_id, bag_directory=bag,
+            on_start=lambda: print("STARTED", flush=True))
     print(f"RESULT {steps_per_s:.1f}", flush=True)
     return 0
 
@@ -162,6 +169,8 @@ def main(argv: list[str] | None = None) -> int:
                         choices=("EventsExecutor", "SingleThreadedExecutor"))
     parser.add_argument("--domain-id", type=int,
                         default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0) or 219)
+    parser.add_argument("--record", action="store_true",
+                        help="with a Recorder on every contract topic (recording overhead)")
     parser.add_argument("--raw", type=Path, default=None,
                         help="keep py-spy's raw output here (else a temporary file)")
     parser.add_argument("--analyse", type=Path, default=None,
@@ -183,7 +192,8 @@ def main(argv: list[str] | None = None) -> int:
            "ROS_DOMAIN_ID": str(args.domain_id)}
     child = subprocess.Popen(
         [sys.executable, __file__, "--child", "--steps", str(args.steps), "--executor",
-         args.executor, "--domain-id", str(args.domain_id)],
+         args.executor, "--domain-id", str(args.domain_id),
+         *(["--record"] if args.record else [])],
         stdout=subprocess.PIPE, text=True, env=env)
     raw = args.raw or Path(tempfile.mkstemp(prefix="profile_step_", suffix=".txt")[1])
     try:
