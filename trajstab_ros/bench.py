@@ -972,10 +972,12 @@ def _document(options: BenchOptions, sizes: Sizes, samples: Samples,
         if math.isfinite(value):
             document[metric.name] = value
     document["executor"] = EVENTS
-    document["executors"] = {
+    per_executor = {
         executor: {name: samples.median(f"{executor}/{name}") for name in PER_EXECUTOR
                    if math.isfinite(samples.median(f"{executor}/{name}"))}
         for executor in options.executors}
+    document["executors"] = {executor: figures for executor, figures in per_executor.items()
+                             if figures}
     document["samples"] = samples.values
     document["settings"] = {
         "scenario": SCENARIO, "dt_s": 0.001, "realtime_rate_hz": REALTIME_RATE,
@@ -1108,12 +1110,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _check_writable(path: Path) -> None:
+    """Before the (minutes long) run: the JSON file can be written."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "a"):
-            pass
     except OSError as error:
         raise BenchError(f"cannot write {path}: {error.strerror}") from None
+    if path.is_dir() or not os.access(path.parent, os.W_OK) or \
+            (path.exists() and not os.access(path, os.W_OK)):
+        raise BenchError(f"cannot write {path}: not a writable file")
 
 
 if __name__ == "__main__":
