@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import struct
 import subprocess
 import sys
@@ -272,19 +273,16 @@ def test_a_run_leaving_the_envelope_exits_1_and_keeps_what_it_recorded(tmp_path,
         failures[engine] = summary["failure"]
         assert failures[engine] in error
         assert png_size(outs[engine] / "trajectory.png") == PNG_SIZE
-    assert failures["reference"] == failures["ros"]
-    # The time in the message is the first recorded state outside (the ROS plant records
-    # it; the reference loop stops before it), computed here from the ROS bag.
-    poses = read_mcap_ros2(outs["ros"] / "bag")["/plant/pose"]
-    norms = [(np.linalg.norm([m.pose.position.x, m.pose.position.y, m.pose.position.z]),
-              _stamp(m)) for _, m in poses]
-    first_outside = next(stamp for norm, stamp in norms if norm > envelope) / 1e9
-    assert 0.0 < first_outside < 0.3
-    assert failures["ros"].startswith(f"closed loop diverged at t = {first_outside:.6g} s: "
-                                      f"position")
-    assert f"beyond envelope_position = {envelope:g} m" in failures["ros"]
-    reference_poses = read_mcap_ros2(outs["reference"] / "bag")["/plant/pose"]
-    assert _stamp(reference_poses[-1][1]) / 1e9 < first_outside
+    # Neither engine records the state outside: it is the one after the last recorded.
+    poses = {engine: read_mcap_ros2(outs[engine] / "bag")["/plant/pose"] for engine in outs}
+    assert [_stamp(m) for _, m in poses["ros"]] == [_stamp(m) for _, m in poses["reference"]]
+    last = poses["ros"][-1][1]
+    assert np.linalg.norm([last.pose.position.x, last.pose.position.y]) <= envelope
+    t_outside = (_stamp(last) + 1_000_000) / 1e9
+    assert 0.0 < t_outside < 0.3
+    for failure in failures.values():
+        assert failure.startswith(f"closed loop diverged at t = {t_outside:.6g} s: position ")
+        assert f"beyond envelope_position = {envelope:g} m" in failure
 
 
 def test_rerun_into_the_same_directory_replaces_the_bag(tmp_path):
@@ -461,3 +459,33 @@ def test_bad_input_gives_one_line_and_an_exit_code(arguments, code, words, tmp_p
     for word in words:
         assert word in lines[0], lines[0]
     assert not (tmp_path / "runs").exists()  # nothing written for a rejected run
+
+
+@pytest.mark.parametrize(("sig", "code", "word"), [(signal.SIGTERM, 143, "terminated"),
+                                                   (signal.SIGINT, 130, "interrupted")])
+def test_a_signal_stops_the_run_and_finalises_the_bag(sig, code, word, tmp_path,
+                                                      subprocess_env):
+    from trajstab_ros.bag import BagReader
+
+    process = subprocess.Popen(
+        [str(TRAJSTAB), "run", "q2", "--duration", "600", "--out", str(tmp_path)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=subprocess_env,
+        # A child of a non-interactive shell may inherit SIGINT ignored; Ctrl-C semantics.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        lines = []
+        for line in process.stderr:  # the first progress line: the graph is stepping
+            lines.append(line)
+            if line.startswith("["):
+                break
+        process.send_signal(sig)
+        _, rest = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    last = rest.strip().splitlines()[-1]
+    assert process.returncode == code, rest
+    assert "Traceback" not in rest
+    assert last.startswith(f"trajstab run: error: {word} at t = ")
+    reader = BagReader(tmp_path / "bag")  # complete (summary written), not truncated
+    assert not reader.truncated and reader.topics["/plant/pose"].message_count > 0

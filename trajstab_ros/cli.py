@@ -7,8 +7,9 @@
     trajstab bench                         # the benchmark (trajstab_ros.bench)
 
 Exit codes: 0 success; 1 a runtime failure (unwritable output, damaged bag or a bag without
-our topics, the run itself failed); 2 a usage error (unknown scenario, unknown or invalid
-parameter, bad option, missing file); 130 interrupted. Errors are one line on stderr.
+our topics, the run diverged); 2 a usage error (unknown scenario, unknown or invalid
+parameter, bad option, missing file); 130 interrupted (Ctrl-C), 143 terminated (SIGTERM),
+the bag then finalised up to there. Errors are one line on stderr.
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import json
 import math
 import os
 import shutil
+import signal
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -30,7 +32,8 @@ import yaml
 EXIT_OK = 0
 EXIT_RUNTIME = 1
 EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = 130  # SIGINT (Ctrl-C)
+EXIT_TERMINATED = 143  # SIGTERM
 
 PROGRAM = "trajstab"
 PRESETS = ("q1", "q1_fast", "q2", "q3")
@@ -45,6 +48,14 @@ class CliError(Exception):
     def __init__(self, message: str, code: int = EXIT_RUNTIME) -> None:
         super().__init__(message)
         self.code = code
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that the same clean-up (bag finalised) runs."""
+
+
+def _terminate(signum, frame) -> NoReturn:
+    raise Terminated
 
 
 class _Parser(argparse.ArgumentParser):
@@ -257,8 +268,11 @@ class Progress:
         self._last = -math.inf
         self._last_shown: tuple[float, float | None] | None = None
         self._shown = False
+        self.sim_time = 0.0  # the latest simulated time reported (s)
 
     def update(self, sim_time: float, path_error: float | None, force: bool = False) -> None:
+        """Report progress; shown if ``period`` passed since the last line (or ``force``)."""
+        self.sim_time = sim_time
         now = time.monotonic()
         if not force and now - self._last < self.period:
             return
@@ -282,9 +296,11 @@ class Progress:
         self._shown = True
 
     def done(self) -> None:
+        """End the status line (idempotent)."""
         if self._shown and self.tty:
             self.stream.write("\n")
             self.stream.flush()
+        self._shown = False
 
 
 # ---------------------------------------------------------------- engines
@@ -385,7 +401,8 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
         recorder.set_custom_data(custom_data)  # the run record, in metadata.yaml
         nodes.append(recorder)
         monitor = RunMonitorNode(_target_quaternion(setup.loop), context=context,
-                                 frame_id=setup.loop.plant.frame_id)
+                                 frame_id=setup.loop.plant.frame_id,
+                                 tick_period=min(progress.period, 0.25))
         nodes.append(monitor)
         parameters = {node: dict(values) for node, values in setup.parameters.items()}
         # The plant starts when every plant/pose listener is matched: the graph's own and
@@ -425,27 +442,42 @@ def _spin_lockstep(graph, recorder, monitor, executor, progress: Progress,
                    shutdown_error: type[BaseException], stall_timeout: float = 60.0
                    ) -> EngineResult:
     """Spin until the plant finished and the recorder holds the answers to its last state.
-    Returns the wall time (s) from the first spin (start-up handshake included)."""
+    Returns the wall time (s) from the first spin (start-up handshake included).
+
+    The progress line and the stall check run in the monitor node's steady-clock timer: a
+    busy lockstep graph keeps the executor's queue full, so spin_until_future_complete
+    returns only at the end, whatever its timeout."""
+    from rclpy.task import Future
+
     from trajstab_ros.core.plant import seconds
 
     plant = graph.plant
+    stop = Future()  # the plant finished, or the graph stalled (result: a failure text)
+    plant.done.add_done_callback(lambda _: stop.done() or stop.set_result(None))
+    watch = {"step": -1, "since": time.monotonic()}
+
+    def on_tick() -> None:
+        now = time.monotonic()
+        if plant.step_count != watch["step"]:
+            watch["step"], watch["since"] = plant.step_count, now
+        elif plant.started and now - watch["since"] > stall_timeout and not stop.done():
+            stop.set_result(f"the graph stalled at t = {seconds(plant.stamp_ns):g} s (no step "
+                            f"for {stall_timeout:g} s wall)")
+        progress.update(seconds(plant.stamp_ns), monitor.path_error)
+
+    monitor.on_tick = on_tick
     start = time.monotonic()
-    last_step, last_change = -1, start
     try:
-        while not plant.done.done():
-            executor.spin_until_future_complete(plant.done, timeout_sec=0.1)
-            now = time.monotonic()
-            if plant.step_count != last_step:
-                last_step, last_change = plant.step_count, now
-            elif now - last_change > stall_timeout:
-                raise CliError(f"the graph stalled at t = {seconds(plant.stamp_ns):g} s "
-                               f"(no step for {stall_timeout:g} s)")
-            progress.update(seconds(plant.stamp_ns), monitor.path_error)
-        if plant.exit_code != 0:  # the plant stopped: its state is no longer finite
+        while not stop.done():  # (rclpy 7.1's EventsExecutor busy-waits without a timeout)
+            executor.spin_until_future_complete(stop, timeout_sec=3600.0)
+        if stop.result() is not None:
+            raise CliError(stop.result())
+        if plant.exit_code != 0:  # the plant stopped early (left its envelope)
             executor.spin_once(timeout_sec=0.1)  # let the recorder take the last messages
             progress.update(seconds(plant.stamp_ns), monitor.path_error, force=True)
-            return EngineResult(time.monotonic() - start, "closed loop diverged after "
-                                f"t = {seconds(plant.stamp_ns):.6g} s (state not finite)")
+            failure = getattr(plant, "failure", None) or (
+                f"the plant stopped at t = {seconds(plant.stamp_ns):.6g} s")
+            return EngineResult(time.monotonic() - start, failure)
         samples = plant.step_count + 1
         chain = ["/plant/pose", "/plant/twist", "/trajectory/error", "/control/force"]
         if graph.attitude_controller is not None:
@@ -456,6 +488,8 @@ def _spin_lockstep(graph, recorder, monitor, executor, progress: Progress,
             executor.spin_once(timeout_sec=0.05)
     except shutdown_error:
         raise KeyboardInterrupt from None
+    finally:
+        monitor.on_tick = None
     end = time.monotonic()
     progress.update(seconds(plant.stamp_ns), monitor.path_error, force=True)
     missing = {topic: samples - recorder.message_counts.get(topic, 0) for topic in chain
@@ -602,10 +636,17 @@ def cmd_run(args: argparse.Namespace) -> int:
           file=sys.stderr)
     progress = Progress(duration)
     started = time.monotonic()
+    previous_sigterm = signal.signal(signal.SIGTERM, _terminate)
     try:
         engine = run_reference if args.engine == "reference" else run_ros
         result = engine(setup, bag, custom_data, progress, args.verbose)
+    except KeyboardInterrupt as interrupt:
+        code = EXIT_TERMINATED if isinstance(interrupt, Terminated) else EXIT_INTERRUPTED
+        kept = f"; {bag} holds the run up to there" if bag.exists() else ""
+        raise CliError(f"{'terminated' if code == EXIT_TERMINATED else 'interrupted'} at "
+                       f"t = {progress.sim_time:g} s{kept}", code) from None
     finally:
+        signal.signal(signal.SIGTERM, previous_sigterm)
         progress.done()
     loop_wall = result.wall
     run_wall = time.monotonic() - started
@@ -690,7 +731,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROGRAM, description=(
         "Run the seed's trajectory-stabilisation scenarios through the ROS 2 graph, record "
         "them as rosbag2 MCAP bags, report how well they tracked and draw the figures."),
-        epilog="Exit codes: 0 ok, 1 runtime failure, 2 usage error, 130 interrupted.")
+        epilog="Exit codes: 0 ok, 1 runtime failure, 2 usage error, 130 interrupted, "
+               "143 terminated.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
