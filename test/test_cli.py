@@ -293,6 +293,22 @@ def test_rerun_into_the_same_directory_replaces_the_bag(tmp_path):
     assert summary["parameters"]["trajectory_manager"]["speed"] == 3
 
 
+def test_a_parameter_file_is_a_scenario_and_params_merge_over_it(tmp_path):
+    gains = tmp_path / "gains.yaml"
+    gains.write_text("trajectory_manager:\n  ros__parameters:\n    speed: 4.0\n    k_s: 20.0\n")
+    out = tmp_path / "out"
+    config = Path(__file__).resolve().parent.parent / "config" / "q2.yaml"
+    assert _main(["run", str(config), "--engine", "reference",
+                  "--duration", "0.05", "--rate", "500", "--params", str(gains),
+                  "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scenario"] == "q2"  # the file's stem
+    assert summary["parameters"]["trajectory_manager"]["speed"] == 4.0
+    assert summary["parameters"]["trajectory_manager"]["k_s"] == 20.0
+    assert summary["dt"] == 0.002 and summary["steps"] == 25
+    assert summary["metrics"]["samples"] == 26
+
+
 # ---------------------------------------------------------------- report and plot
 
 def test_report_json_matches_values_computed_from_the_bag(runs, capsys):
