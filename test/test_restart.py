@@ -239,9 +239,7 @@ def test_diverging_plant_process_exits_1_and_the_bag_holds_the_run_until_then(
     assert plant.popen.wait() == 1, plant.stderr
     lines = [line for line in plant.stderr.splitlines() if line.strip()]
     assert "Traceback" not in plant.stderr
-    assert lines[-1].startswith(
-        f"plant: error: closed loop diverged at t = {diverged.value.t:.6g} s: "
-        f"{diverged.value.divergence}"), lines[-1]
+    assert lines[-1] == f"plant: error: {diverged.value}"  # the reference loop's words
 
     samples = len(diverged.value.run)  # the states the reference loop accepted
     # The plant waited for its last messages to be acknowledged before it exited.

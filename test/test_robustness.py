@@ -364,9 +364,7 @@ def test_divergence_stops_the_plant_where_the_reference_loop_diverges(spinner) -
 
     # Stopped at the same step as the core's loop, for the same reason; exit code 1.
     assert plant.finished and plant.exit_code == 1 and result.failure == plant.failure
-    divergence = str(diverged.value.divergence)
-    assert f"closed loop diverged at t = {diverged.value.t:.6g} s: {divergence}" in \
-        plant.failure, plant.failure
+    assert plant.failure == str(diverged.value)  # the reference loop's words
     assert plant.step_count == len(reference) - 1 == 41
     # Every published state is one of the reference's (the one outside was not published).
     np.testing.assert_array_equal(listener.stamps["plant/pose"],

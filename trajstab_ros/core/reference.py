@@ -45,7 +45,14 @@ from trajstab_ros.core.plant import (
     step,
 )
 from trajstab_ros.core.schedule import Segment, path_distance
-from trajstab_ros.core.validation import FORCE, TORQUE, CommandGate, Divergence, check_envelope
+from trajstab_ros.core.validation import (
+    FORCE,
+    TORQUE,
+    CommandGate,
+    Divergence,
+    check_envelope,
+    divergence_message,
+)
 
 
 @dataclass
@@ -128,8 +135,7 @@ class LoopDiverged(RuntimeError):
     which quantity left which limit."""
 
     def __init__(self, t: float, run: Run, divergence: Divergence) -> None:
-        super().__init__(f"closed loop diverged at t = {t:.6g} s: {divergence}; a faster "
-                         "rate (smaller dt) or a speed limit may help")
+        super().__init__(divergence_message(t, divergence))
         self.t = t
         self.run = run
         self.divergence = divergence

@@ -227,6 +227,13 @@ class Divergence:
         return self.message
 
 
+def divergence_message(t: float, divergence: Divergence) -> str:
+    """How a run that left the envelope at t (s) is reported, the same by the reference
+    loop (``LoopDiverged``) and the plant node."""
+    return (f"closed loop diverged at t = {t:.6g} s: {divergence}; a faster rate (smaller dt) "
+            "or a speed limit may help")
+
+
 def check_envelope(state: RigidBodyState | Measurement, envelope: Envelope
                    ) -> Divergence | None:
     """None while ``state`` (the plant's state or a measurement) is inside ``envelope``;

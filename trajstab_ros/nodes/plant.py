@@ -61,6 +61,7 @@ from trajstab_ros.core.validation import (
     CommandGate,
     Divergence,
     check_envelope,
+    divergence_message,
 )
 from trajstab_ros.nodes import qos
 from trajstab_ros.nodes.conversions import (
@@ -388,8 +389,8 @@ class PlantNode(Node):
         return True
 
     def _diverge(self, t: float, reason: str, divergence: Divergence | None = None) -> None:
-        self.failure = (f"closed loop diverged at t = {t:.6g} s: {reason}; stopped "
-                        "integrating (a faster rate, smaller gains or a speed limit may help)")
+        self.failure = (divergence_message(t, divergence) if divergence is not None else
+                        f"closed loop diverged at t = {t:.6g} s: {reason}")
         values: dict[str, object] = {"t": t, "steps": self.stats.steps}
         if divergence is not None:
             values |= {"quantity": divergence.quantity, "value": divergence.value,
@@ -424,7 +425,7 @@ class PlantNode(Node):
         if self.failure is None:
             self.get_logger().info(f"finished {summary}")
         else:
-            self.get_logger().error(f"stopped {summary}: {self.failure}")
+            self.get_logger().error(f"stopped {summary}")
         if not self.done.done():
             self.done.set_result(self.exit_code)
 
