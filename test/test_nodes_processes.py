@@ -6,7 +6,6 @@ round of bad configurations, each with all processes started at once.
 """
 from __future__ import annotations
 
-import copy
 import shutil
 import signal
 import subprocess
@@ -16,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from rclpy.node import Node
 from rclpy.parameter_client import AsyncParameterClient
 
@@ -142,17 +140,12 @@ def test_every_node_exits_cleanly_on_sigint_and_sigterm(
         spinner, subprocess_env, tmp_path, processes) -> None:
     # Each executable twice, one per signal, in two namespaces. The plant waits for 100
     # subscribers, so no loop runs and the processes only idle in their executors.
-    # Keys of a params file name nodes by their full name, so the file is re-keyed.
-    document = yaml.safe_load(CONFIG.read_text())
-    namespaced = tmp_path / "namespaced.yaml"
-    namespaced.write_text(yaml.safe_dump({
-        f"/{sig.name.lower()}/{node}": copy.deepcopy(body)
-        for sig in (signal.SIGINT, signal.SIGTERM) for node, body in document.items()}))
+    # config/*.yaml keys its nodes as /**/<node>, so it applies in any namespace.
     started: dict[tuple[str, int], Process] = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         namespace = f"/{sig.name.lower()}"
         for name in EXECUTABLES:
-            args = ["--ros-args", "--params-file", str(namespaced), "-r", f"__ns:={namespace}"]
+            args = ["--ros-args", "--params-file", str(CONFIG), "-r", f"__ns:={namespace}"]
             if name == "plant":
                 args += ["-p", "wait_for_subscribers:=100"]
             process = Process(name, args, subprocess_env, tmp_path, tag=namespace[1:])

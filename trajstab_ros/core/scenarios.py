@@ -270,7 +270,9 @@ def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
 
 def params_yaml(scenario: Scenario) -> str:
     """The ROS parameter file text of a scenario (``node: ros__parameters: ...``)."""
-    document = {node: {"ros__parameters": _nest(values)}
+    # "/**/<node>" matches the node in any namespace (-r __ns:=/robot1), plain "<node>" only
+    # in the root namespace.
+    document = {f"/**/{node}": {"ros__parameters": _nest(values)}
                 for node, values in scenario.parameters.items()}
     header = "".join(f"# {line}\n" for line in _wrap(
         f"{scenario.name}: {scenario.description}"))
@@ -319,9 +321,9 @@ def _flatten(prefix: str, value: Any, out: dict[str, Any], where: str) -> None:
 def parse_params_yaml(text: str, source: str = "<string>") -> dict[str, dict[str, Any]]:
     """{node_name: {flat parameter: value}} from a ROS parameter file's text.
 
-    Accepts ``node: {ros__parameters: ...}`` (also ``/node`` and the ``/**`` wildcard,
-    whose parameters apply to every node of NODE_NAMES). Raises ScenarioError naming the
-    file and the problem.
+    Accepts ``node: {ros__parameters: ...}``, also namespaced (``/ns/node``,
+    ``/**/node``: the node's own name counts) and the ``/**`` wildcard, whose parameters
+    apply to every node of NODE_NAMES. Raises ScenarioError naming the file and the problem.
     """
     try:
         document = yaml.safe_load(text)
@@ -344,7 +346,7 @@ def parse_params_yaml(text: str, source: str = "<string>") -> dict[str, dict[str
         if node == "/**":
             wildcard.update(flat)
             continue
-        result.setdefault(node.lstrip("/"), {}).update(flat)
+        result.setdefault(node.rstrip("/").split("/")[-1], {}).update(flat)
     if wildcard:
         for node in NODE_NAMES:
             if node in result:
