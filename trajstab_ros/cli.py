@@ -463,6 +463,10 @@ def _spin_lockstep(graph, recorder, monitor, executor, progress: Progress,
         elif plant.started and now - watch["since"] > stall_timeout and not stop.done():
             stop.set_result(f"the graph stalled at t = {seconds(plant.stamp_ns):g} s (no step "
                             f"for {stall_timeout:g} s wall)")
+        elif not plant.started and now - start > stall_timeout and not stop.done():
+            # e.g. another graph on the same ROS_DOMAIN_ID answering our plant's topics
+            stop.set_result(f"the graph did not start within {stall_timeout:g} s wall "
+                            f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})")
         progress.update(seconds(plant.stamp_ns), monitor.path_error)
 
     monitor.on_tick = on_tick
@@ -802,6 +806,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"\n{PROGRAM} {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # e.g. `trajstab report BAG | head`: the reader left, not an error
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout
+        return EXIT_OK
 
 
 if __name__ == "__main__":
