@@ -39,7 +39,6 @@ arrived (or timed out) the plant stops, ``finished`` becomes true and ``done`` c
 """
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -357,9 +356,10 @@ class PlantNode(Node):
 
     def _report_realtime(self) -> None:
         count = self.stats.latency_count
-        mean = self.stats.latency_sum / count if count else math.nan
-        values = {"steps": self.stats.steps, "missed": self.stats.missed,
-                  "latency_mean_s": mean, "latency_max_s": self.stats.latency_max}
+        values: dict[str, object] = {"steps": self.stats.steps, "missed": self.stats.missed}
+        if count:  # no NaN on /diagnostics either: without latencies there is no mean
+            values |= {"latency_mean_s": self.stats.latency_sum / count,
+                       "latency_max_s": self.stats.latency_max}
         if self.stats.missed:
             self.diagnostics.report("realtime", WARN, "commands missed their deadline",
                                     values, stamp_ns=self.stamp_ns)
