@@ -349,6 +349,37 @@ def test_realtime_stale_commands_are_detected_by_their_stamps(spinner) -> None:
     assert_state_finite(plant)
 
 
+def test_a_restarted_controller_holds_its_first_answer_until_its_subscribers_match(
+        spinner) -> None:
+    """wait_for_subscribers = 2 on control/force: with one subscription the answer is held
+    (not published into a graph that would miss it), with the second it goes out."""
+    listener = spinner.add(Listener(spinner.context))  # subscription 1 on control/force
+    source = spinner.add(Node("state_source", context=spinner.context))
+    inputs = {topic: source.create_publisher(message_type, topic, qos.CHAIN_PUBLISHER)
+              for topic, message_type in (("plant/twist", TwistStamped),
+                                          ("trajectory/velocity_setpoint", TwistStamped),
+                                          ("trajectory/accel_setpoint", AccelStamped))}
+    controller = spinner.add(TranslationalControllerNode(
+        context=spinner.context, parameter_overrides=to_ros_parameters({
+            **scenario_parameters("q2")["translational_controller"],
+            "wait_for_subscribers": 2})))
+    t_ns = 7 * DT_NS
+    for topic, publisher in inputs.items():
+        msg = CHAIN[topic]()
+        msg.header.stamp = conversions.ns_to_stamp(t_ns)
+        publisher.publish(msg)
+    gate = controller._output_gate
+    assert spinner.spin_until(lambda: gate._held is not None, timeout=10.0)
+    assert controller.answered == 0 and listener.stamps["control/force"] == []
+
+    plant_side = spinner.add(Node("second_subscriber", context=spinner.context))
+    plant_side.create_subscription(WrenchStamped, "control/force", lambda msg: None,
+                                   qos.CHAIN_SUBSCRIPTION)
+    assert spinner.spin_until(lambda: listener.stamps["control/force"] == [t_ns],
+                              timeout=10.0)
+    assert controller.answered == 1
+
+
 # --------------------------------------------------------------------------- divergence
 
 
@@ -534,6 +565,7 @@ def q1_with_expression(expression: str = "(x-10)**2 + (y-10)**2 - 36") -> dict:
 
 @pytest.mark.parametrize("change, needle", [
     ({"phi1.shape": "hexagon"}, "'phi1.shape': 'hexagon' is not one of"),
+    ({"phi2.switch": "sometimes"}, "'phi2.switch'"),
     ({"phi3.expression": "(x-10)**2 +"}, "'phi3.expression'"),
     ({"phi3.expression": "x + q"}, "'phi3.expression'"),
     ({"k_e": -10.0}, "'k_e'"),
