@@ -11,7 +11,13 @@ the graph.
   so the latest latched sample of a late start is recorded too. If a publisher offers less
   (volatile, best effort), the subscription is recreated to match it (with a warning), as
   ``ros2 bag record`` adapts to offers.
-- Log time is the node clock: with ``use_sim_time`` it follows ``/clock`` (lockstep time).
+- Log time is the node clock's time when the message is written: with ``use_sim_time`` the
+  latest simulated time received on ``/clock`` (lockstep time; 0 before the first one), else
+  the system time. It is read from a cache, not from ``Clock.now()`` per message (that call
+  costs more than writing the message): the recording's own ``/clock`` subscription updates
+  the cached simulated time before ``/clock`` itself is written, and ``time.time_ns()`` is the
+  system clock rclpy's ROS time reads. Without ``/clock`` among the recorded topics,
+  simulated log times come from ``Clock.now()``.
 - A topic enters the bag with its first message, with the QoS its publishers offer (from the
   graph; the contract's profile if the graph has not shown them yet) and its type hash.
 - On SIGINT/SIGTERM/``close()``/``destroy_node()`` the bag is finalised (summary, metadata).
@@ -23,8 +29,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import signal
+import struct
 import sys
 import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
@@ -54,6 +62,7 @@ from trajstab_ros.bag.msgdef import (
 
 #: Depth hint of the recording subscriptions (their history is keep_all).
 RECORD_DEPTH = 1000
+CLOCK_TOPIC = "/clock"
 _LATCHED = "transient_local"
 _VOLATILE = "volatile"
 
@@ -79,7 +88,7 @@ CONTRACT_TOPICS: dict[str, ContractTopic] = {
     "attitude/setpoint": ContractTopic("geometry_msgs/msg/QuaternionStamped", _LATCHED, 1),
     "control/force": ContractTopic("geometry_msgs/msg/WrenchStamped", _LATCHED, 1),
     "control/torque": ContractTopic("geometry_msgs/msg/WrenchStamped", _LATCHED, 1),
-    "/clock": ContractTopic("rosgraph_msgs/msg/Clock", _VOLATILE, 10),
+    CLOCK_TOPIC: ContractTopic("rosgraph_msgs/msg/Clock", _VOLATILE, 10),
     "/diagnostics": ContractTopic("diagnostic_msgs/msg/DiagnosticArray", _VOLATILE, 10),
 }
 
@@ -161,6 +170,10 @@ class Recorder(Node):
         self._warned: set[str] = set()
         self._recordings: dict[str, _Recording] = {}
         self._pending: list[str] = []
+        # Log time source (see the module docstring): refreshed on use_sim_time changes.
+        self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._sim_time_ns = 0  # the latest /clock received by the recording subscription
+        self.add_post_set_parameters_callback(self._on_parameters_set)
         try:
             self.writer = BagWriter(Path(output) if output else Path(default_bag_name()),
                                     chunk_size=chunk_size, compression=compression,
@@ -216,7 +229,7 @@ class Recorder(Node):
         """Write one serialized message with the node clock's time as log time."""
         if self.error is not None or self._closed:
             return
-        log_time = self.get_clock().now().nanoseconds
+        log_time = self._log_time()
         try:
             recording = self._recordings[topic]
             if not recording.in_bag:
@@ -224,6 +237,26 @@ class Recorder(Node):
             self.writer.write(topic, data, log_time)
         except BagWriteError as error:
             self._fail(error)
+
+    def _on_clock_message(self, data: bytes) -> None:
+        """Record /clock after taking its time as the latest simulated time."""
+        stamp = clock_message_ns(data)
+        if stamp is not None:
+            self._sim_time_ns = stamp
+        self._on_message(CLOCK_TOPIC, data)
+
+    def _log_time(self) -> int:
+        """The node clock's current time in ns (sim time from the cached /clock)."""
+        if not self._use_sim_time:
+            return time.time_ns()
+        if CLOCK_TOPIC in self._recordings:
+            return self._sim_time_ns
+        return self.get_clock().now().nanoseconds
+
+    def _on_parameters_set(self, parameters: list[Parameter]) -> None:
+        for parameter in parameters:
+            if parameter.name == "use_sim_time":
+                self._use_sim_time = bool(parameter.value)
 
     def _on_graph_poll(self) -> None:
         """Discover pending topics' types, adapt to publishers' offers, flush when idle."""
@@ -250,8 +283,10 @@ class Recorder(Node):
             self._warn_once(recording.topic, f"not recording {recording.topic}: type "
                             f"{recording.type_name} is not installed")
             return
+        callback = (self._on_clock_message if recording.topic == CLOCK_TOPIC
+                    else partial(self._on_message, recording.topic))
         recording.subscription = self.create_subscription(
-            message_class, recording.topic, partial(self._on_message, recording.topic),
+            message_class, recording.topic, callback,
             _recording_qos(recording.reliable, recording.transient_local), raw=True)
         self._recordings[recording.topic] = recording
 
@@ -269,6 +304,10 @@ class Recorder(Node):
     def _adapt_to_offers(self, recording: _Recording) -> None:
         """Recreate a subscription that requests more than some publisher offers."""
         if recording.subscription is None:
+            return
+        # A publisher that offers less is not matched: look at the (costly) offers only then.
+        if (recording.subscription.get_publisher_count()
+                >= self.count_publishers(recording.topic)):
             return
         offers = [o.qos_profile for o in self.get_publishers_info_by_topic(recording.topic)]
         weaker_reliability = recording.reliable and any(
@@ -350,6 +389,18 @@ class Recorder(Node):
         if key not in self._warned:
             self._warned.add(key)
             self.get_logger().warning(text)
+
+
+def clock_message_ns(data: bytes) -> int | None:
+    """The time in ns of a serialized rosgraph_msgs/Clock, None if it is too short.
+
+    CDR: a 4-byte encapsulation header (byte 1: 1 = little endian, 0 = big endian), then
+    ``builtin_interfaces/Time`` as int32 sec, uint32 nanosec.
+    """
+    if len(data) < 12:
+        return None
+    sec, nanosec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def _import_message(type_name: str):
