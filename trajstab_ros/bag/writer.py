@@ -7,6 +7,8 @@ with dependencies); one Channel per topic (message encoding ``cdr``, metadata
 publish time in nanoseconds; a ``rosbag2`` Metadata record (``serialized_metadata``) after
 opening and before closing; chunk indexes, message indexes and statistics in the summary.
 Chunks are uncompressed by default (rosbag2's default); ``zstd`` and ``lz4`` are optional.
+The MCAP records are written by ``mcap_writer.McapWriter`` (mcap.writer's layout, a cheaper
+message path).
 
 Durability: the pending chunk is written and the file flushed when the chunk is full
 (``chunk_size``, rosbag2's 768 KiB) or ``flush_period`` wall seconds after the last flush,
@@ -26,10 +28,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
-from mcap.writer import CompressionType, Writer
-
 from trajstab_ros import __version__
 from trajstab_ros.bag.errors import BagWriteError
+from trajstab_ros.bag.mcap_writer import McapWriter
 from trajstab_ros.bag.metadata import BagMetadata, FileInformation, TopicMetadata
 from trajstab_ros.bag.msgdef import (
     MessageDefinition,
@@ -42,8 +43,8 @@ from trajstab_ros.bag.qos import QosProfile, qos_list_to_yaml
 #: mcap's C++ default chunk size, which rosbag2 uses.
 DEFAULT_CHUNK_SIZE = 768 * 1024
 METADATA_FILE = "metadata.yaml"
-_COMPRESSIONS = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD,
-                 "lz4": CompressionType.LZ4}
+#: Compression option -> the MCAP chunk's compression field.
+_COMPRESSIONS = {"none": "", "zstd": "zstd", "lz4": "lz4"}
 #: Message record framing: opcode 1 + length 8 + channel 2 + sequence 4 + 2 times 8.
 _MESSAGE_OVERHEAD = 31
 
@@ -101,12 +102,11 @@ class BagWriter:
         self._guard("create the bag directory", self.path, lambda: self.path.mkdir(parents=True))
         self._stream = self._guard("create", self.storage_file,
                                    lambda: open(self.storage_file, "xb"))  # noqa: SIM115
-        # mcap's own chunking is disabled (huge chunk size): this class decides when a chunk
-        # ends, so that it can flush the file and rewrite metadata.yaml right after.
-        self._mcap = Writer(self._stream, chunk_size=1 << 62,
-                            compression=_COMPRESSIONS[compression])
+        # This class decides when a chunk ends, so that it can flush the file and rewrite
+        # metadata.yaml right after.
+        self._mcap = McapWriter(self._stream, compression=_COMPRESSIONS[compression])
         self._guard("write", self.storage_file, lambda: self._mcap.start(
-            profile="ros2", library=f"trajstab_ros {__version__} (mcap python)"))
+            profile="ros2", library=f"trajstab_ros {__version__}"))
         self._guard("write", self.storage_file, lambda: self._mcap.add_metadata(
             "rosbag2", {"serialized_metadata": self.metadata().serialized()}))
         self._guard("write", self.storage_file, self._stream.flush)
@@ -264,12 +264,8 @@ class BagWriter:
 
     # ------------------------------------------------------------------ internals
     def _flush_chunk(self) -> None:
-        flush = getattr(self._mcap, "flush", None)
-        if flush is not None:
-            flush()
-        else:  # mcap < 1.6: end the chunk through the writer's private method
-            self._mcap._Writer__finalize_chunk()  # noqa: SLF001
-            self._stream.flush()
+        self._mcap.end_chunk()
+        self._stream.flush()
         self._flushed_counts = self.message_counts
         self._flushed_times = (self._start_ns, self._end_ns)
 
