@@ -18,6 +18,7 @@ from geometry_msgs.msg import (
     Vector3Stamped,
     WrenchStamped,
 )
+from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
 from trajstab_ros import cli
@@ -30,6 +31,7 @@ from trajstab_ros.core.config import (
 )
 from trajstab_ros.core.controllers import TrajectoryLogic, translational_command
 from trajstab_ros.core.plant import Measurement, seconds
+from trajstab_ros.nodes import qos
 from trajstab_ros.nodes.attitude_controller import AttitudeControllerNode
 from trajstab_ros.nodes.graph import build_graph, run_lockstep, to_ros_parameters
 from trajstab_ros.nodes.player import Player
@@ -42,11 +44,10 @@ DURATION = 0.3  # s simulated
 SAMPLES = 301  # states t_0 .. t_300
 NAMESPACE = "replay"
 # Playback speed: 0.3 s of bag in 1.2 s wall (250 states/s). Nothing paces the replayed
-# chain (no plant waits for the commands): if the player outruns the controllers, more
-# than the chain subscriptions' depth (100, nodes/qos.py) piles up and the oldest states
-# are dropped unanswered (measured: rate 2 loses ~15 %, rate >= 20 answers only the last
-# 100 states). The four-node lockstep loop runs ~1100 steps/s in process here; 250/s
-# leaves a margin.
+# chain (no plant waits for the commands): if the player outruns the controllers, the
+# states pile up in the keep-all chain subscriptions and are answered late but all of them
+# (test_a_burst_of_states_... below; with depth 100 rate >= 20 answered only the last
+# 100). A slow rate keeps this test's log times realistic.
 RATE = 0.25
 
 STATE_TYPES = {"plant/pose": PoseStamped, "plant/twist": TwistStamped}
@@ -185,6 +186,11 @@ def assert_every_state_answered_once(recorded: dict[str, list], replayed: dict[s
     assert [node.answered for node in nodes] == [SAMPLES] * 3
 
 
+def rclpy_node(name: str, context) -> Node:
+    """A bare node in /replay (a publisher or listener of a test)."""
+    return Node(name, context=context, namespace=NAMESPACE)
+
+
 # ---------------------------------------------------------------------- tests
 
 
@@ -273,3 +279,37 @@ def test_replay_with_new_gains_gives_the_commands_the_core_predicts(spinner, tmp
     assert replay_report[0] == f"replayed: {SAMPLES} samples, t = 0..0.3 s", replay_report
     assert replay_report[1:] == run_report[1:]
 
+
+
+def test_a_burst_of_states_faster_than_any_playback_is_answered_in_full(spinner):
+    """2,000 states published at once into a trajectory manager (harsher than a player at
+    rate 20, which nothing paces either): every one is answered exactly once, downstream
+    too. Keep-all chain subscriptions and the pairer's buffer hold the whole burst (with
+    depth 100 only the last 100 states were answered)."""
+    count = 2000
+    trajectory = spinner.add(TrajectoryManagerNode(
+        context=spinner.context, namespace=NAMESPACE,
+        parameter_overrides=to_ros_parameters(q2_parameters()[schema.TRAJECTORY_MANAGER])))
+    source = spinner.add(rclpy_node("burst_source", spinner.context))
+    publishers = [source.create_publisher(cls, topic, qos.CHAIN_PUBLISHER)
+                  for topic, cls in STATE_TYPES.items()]
+    answered: list[int] = []
+    sink = spinner.add(rclpy_node("burst_sink", spinner.context))
+    sink.create_subscription(TwistStamped, "trajectory/velocity_setpoint",
+                             lambda msg: answered.append(stamp_ns(msg)),
+                             qos.CHAIN_SUBSCRIPTION)
+    assert spinner.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in publishers)
+                              and matched(trajectory, {"trajectory/velocity_setpoint": 1}),
+                              timeout=20)
+    for k in range(count):
+        pose, twist = PoseStamped(), TwistStamped()
+        pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(k * DT_NS, 1_000_000_000)
+        pose.header.frame_id = "world"
+        pose.pose.position.x, pose.pose.orientation.w = 1.0, 1.0
+        twist.header = pose.header
+        publishers[0].publish(pose)
+        publishers[1].publish(twist)
+    assert spinner.spin_until(lambda: len(answered) >= count, timeout=30), (
+        trajectory.answered, len(answered))
+    assert trajectory.answered == count
+    np.testing.assert_array_equal(answered, np.arange(count, dtype=np.int64) * DT_NS)

@@ -30,10 +30,14 @@ class StampPairer:
 
     ``slots`` name the inputs (e.g. ``("pose", "twist")``). ``add(slot, stamp_ns, msg)``
     returns ``{slot: msg}`` when that call completes the set for ``stamp_ns``, else None.
-    At most ``max_pending`` incomplete stamps are buffered (oldest given up first).
+    At most ``max_pending`` incomplete stamps are buffered (oldest given up first): a memory
+    guard, not a flow limit. It must exceed any burst a subscriber can see: an executor
+    drains one subscription's queue before the next, so a fast replay (a player at rate 20)
+    delivers hundreds of poses before the first twist (a bound of 100 lost all but the
+    last 100 states).
     """
 
-    def __init__(self, slots: Sequence[str], max_pending: int = 100) -> None:
+    def __init__(self, slots: Sequence[str], max_pending: int = 100_000) -> None:
         if not slots:
             raise ValueError("StampPairer needs at least one slot")
         self.slots: tuple[str, ...] = tuple(slots)
