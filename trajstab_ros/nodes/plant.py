@@ -1,8 +1,9 @@
 """The plant node: integrates the rigid body under the latest commands.
 
 Subscribes ``control/force`` (WrenchStamped, world) and ``control/torque`` (WrenchStamped,
-body); publishes ``plant/pose``, ``plant/twist`` (angular velocity in world), ``/clock`` and
-``/diagnostics``. Stamps are t_k = k·dt_ns (integer ns), so the graph is deterministic.
+body); publishes, for each state t_k, ``/clock`` then ``plant/pose`` and ``plant/twist``
+(angular velocity in world), and ``/diagnostics``. Stamps are t_k = k·dt_ns (integer ns),
+so the graph is deterministic.
 
 Modes (parameter ``mode``, read-only):
 - lockstep: publish the state at t_k, wait until every expected command carrying stamp t_k
@@ -409,9 +410,11 @@ class PlantNode(Node):
         self._published_at = time.monotonic()
         if not self._waiting:
             self._publish_times.append((t_ns, self._published_at))
+        # /clock first: a recorder logging in sim time then logs the pose and twist of t_k
+        # at t_k (after them it would log them at t_{k-1}).
+        self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(t_ns)))
         self._pose_pub.publish(pose)
         self._twist_pub.publish(twist)
-        self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(t_ns)))
 
     def _finish(self) -> None:
         if self.finished:
