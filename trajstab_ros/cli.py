@@ -719,8 +719,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_bench(bench_args: Sequence[str]) -> int:
     """``trajstab bench ARGS``: ``trajstab_ros.bench.main(ARGS)`` (the benchmark owns its
     options, --help included)."""
+    import importlib
+
     try:
-        import trajstab_ros.bench as bench
+        # import_module looks in sys.modules first (`import a.b as c` takes the package
+        # attribute instead, which a test's stand-in module would not replace)
+        bench = importlib.import_module("trajstab_ros.bench")
     except ModuleNotFoundError as error:
         if error.name not in ("trajstab_ros.bench",):
             raise
