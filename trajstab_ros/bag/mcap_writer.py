@@ -125,7 +125,17 @@ class McapWriter:
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int) -> None:
-        """Append one message to the pending chunk."""
+        """Append one message to the pending chunk.
+
+        Times are unsigned 64-bit ns: ValueError (and nothing appended) otherwise.
+        """
+        try:
+            header = _MESSAGE_HEADER.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data),
+                                          channel_id, sequence & 0xFFFFFFFF, log_time,
+                                          publish_time)
+        except struct.error:
+            raise ValueError(f"message times must be in [0, 2^64) ns, got log time "
+                             f"{log_time}, publish time {publish_time}") from None
         if not self._chunk_index:  # the chunk's first message
             self._chunk_start_ns = self._chunk_end_ns = log_time
         elif log_time < self._chunk_start_ns:
@@ -136,9 +146,7 @@ class McapWriter:
         if index is None:
             index = self._chunk_index[channel_id] = []
         index.append((log_time, len(self._chunk)))
-        self._chunk += _MESSAGE_HEADER.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data),
-                                            channel_id, sequence & 0xFFFFFFFF, log_time,
-                                            publish_time)
+        self._chunk += header
         self._chunk += data
 
     def add_metadata(self, name: str, metadata: Mapping[str, str]) -> None:

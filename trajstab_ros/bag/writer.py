@@ -152,7 +152,10 @@ class BagWriter:
 
     def write(self, topic: str, data: bytes, log_time: int,
               publish_time: int | None = None) -> None:
-        """Append one serialized (CDR) message of a declared topic."""
+        """Append one serialized (CDR) message of a declared topic.
+
+        ValueError (nothing written) if a time is outside [0, 2^64) ns.
+        """
         self._check_open()
         entry = self._topics.get(topic)
         if entry is None:

@@ -392,7 +392,8 @@ class Recorder(Node):
 
 
 def clock_message_ns(data: bytes) -> int | None:
-    """The time in ns of a serialized rosgraph_msgs/Clock, None if it is too short.
+    """The time in ns of a serialized rosgraph_msgs/Clock; None if it is too short or
+    before 1970 (not a log time).
 
     CDR: a 4-byte encapsulation header (byte 1: 1 = little endian, 0 = big endian), then
     ``builtin_interfaces/Time`` as int32 sec, uint32 nanosec.
@@ -400,7 +401,7 @@ def clock_message_ns(data: bytes) -> int | None:
     if len(data) < 12:
         return None
     sec, nanosec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
-    return sec * 1_000_000_000 + nanosec
+    return sec * 1_000_000_000 + nanosec if sec >= 0 else None
 
 
 def _import_message(type_name: str):
