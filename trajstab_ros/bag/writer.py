@@ -162,11 +162,14 @@ class BagWriter:
             raise KeyError(f"topic {topic} was not added to the bag")
         if publish_time is None:
             publish_time = log_time
-        self._mcap.add_message(channel_id=entry.channel_id, log_time=log_time, data=data,
-                               publish_time=publish_time, sequence=entry.count)
+        self._mcap.add_message(entry.channel_id, log_time, data, publish_time, entry.count)
         entry.count += 1
-        self._start_ns = log_time if self._start_ns is None else min(self._start_ns, log_time)
-        self._end_ns = log_time if self._end_ns is None else max(self._end_ns, log_time)
+        if self._start_ns is None:
+            self._start_ns = self._end_ns = log_time
+        elif log_time > self._end_ns:  # the usual case: time only grows
+            self._end_ns = log_time
+        elif log_time < self._start_ns:
+            self._start_ns = log_time
         self._pending_messages += 1
         self._pending_bytes += len(data) + _MESSAGE_OVERHEAD
         if self._pending_bytes >= self._chunk_size:
