@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import array
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -463,3 +464,30 @@ def test_reader_errors_name_the_problem(tmp_path):
     with pytest.raises(BagNotFoundError, match="missing"):
         BagReader(bag)
     assert issubclass(BagTruncatedError, BagCorruptError) and issubclass(NotABagError, BagError)
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd", "lz4"])
+@pytest.mark.parametrize("times", ["monotonic", "jittered"])
+def test_fast_reader_equals_mcaps_own_reader(tmp_path, compression, times):
+    """BagReader's direct chunk path gives exactly what mcap's reader gives, in log-time
+    order (ties in file order), on many small chunks and out-of-order times."""
+    path = tmp_path / "bag"
+    rng = random.Random(7)
+    with BagWriter(path, compression=compression, chunk_size=2048) as writer:
+        writer.add_topic("/plant/pose", "geometry_msgs/msg/PoseStamped", [LATCHED])
+        writer.add_topic("/control/force", "geometry_msgs/msg/WrenchStamped", [LATCHED])
+        for k in range(400):
+            t = k * DT_NS + (rng.randrange(-3, 4) * DT_NS if times == "jittered" else 0)
+            writer.write("/plant/pose", serialize_message(pose(k)), max(t, 0))
+            writer.write("/control/force", serialize_message(force(k)), max(t, 0))
+    ours = [(m.topic, m.log_time, bytes(m.data)) for m in BagReader(path).messages()]
+    (mcap_file,) = path.glob("*.mcap")
+    with mcap_file.open("rb") as stream:
+        theirs = [(channel.topic, message.log_time, bytes(message.data))
+                  for _, channel, message in make_reader(stream).iter_messages(
+                      log_time_order=True)]
+    assert len(ours) == 800
+    assert ours == theirs
+    only_force = [m for m in ours if m[0] == "/control/force"]
+    assert [(m.topic, m.log_time, bytes(m.data))
+            for m in BagReader(path).messages(["/control/force"])] == only_force
