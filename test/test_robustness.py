@@ -30,6 +30,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 
 from trajstab_ros.core import plant as rigid_body
 from trajstab_ros.core import scenarios
@@ -454,15 +455,17 @@ def test_bad_state_is_rejected_and_the_plant_timeout_holds(
     is rejected by every node that reads it; nothing answers its stamp, so in lockstep the
     plant steps once with the last commands held, and the loop goes on."""
     bad_stamp = BAD_STATE_STEP * DT_NS
-    original = plant_module.measurement_to_msgs
+    original = plant_module.measurement_to_cdr
 
     def faulty(measurement, t_ns, frame_id):
-        pose, twist = original(measurement, t_ns, frame_id)
-        if t_ns == bad_stamp:
-            corrupt(pose, twist)
-        return pose, twist
+        if t_ns != bad_stamp:
+            return original(measurement, t_ns, frame_id)
+        # The plant publishes CDR bytes: corrupt the typed messages, then serialise them.
+        pose, twist = conversions.measurement_to_msgs(measurement, t_ns, frame_id)
+        corrupt(pose, twist)
+        return serialize_message(pose), serialize_message(twist)
 
-    monkeypatch.setattr(plant_module, "measurement_to_msgs", faulty)
+    monkeypatch.setattr(plant_module, "measurement_to_cdr", faulty)
     parameters = scenario_parameters("q2", plant={"duration": 0.08, "command_timeout": 0.05})
     listener = spinner.add(Listener(spinner.context))
     graph = start_graph(spinner, parameters)

@@ -25,6 +25,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from trajstab_ros import cdr
 from trajstab_ros.analysis import Series, first_order_distance
 from trajstab_ros.bag import BagReader, BagWriter, QosProfile
 from trajstab_ros.core import parameters as schema
@@ -58,44 +59,11 @@ def contract_qos(topic: str) -> QosProfile:
                       durability=spec.durability)
 
 
-def _stamped_layout(frame_id: str) -> tuple[bytes, int]:
-    """(frame_id bytes with NUL, offset of the first float64) of a Header-first CDR message."""
-    frame = frame_id.encode("utf-8") + b"\0"
-    end = 16 + len(frame)
-    return frame, 4 + -(-(end - 4) // 8) * 8
-
-
-def encode_stamped_fast(stamps_ns: np.ndarray, values: np.ndarray, frame_id: str
-                        ) -> list[bytes]:
-    """CDR (little endian) of n messages std_msgs/Header + ``values.shape[1]`` float64, the
-    layout of PoseStamped, TwistStamped, AccelStamped, WrenchStamped, Vector3Stamped: the
-    bytes ``serialize_message`` produces, built for all rows at once (see
-    ``decode_stamped_fast`` for the layout)."""
-    values = np.ascontiguousarray(values, dtype="<f8")
-    n, count = values.shape
-    frame, offset = _stamped_layout(frame_id)
-    length = offset + 8 * count
-    rows = np.zeros((n, length), dtype=np.uint8)
-    rows[:, 1] = 1  # encapsulation: CDR little endian
-    sec, nanosec = np.divmod(np.asarray(stamps_ns, dtype=np.int64), 1_000_000_000)
-    rows[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
-    rows[:, 8:12] = nanosec.astype("<u4").view(np.uint8).reshape(n, 4)
-    rows[:, 12:16] = np.frombuffer(np.uint32(len(frame)).astype("<u4").tobytes(), np.uint8)
-    rows[:, 16:16 + len(frame)] = np.frombuffer(frame, np.uint8)
-    rows[:, offset:] = values.view(np.uint8).reshape(n, 8 * count)
-    data = rows.tobytes()
-    return [data[i * length:(i + 1) * length] for i in range(n)]
-
-
-def encode_clock_fast(stamps_ns: np.ndarray) -> list[bytes]:
-    """CDR of rosgraph_msgs/Clock for every stamp (12 bytes each)."""
-    sec, nanosec = np.divmod(np.asarray(stamps_ns, dtype=np.int64), 1_000_000_000)
-    rows = np.zeros((len(sec), 12), dtype=np.uint8)
-    rows[:, 1] = 1
-    rows[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(-1, 4)
-    rows[:, 8:12] = nanosec.astype("<u4").view(np.uint8).reshape(-1, 4)
-    data = rows.tobytes()
-    return [data[i * 12:(i + 1) * 12] for i in range(len(sec))]
+# The CDR codec of our fixed-layout messages lives in trajstab_ros.cdr (one codec, used by
+# the nodes too); these names are the bag-side view of it.
+encode_stamped_fast = cdr.encode_stamped_many
+encode_clock_fast = cdr.encode_clock_many
+decode_stamped_fast = cdr.decode_stamped_many
 
 
 def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[str, str],
@@ -225,37 +193,6 @@ _STAMPED_FIELDS = {
     ATTITUDE_SETPOINT: lambda m: [m.quaternion.x, m.quaternion.y, m.quaternion.z,
                                   m.quaternion.w],
 }
-
-
-def decode_stamped_fast(datas: list[bytes], doubles: int
-                        ) -> tuple[np.ndarray, np.ndarray] | None:
-    """(stamps ns, values (n, doubles)) of CDR messages std_msgs/Header + ``doubles`` float64.
-
-    The layout of such a message is fixed once its frame_id is: 4 bytes encapsulation
-    (little-endian CDR), int32 sec, uint32 nanosec, uint32 string length L (with NUL), L
-    bytes, padding to 8 (relative to the payload), the doubles. When every message has the
-    same length, little-endian encoding and the same L, all are decoded at once with numpy;
-    otherwise None (the caller deserialises one by one). ~100x faster than
-    deserialize_message on long runs."""
-    n = len(datas)
-    if n == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, doubles))
-    length = len(datas[0])
-    if length < 16 or any(len(d) != length for d in datas):
-        return None
-    rows = np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(n, length)
-    string_length = rows[:, 12:16].copy().view("<u4")[:, 0]
-    if not (np.all(rows[:, 0] == 0) and np.all(rows[:, 1] == 1)
-            and np.all(string_length == string_length[0])):
-        return None
-    offset = 16 + int(string_length[0])
-    offset = 4 + -(-(offset - 4) // 8) * 8
-    if offset + 8 * doubles != length:
-        return None
-    sec = rows[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
-    nanosec = rows[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
-    values = rows[:, offset:offset + 8 * doubles].copy().view("<f8")
-    return sec * 1_000_000_000 + nanosec, values
 
 
 def _stamped_arrays(topic: str, datas: list[bytes]) -> tuple[np.ndarray, np.ndarray]:

@@ -16,10 +16,13 @@ bounded torque there, which is published.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from geometry_msgs.msg import PoseStamped, QuaternionStamped, TwistStamped, WrenchStamped
 from rclpy.node import Node
 
+from trajstab_ros.cdr import Stamped
 from trajstab_ros.core import attitude
 from trajstab_ros.core import parameters as schema
 from trajstab_ros.core.config import AttitudeConfig
@@ -28,10 +31,12 @@ from trajstab_ros.core.plant import seconds
 from trajstab_ros.nodes import qos
 from trajstab_ros.nodes.conversions import (
     InvalidMessage,
-    measurement_from_msgs,
-    quaternion_to_array,
-    stamp_to_ns,
-    torque_to_msg,
+    checked_quaternion,
+    decode_attitude_setpoint,
+    decode_pose,
+    decode_twist,
+    measurement_from_stamped,
+    torque_to_cdr,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
@@ -60,12 +65,13 @@ class AttitudeControllerNode(Node):
         self._output_gate = OutputGate(
             self, [self._torque_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer)
+        # Raw: the chain is CDR bytes in and out (nodes/conversions gives them meaning).
         self.create_subscription(PoseStamped, "plant/pose", self._on_pose,
-                                 qos.CHAIN_SUBSCRIPTION)
+                                 qos.CHAIN_SUBSCRIPTION, raw=True)
         self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
-                                 qos.CHAIN_SUBSCRIPTION)
+                                 qos.CHAIN_SUBSCRIPTION, raw=True)
         self.create_subscription(QuaternionStamped, "attitude/setpoint", self._on_setpoint,
-                                 qos.CHAIN_SUBSCRIPTION)
+                                 qos.CHAIN_SUBSCRIPTION, raw=True)
 
     def _on_config(self, config: AttitudeConfig) -> None:
         if not np.array_equal(config.target_rotvec, self._config.target_rotvec):
@@ -73,32 +79,42 @@ class AttitudeControllerNode(Node):
         self._config = config
         self.diagnostics.throttle = config.diagnostics_period
 
-    def _on_setpoint(self, msg: QuaternionStamped) -> None:
+    def _on_setpoint(self, data: bytes) -> None:
+        stamp_ns = None
         try:
-            quaternion = quaternion_to_array(msg.quaternion, "attitude/setpoint.quaternion")
+            msg = decode_attitude_setpoint(data)
+            stamp_ns = msg.stamp_ns
+            quaternion = checked_quaternion(msg.values, "attitude/setpoint.quaternion")
         except InvalidMessage as problem:
             self.diagnostics.report("invalid_setpoint", ERROR,
                                     f"ignored attitude/setpoint: {problem}; target unchanged",
-                                    stamp_ns=stamp_to_ns(msg.header.stamp))
+                                    stamp_ns=stamp_ns)
             return
         if self.diagnostics.level("invalid_setpoint") != OK:
             self.diagnostics.clear("invalid_setpoint", "attitude/setpoint valid again")
         self._target_rotation = attitude.quat_to_matrix(quaternion)
 
-    def _on_pose(self, msg: PoseStamped) -> None:
-        pair = self._pairer.add(POSE, stamp_to_ns(msg.header.stamp), msg)
-        if pair is not None:
-            self._output_gate.submit(pair[POSE], pair[TWIST])
+    def _on_pose(self, data: bytes) -> None:
+        self._add(POSE, data, decode_pose)
 
-    def _on_twist(self, msg: TwistStamped) -> None:
-        pair = self._pairer.add(TWIST, stamp_to_ns(msg.header.stamp), msg)
-        if pair is not None:
-            self._output_gate.submit(pair[POSE], pair[TWIST])
+    def _on_twist(self, data: bytes) -> None:
+        self._add(TWIST, data, decode_twist)
 
-    def _answer(self, pose: PoseStamped, twist: TwistStamped) -> None:
-        t_ns = stamp_to_ns(pose.header.stamp)
+    def _add(self, slot: str, data: bytes, decode: Callable[[bytes], Stamped]) -> None:
+        """Decode one input sample and pair it by stamp; answer once its set is complete."""
         try:
-            measurement = measurement_from_msgs(pose, twist)
+            msg = decode(data)
+        except InvalidMessage as problem:  # not our layout: cannot even read its stamp
+            self.diagnostics.report("invalid_state", ERROR, f"ignored: {problem}")
+            return
+        pair = self._pairer.add(slot, msg.stamp_ns, msg)
+        if pair is not None:
+            self._output_gate.submit(pair[POSE], pair[TWIST])
+
+    def _answer(self, pose: Stamped, twist: Stamped) -> None:
+        t_ns = pose.stamp_ns
+        try:
+            measurement = measurement_from_stamped(pose, twist)
         except InvalidMessage as problem:
             self.diagnostics.report(
                 "invalid_state", ERROR,
@@ -109,7 +125,7 @@ class AttitudeControllerNode(Node):
             self.diagnostics.clear("invalid_state", "states valid again", stamp_ns=t_ns)
         command = attitude_command(self._config, measurement, self._target_rotation)
         try:
-            msg = torque_to_msg(command.torque, t_ns, "body")
+            msg = torque_to_cdr(command.torque, t_ns, "body")
         except InvalidMessage as problem:  # the core guarantees a finite torque; a guard
             self.diagnostics.report("invalid_torque", ERROR, f"not published: {problem}",
                                     {"t": seconds(t_ns)}, stamp_ns=t_ns)

@@ -13,8 +13,8 @@ from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped, WrenchS
 from rclpy.node import Node
 from std_msgs.msg import String
 
+from trajstab_ros import cdr
 from trajstab_ros.nodes import qos
-from trajstab_ros.nodes.conversions import stamp_to_ns
 
 
 @dataclass
@@ -64,40 +64,41 @@ class CollectorNode(Node):
             name: [] for name in ("pose", "twist", "error", "force", "torque")}
         self.segments: list[str] = []
         sub = qos.CHAIN_SUBSCRIPTION
-        self.create_subscription(PoseStamped, "plant/pose", self._on_pose, sub)
-        self.create_subscription(TwistStamped, "plant/twist", self._on_twist, sub)
-        self.create_subscription(Vector3Stamped, "trajectory/error", self._on_error, sub)
-        self.create_subscription(WrenchStamped, "control/force", self._on_force, sub)
-        self.create_subscription(WrenchStamped, "control/torque", self._on_torque, sub)
+        # Raw CDR bytes, as the nodes themselves (trajstab_ros.cdr decodes the values).
+        self.create_subscription(PoseStamped, "plant/pose", self._on_pose, sub, raw=True)
+        self.create_subscription(TwistStamped, "plant/twist", self._on_twist, sub, raw=True)
+        self.create_subscription(Vector3Stamped, "trajectory/error", self._on_error, sub,
+                                 raw=True)
+        self.create_subscription(WrenchStamped, "control/force", self._on_force, sub,
+                                 raw=True)
+        self.create_subscription(WrenchStamped, "control/torque", self._on_torque, sub,
+                                 raw=True)
         self.create_subscription(String, "trajectory/segment", self._on_segment, qos.LATCHED)
 
     def count(self, topic: str) -> int:
         """Messages received on 'pose', 'twist', 'error', 'force' or 'torque'."""
         return len(self._stamps[topic])
 
-    def _on_pose(self, msg: PoseStamped) -> None:
-        self._stamps["pose"].append(stamp_to_ns(msg.header.stamp))
-        p, q = msg.pose.position, msg.pose.orientation
-        self._pose.append((p.x, p.y, p.z, q.x, q.y, q.z, q.w))
+    def _keep(self, topic: str, rows: list, data: bytes, doubles: int,
+              wanted: slice = slice(None)) -> None:
+        msg = cdr.decode_stamped(data, doubles)
+        self._stamps[topic].append(msg.stamp_ns)
+        rows.append(msg.values[wanted])
 
-    def _on_twist(self, msg: TwistStamped) -> None:
-        self._stamps["twist"].append(stamp_to_ns(msg.header.stamp))
-        v, w = msg.twist.linear, msg.twist.angular
-        self._twist.append((v.x, v.y, v.z, w.x, w.y, w.z))
+    def _on_pose(self, data: bytes) -> None:
+        self._keep("pose", self._pose, data, cdr.POSE_STAMPED)  # position, quaternion
 
-    def _on_error(self, msg: Vector3Stamped) -> None:
-        self._stamps["error"].append(stamp_to_ns(msg.header.stamp))
-        self._error.append((msg.vector.x, msg.vector.y, msg.vector.z))
+    def _on_twist(self, data: bytes) -> None:
+        self._keep("twist", self._twist, data, cdr.TWIST_STAMPED)  # linear, angular
 
-    def _on_force(self, msg: WrenchStamped) -> None:
-        self._stamps["force"].append(stamp_to_ns(msg.header.stamp))
-        f = msg.wrench.force
-        self._force.append((f.x, f.y, f.z))
+    def _on_error(self, data: bytes) -> None:
+        self._keep("error", self._error, data, cdr.VECTOR3_STAMPED)
 
-    def _on_torque(self, msg: WrenchStamped) -> None:
-        self._stamps["torque"].append(stamp_to_ns(msg.header.stamp))
-        m = msg.wrench.torque
-        self._torque.append((m.x, m.y, m.z))
+    def _on_force(self, data: bytes) -> None:
+        self._keep("force", self._force, data, cdr.WRENCH_STAMPED, slice(0, 3))
+
+    def _on_torque(self, data: bytes) -> None:
+        self._keep("torque", self._torque, data, cdr.WRENCH_STAMPED, slice(3, 6))
 
     def _on_segment(self, msg: String) -> None:
         self.segments.append(msg.data)

@@ -65,11 +65,12 @@ from trajstab_ros.core.validation import (
 )
 from trajstab_ros.nodes import qos
 from trajstab_ros.nodes.conversions import (
-    force_values,
-    measurement_to_msgs,
-    ns_to_stamp,
-    stamp_to_ns,
-    torque_values,
+    InvalidMessage,
+    clock_to_cdr,
+    decode_wrench,
+    force_values_of,
+    measurement_to_cdr,
+    torque_values_of,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.params import NodeParameters, describe
@@ -134,10 +135,12 @@ class PlantNode(Node):
                                                 qos.CHAIN_PUBLISHER)
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", qos.CLOCK)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
+        # Raw (CDR bytes, decoded by nodes/conversions): no typed message objects on the
+        # lockstep chain, the dominant cost of a step otherwise.
         self.create_subscription(WrenchStamped, "control/force", self._on_force,
-                                 qos.CHAIN_SUBSCRIPTION)
+                                 qos.CHAIN_SUBSCRIPTION, raw=True)
         self.create_subscription(WrenchStamped, "control/torque", self._on_torque,
-                                 qos.CHAIN_SUBSCRIPTION)
+                                 qos.CHAIN_SUBSCRIPTION, raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self._config.mode == "lockstep":
             self._timer = self.create_timer(WATCHDOG_PERIOD, self._on_watchdog, clock=steady)
@@ -208,15 +211,23 @@ class PlantNode(Node):
     def _expected(self) -> tuple[str, ...]:
         return (FORCE, TORQUE) if self._config.expect_torque else (FORCE,)
 
-    def _on_force(self, msg: WrenchStamped) -> None:
-        self._on_command(FORCE, msg)
+    def _on_force(self, data: bytes) -> None:
+        self._on_command(FORCE, data)
 
-    def _on_torque(self, msg: WrenchStamped) -> None:
-        self._on_command(TORQUE, msg)
+    def _on_torque(self, data: bytes) -> None:
+        self._on_command(TORQUE, data)
 
-    def _on_command(self, kind: str, msg: WrenchStamped) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
-        values = force_values(msg) if kind == FORCE else torque_values(msg)
+    def _on_command(self, kind: str, data: bytes) -> None:
+        """A control/force or control/torque sample (WrenchStamped CDR bytes)."""
+        try:
+            msg = decode_wrench(data, f"control/{kind}")
+        except InvalidMessage as problem:  # not our layout: cannot even read its stamp
+            self.stats.invalid += 1
+            self.diagnostics.report(f"invalid_{kind}", ERROR, f"ignored: {problem}",
+                                    stamp_ns=self.stamp_ns)
+            return
+        stamp = msg.stamp_ns
+        values = force_values_of(msg) if kind == FORCE else torque_values_of(msg)
         if self._config.mode == "realtime":
             self._on_realtime_command(kind, stamp, values)
             return
@@ -403,8 +414,8 @@ class PlantNode(Node):
 
     def _publish_state(self) -> None:
         t_ns = self.stamp_ns
-        pose, twist = measurement_to_msgs(rigid_body.measure(self._state), t_ns,
-                                          self._config.frame_id)
+        pose, twist = measurement_to_cdr(rigid_body.measure(self._state), t_ns,
+                                         self._config.frame_id)
         self._received.clear()
         self._waiting = self._config.mode == "lockstep"
         self._published_at = time.monotonic()
@@ -412,7 +423,7 @@ class PlantNode(Node):
             self._publish_times.append((t_ns, self._published_at))
         # /clock first: a recorder logging in sim time then logs the pose and twist of t_k
         # at t_k (after them it would log them at t_{k-1}).
-        self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(t_ns)))
+        self._clock_pub.publish(clock_to_cdr(t_ns))
         self._pose_pub.publish(pose)
         self._twist_pub.publish(twist)
 

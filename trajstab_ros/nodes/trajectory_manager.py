@@ -20,11 +20,14 @@ On ``/diagnostics`` (once per episode, cleared when it ends):
 """
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, Vector3Stamped
 from rclpy.node import Node
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
+from trajstab_ros.cdr import Stamped
 from trajstab_ros.core import parameters as schema
 from trajstab_ros.core.config import TrajectoryConfig
 from trajstab_ros.core.controllers import TrajectoryLogic
@@ -32,9 +35,10 @@ from trajstab_ros.core.plant import seconds
 from trajstab_ros.nodes import qos
 from trajstab_ros.nodes.conversions import (
     InvalidMessage,
-    measurement_from_msgs,
-    setpoint_to_msgs,
-    stamp_to_ns,
+    decode_pose,
+    decode_twist,
+    measurement_from_stamped,
+    setpoint_to_cdr,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
@@ -72,10 +76,11 @@ class TrajectoryManagerNode(Node):
             self, [self._velocity_pub, self._accel_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer,
             observed=[self._error_pub])
+        # Raw: the chain is CDR bytes in and out (nodes/conversions gives them meaning).
         self.create_subscription(PoseStamped, "plant/pose", self._on_pose,
-                                 qos.CHAIN_SUBSCRIPTION)
+                                 qos.CHAIN_SUBSCRIPTION, raw=True)
         self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
-                                 qos.CHAIN_SUBSCRIPTION)
+                                 qos.CHAIN_SUBSCRIPTION, raw=True)
         self._frame_id = "world"
         self._publish_markers()
         config = self._logic.config
@@ -98,21 +103,28 @@ class TrajectoryManagerNode(Node):
 
     # ------------------------------------------------------------------ states
 
-    def _on_pose(self, msg: PoseStamped) -> None:
-        pair = self._pairer.add(POSE, stamp_to_ns(msg.header.stamp), msg)
-        if pair is not None:
-            self._output_gate.submit(pair[POSE], pair[TWIST])
+    def _on_pose(self, data: bytes) -> None:
+        self._add(POSE, data, decode_pose)
 
-    def _on_twist(self, msg: TwistStamped) -> None:
-        pair = self._pairer.add(TWIST, stamp_to_ns(msg.header.stamp), msg)
-        if pair is not None:
-            self._output_gate.submit(pair[POSE], pair[TWIST])
+    def _on_twist(self, data: bytes) -> None:
+        self._add(TWIST, data, decode_twist)
 
-    def _answer(self, pose: PoseStamped, twist: TwistStamped) -> None:
-        t_ns = stamp_to_ns(pose.header.stamp)
-        self._frame_id = pose.header.frame_id or self._frame_id
+    def _add(self, slot: str, data: bytes, decode: Callable[[bytes], Stamped]) -> None:
+        """Decode one input sample and pair it by stamp; answer once its set is complete."""
         try:
-            measurement = measurement_from_msgs(pose, twist)
+            msg = decode(data)
+        except InvalidMessage as problem:  # not our layout: cannot even read its stamp
+            self.diagnostics.report("invalid_state", ERROR, f"ignored: {problem}")
+            return
+        pair = self._pairer.add(slot, msg.stamp_ns, msg)
+        if pair is not None:
+            self._output_gate.submit(pair[POSE], pair[TWIST])
+
+    def _answer(self, pose: Stamped, twist: Stamped) -> None:
+        t_ns = pose.stamp_ns
+        self._frame_id = pose.frame_id or self._frame_id
+        try:
+            measurement = measurement_from_stamped(pose, twist)
         except InvalidMessage as problem:
             self.diagnostics.report(
                 "invalid_state", ERROR,
@@ -124,7 +136,7 @@ class TrajectoryManagerNode(Node):
         index, setpoint = self._logic.setpoint(seconds(t_ns), measurement)
         name = self._logic.config.segments[index].name
         try:
-            velocity, accel, error = setpoint_to_msgs(setpoint, t_ns, self._frame_id)
+            velocity, accel, error = setpoint_to_cdr(setpoint, t_ns, self._frame_id)
         except InvalidMessage as problem:  # the core guarantees finite setpoints; a guard
             self.diagnostics.report("invalid_setpoint", ERROR,
                                     f"not published: {problem}", {"segment": name},

@@ -10,9 +10,12 @@ then holds the last force after its ``command_timeout``); no NaN is ever publish
 """
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
 from rclpy.node import Node
 
+from trajstab_ros.cdr import Stamped
 from trajstab_ros.core import parameters as schema
 from trajstab_ros.core.config import TranslationalConfig
 from trajstab_ros.core.controllers import translational_command
@@ -20,11 +23,13 @@ from trajstab_ros.core.plant import Measurement, seconds
 from trajstab_ros.nodes import qos
 from trajstab_ros.nodes.conversions import (
     InvalidMessage,
-    accel_setpoint_from_msg,
-    force_to_msg,
-    linear_velocity_from_twist,
-    stamp_to_ns,
-    velocity_setpoint_from_msg,
+    accel_setpoint_from_stamped,
+    decode_accel_setpoint,
+    decode_twist,
+    decode_velocity_setpoint,
+    force_to_cdr,
+    linear_velocity_from_stamped,
+    velocity_setpoint_from_stamped,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
@@ -52,37 +57,44 @@ class TranslationalControllerNode(Node):
         self._output_gate = OutputGate(
             self, [self._force_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer)
+        # Raw: the chain is CDR bytes in and out (nodes/conversions gives them meaning).
         self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
-                                 qos.CHAIN_SUBSCRIPTION)
+                                 qos.CHAIN_SUBSCRIPTION, raw=True)
         self.create_subscription(TwistStamped, "trajectory/velocity_setpoint",
-                                 self._on_velocity_setpoint, qos.CHAIN_SUBSCRIPTION)
+                                 self._on_velocity_setpoint, qos.CHAIN_SUBSCRIPTION, raw=True)
         self.create_subscription(AccelStamped, "trajectory/accel_setpoint",
-                                 self._on_accel_setpoint, qos.CHAIN_SUBSCRIPTION)
+                                 self._on_accel_setpoint, qos.CHAIN_SUBSCRIPTION, raw=True)
 
     def _on_config(self, config: TranslationalConfig) -> None:
         self._config = config
         self.diagnostics.throttle = config.diagnostics_period
 
-    def _on_twist(self, msg: TwistStamped) -> None:
-        self._add(TWIST, msg)
+    def _on_twist(self, data: bytes) -> None:
+        self._add(TWIST, data, decode_twist)
 
-    def _on_velocity_setpoint(self, msg: TwistStamped) -> None:
-        self._add(VELOCITY, msg)
+    def _on_velocity_setpoint(self, data: bytes) -> None:
+        self._add(VELOCITY, data, decode_velocity_setpoint)
 
-    def _on_accel_setpoint(self, msg: AccelStamped) -> None:
-        self._add(ACCEL, msg)
+    def _on_accel_setpoint(self, data: bytes) -> None:
+        self._add(ACCEL, data, decode_accel_setpoint)
 
-    def _add(self, slot: str, msg) -> None:
-        inputs = self._pairer.add(slot, stamp_to_ns(msg.header.stamp), msg)
+    def _add(self, slot: str, data: bytes, decode: Callable[[bytes], Stamped]) -> None:
+        """Decode one input sample and pair it by stamp; answer once its set is complete."""
+        try:
+            msg = decode(data)
+        except InvalidMessage as problem:  # not our layout: cannot even read its stamp
+            self.diagnostics.report("invalid_input", ERROR, f"ignored: {problem}")
+            return
+        inputs = self._pairer.add(slot, msg.stamp_ns, msg)
         if inputs is not None:
             self._output_gate.submit(inputs)
 
-    def _answer(self, inputs: dict) -> None:
-        t_ns = stamp_to_ns(inputs[TWIST].header.stamp)
+    def _answer(self, inputs: dict[str, Stamped]) -> None:
+        t_ns = inputs[TWIST].stamp_ns
         try:
-            velocity = linear_velocity_from_twist(inputs[TWIST])
-            velocity_setpoint = velocity_setpoint_from_msg(inputs[VELOCITY])
-            accel_setpoint = accel_setpoint_from_msg(inputs[ACCEL])
+            velocity = linear_velocity_from_stamped(inputs[TWIST])
+            velocity_setpoint = velocity_setpoint_from_stamped(inputs[VELOCITY])
+            accel_setpoint = accel_setpoint_from_stamped(inputs[ACCEL])
         except InvalidMessage as problem:
             self.diagnostics.report(
                 "invalid_input", ERROR, f"rejected input: {problem}; no force for that stamp",
@@ -96,7 +108,7 @@ class TranslationalControllerNode(Node):
         force = translational_command(self._config, velocity_setpoint, accel_setpoint,
                                       measurement)
         try:
-            msg = force_to_msg(force, t_ns, "world")
+            msg = force_to_cdr(force, t_ns, "world")
         except InvalidMessage as problem:  # finite inputs, overflow in the law: a guard
             self.diagnostics.report("invalid_force", ERROR, f"not published: {problem}",
                                     {"t": seconds(t_ns)}, stamp_ns=t_ns)
