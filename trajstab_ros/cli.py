@@ -54,7 +54,19 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised like Ctrl-C so that the same clean-up (bag finalised) runs."""
 
 
-def _terminate(signum, frame) -> NoReturn:
+class _SigtermState:
+    """While a ROS graph spins, SIGTERM is only noted: raising from the handler inside rclpy's
+    C++ spin surfaces as pybind's "Unable to convert call argument" RuntimeError instead.
+    The run's steady timer turns the note into ``Terminated`` outside the executor."""
+
+    defer = False
+    requested = False
+
+
+def _terminate(signum, frame) -> None:
+    if _SigtermState.defer:
+        _SigtermState.requested = True
+        return
     raise Terminated
 
 
@@ -458,7 +470,9 @@ def _spin_lockstep(graph, recorder, monitor, executor, progress: Progress,
 
     def on_tick() -> None:
         now = time.monotonic()
-        if plant.step_count != watch["step"]:
+        if _SigtermState.requested and not stop.done():
+            stop.set_result(Terminated)
+        elif plant.step_count != watch["step"]:
             watch["step"], watch["since"] = plant.step_count, now
         elif plant.started and now - watch["since"] > stall_timeout and not stop.done():
             stop.set_result(f"the graph stalled at t = {seconds(plant.stamp_ns):g} s (no step "
@@ -471,9 +485,12 @@ def _spin_lockstep(graph, recorder, monitor, executor, progress: Progress,
 
     monitor.on_tick = on_tick
     start = time.monotonic()
+    _SigtermState.defer, _SigtermState.requested = True, False
     try:
         while not stop.done():  # (rclpy 7.1's EventsExecutor busy-waits without a timeout)
             executor.spin_until_future_complete(stop, timeout_sec=3600.0)
+        if stop.result() is Terminated:
+            raise Terminated
         if stop.result() is not None:
             raise CliError(stop.result())
         if plant.exit_code != 0:  # the plant stopped early (left its envelope)
@@ -488,12 +505,15 @@ def _spin_lockstep(graph, recorder, monitor, executor, progress: Progress,
             chain.append("/control/torque")
         deadline = time.monotonic() + 10.0
         while (any(recorder.message_counts.get(topic, 0) < samples for topic in chain)
-               and time.monotonic() < deadline):
+               and time.monotonic() < deadline and not _SigtermState.requested):
             executor.spin_once(timeout_sec=0.05)
-    except shutdown_error:
-        raise KeyboardInterrupt from None
+        if _SigtermState.requested:
+            raise Terminated
+    except shutdown_error:  # rclpy's own signal handler shut the context down
+        raise (Terminated if _SigtermState.requested else KeyboardInterrupt) from None
     finally:
         monitor.on_tick = None
+        _SigtermState.defer = False
     end = time.monotonic()
     progress.update(seconds(plant.stamp_ns), monitor.path_error, force=True)
     missing = {topic: samples - recorder.message_counts.get(topic, 0) for topic in chain
