@@ -37,6 +37,8 @@ setup(
         "sympy>=1.12",
         "PyYAML>=6.0",
         "mcap>=1.2",
+        "zstandard>=0.22",  # MCAP chunk compression (also required by mcap)
+        "lz4>=4.3",
         "matplotlib>=3.8",
     ],
     extras_require={

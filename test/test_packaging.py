@@ -36,8 +36,9 @@ ROSDEP_KEYS = {
     "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib",
 }
-# Imports with no rosdep key: installed with pip on a ROS machine (README says so).
-PIP_ONLY = {"mcap"}
+# Imports with no rosdep key: installed with pip on a ROS machine (README says so);
+# zstandard and lz4 (MCAP chunk compression) come with `pip install mcap`.
+PIP_ONLY = {"mcap", "zstandard", "lz4"}
 
 
 def console_scripts() -> list[str]:

@@ -228,7 +228,11 @@ def test_cli_full_disk_ends_with_one_error_and_a_readable_bag(spinner, tmp_path,
                              preexec_fn=_limit_file_size)
     try:
         node = make_node(spinner, "publisher")
-        publisher = node.create_publisher(String, "trajectory/segment", CHAIN)
+        # A deep writer history: the test bursts 50 kB messages, which a depth-1 writer may
+        # replace before a busy reader has them (lockstep never bursts; this test does).
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        publisher = node.create_publisher(String, "trajectory/segment", deep)
         assert spinner.spin_until(lambda: matched([publisher]), timeout=30)
         padding = "x" * 50_000
         k = 0
