@@ -54,20 +54,22 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised like Ctrl-C so that the same clean-up (bag finalised) runs."""
 
 
-class _SigtermState:
-    """While a ROS graph spins, SIGTERM is only noted: raising from the handler inside rclpy's
-    C++ spin surfaces as pybind's "Unable to convert call argument" RuntimeError instead.
-    The run's steady timer turns the note into ``Terminated`` outside the executor."""
+class _SignalState:
+    """While a ROS graph spins, SIGINT/SIGTERM are only noted: raising from a Python handler
+    inside rclpy's C++ spin surfaces as pybind's "Unable to convert call argument"
+    RuntimeError instead. The run's steady timer turns the note into the interrupt outside
+    the executor."""
 
     defer = False
-    requested = False
+    requested: type[KeyboardInterrupt] | None = None
 
 
-def _terminate(signum, frame) -> None:
-    if _SigtermState.defer:
-        _SigtermState.requested = True
+def _on_signal(signum, frame) -> None:
+    interrupt = Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+    if _SignalState.defer:
+        _SignalState.requested = _SignalState.requested or interrupt
         return
-    raise Terminated
+    raise interrupt
 
 
 class _Parser(argparse.ArgumentParser):
@@ -470,8 +472,8 @@ def _spin_lockstep(graph, recorder, monitor, executor, progress: Progress,
 
     def on_tick() -> None:
         now = time.monotonic()
-        if _SigtermState.requested and not stop.done():
-            stop.set_result(Terminated)
+        if _SignalState.requested and not stop.done():
+            stop.set_result(_SignalState.requested)
         elif plant.step_count != watch["step"]:
             watch["step"], watch["since"] = plant.step_count, now
         elif plant.started and now - watch["since"] > stall_timeout and not stop.done():
@@ -485,12 +487,12 @@ def _spin_lockstep(graph, recorder, monitor, executor, progress: Progress,
 
     monitor.on_tick = on_tick
     start = time.monotonic()
-    _SigtermState.defer, _SigtermState.requested = True, False
+    _SignalState.defer, _SignalState.requested = True, None
     try:
         while not stop.done():  # (rclpy 7.1's EventsExecutor busy-waits without a timeout)
             executor.spin_until_future_complete(stop, timeout_sec=3600.0)
-        if stop.result() is Terminated:
-            raise Terminated
+        if stop.result() in (Terminated, KeyboardInterrupt):
+            raise stop.result()
         if stop.result() is not None:
             raise CliError(stop.result())
         if plant.exit_code != 0:  # the plant stopped early (left its envelope)
@@ -505,15 +507,15 @@ def _spin_lockstep(graph, recorder, monitor, executor, progress: Progress,
             chain.append("/control/torque")
         deadline = time.monotonic() + 10.0
         while (any(recorder.message_counts.get(topic, 0) < samples for topic in chain)
-               and time.monotonic() < deadline and not _SigtermState.requested):
+               and time.monotonic() < deadline and not _SignalState.requested):
             executor.spin_once(timeout_sec=0.05)
-        if _SigtermState.requested:
-            raise Terminated
+        if _SignalState.requested:
+            raise _SignalState.requested
     except shutdown_error:  # rclpy's own signal handler shut the context down
-        raise (Terminated if _SigtermState.requested else KeyboardInterrupt) from None
+        raise (_SignalState.requested or KeyboardInterrupt) from None
     finally:
         monitor.on_tick = None
-        _SigtermState.defer = False
+        _SignalState.defer = False
     end = time.monotonic()
     progress.update(seconds(plant.stamp_ns), monitor.path_error, force=True)
     missing = {topic: samples - recorder.message_counts.get(topic, 0) for topic in chain
@@ -660,7 +662,8 @@ def cmd_run(args: argparse.Namespace) -> int:
           file=sys.stderr)
     progress = Progress(duration)
     started = time.monotonic()
-    previous_sigterm = signal.signal(signal.SIGTERM, _terminate)
+    previous_sigterm = signal.signal(signal.SIGTERM, _on_signal)
+    previous_sigint = signal.signal(signal.SIGINT, _on_signal)
     try:
         engine = run_reference if args.engine == "reference" else run_ros
         result = engine(setup, bag, custom_data, progress, args.verbose)
@@ -671,6 +674,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                        f"t = {progress.sim_time:g} s{kept}", code) from None
     finally:
         signal.signal(signal.SIGTERM, previous_sigterm)
+        signal.signal(signal.SIGINT, previous_sigint)
         progress.done()
     loop_wall = result.wall
     run_wall = time.monotonic() - started

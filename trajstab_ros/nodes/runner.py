@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import signal
 import sys
 from collections.abc import Callable, Sequence
 
@@ -70,7 +71,11 @@ def run_node(executable: str, description: str, make_node: Callable[[], Node],
     node = None
     try:
         try:
-            # rclpy's signal handlers turn SIGINT/SIGTERM into a context shutdown.
+            # rclpy's signal handlers turn SIGINT/SIGTERM into a context shutdown, then call
+            # the previous Python handler. Python's default SIGINT handler would raise
+            # KeyboardInterrupt inside rclpy's C++ spin, which pybind turns into a
+            # RuntimeError and a traceback; the shutdown alone ends the spin.
+            signal.signal(signal.SIGINT, lambda signum, frame: None)
             rclpy.init(args=argv)
             node = make_node()
         except _config_exceptions() as error:
