@@ -211,7 +211,8 @@ def _expression_check(dim: int) -> Callable[[str], str | None]:
 DIAGNOSTICS_PERIOD = ParamSpec(
     "diagnostics_period", "double", 1.0,
     "a fault that persists is re-published on /diagnostics at most once per period "
-    "(s, wall clock); a new or changed fault is published and logged at once", "s",
+    "(s, wall clock); a new fault, or a change of its level, is published and logged at "
+    "once", "s",
     low=0.0, high=3600.0, check=_positive)
 
 
