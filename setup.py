@@ -51,6 +51,7 @@ setup(
         "test": [
             "pytest>=8",
             "pytest-timeout>=2.3",
+            "pytest-rerunfailures>=14",
             "hypothesis>=6.100",
             "ruff>=0.5",
             "catkin_pkg>=1.0",
