@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import signal
 import sys
 import threading
 import time
@@ -25,14 +24,13 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from trajstab_ros.bag import BagEmptyError, BagError, BagReader, QosProfile, TopicSummary
 from trajstab_ros.bag.msgdef import MessageDefinitionError, split_type_name
 from trajstab_ros.bag.playback import PlaybackSchedule
-from trajstab_ros.nodes.recorder import split_ros_args
+from trajstab_ros.nodes.recorder import init_with_stop_event, split_ros_args
 
 #: rosbag2's default --clock rate (Hz) and publisher depth.
 DEFAULT_CLOCK_HZ = 40.0
@@ -319,8 +317,6 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run trajstab_ros player``; returns the exit code."""
-    from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
-
     argv = list(sys.argv if argv is None else argv)
     own_args, ros_args = split_ros_args(argv[1:])
     args = _parse_args(own_args)  # --help exits here, before rclpy starts
@@ -330,12 +326,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"player: error: {error}", file=sys.stderr)
         return 1
 
-    stop = threading.Event()
-    context = rclpy.Context()
-    rclpy.init(args=[argv[0], *ros_args], context=context,
-               signal_handler_options=SignalHandlerOptions.NO)
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+    context, stop = init_with_stop_event(argv[0], ros_args)
     player = None
     try:
         try:

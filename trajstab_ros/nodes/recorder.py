@@ -432,6 +432,21 @@ def split_ros_args(args: Sequence[str]) -> tuple[list[str], list[str]]:
     return own, ros
 
 
+def init_with_stop_event(program: str, ros_args: Sequence[str]
+                         ) -> tuple[rclpy.Context, threading.Event]:
+    """An initialised Context for a tool that spins until SIGINT/SIGTERM set the returned
+    event (rclpy's own handlers are off, so the tool finalises its bag first)."""
+    from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
+
+    stop = threading.Event()
+    context = rclpy.Context()
+    rclpy.init(args=[program, *ros_args], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    return context, stop
+
+
 def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="recorder",
@@ -455,18 +470,11 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run trajstab_ros recorder``; returns the exit code."""
-    from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
-
     argv = list(sys.argv if argv is None else argv)
     own_args, ros_args = split_ros_args(argv[1:])
     args = _parse_args(own_args)  # --help exits here, before rclpy starts
 
-    stop = threading.Event()
-    context = rclpy.Context()
-    rclpy.init(args=[argv[0], *ros_args], context=context,
-               signal_handler_options=SignalHandlerOptions.NO)
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+    context, stop = init_with_stop_event(argv[0], ros_args)
     recorder = None
     try:
         try:
