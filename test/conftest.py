@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import itertools
 import os
+import subprocess
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
@@ -103,3 +105,52 @@ def spinner(ros_context) -> Iterator[Spinner]:
         yield spin
     finally:
         spin.close()
+
+
+def executable(name: str) -> str:
+    """The console script installed next to the test interpreter (the venv's bin)."""
+    import shutil
+    import sys
+
+    path = Path(sys.executable).parent / name
+    found = str(path) if path.exists() else shutil.which(name)
+    if found is None:
+        pytest.skip(f"console script {name} is not installed")
+    return found
+
+
+class NodeProcess:
+    """A node executable with stdout/stderr in files (no pipe can fill up and block it)."""
+
+    def __init__(self, name: str, args: list[str], env: dict, directory: Path,
+                 tag: str = "") -> None:
+        self.name = name
+        self.stderr_path = directory / f"{name}{tag}.stderr"
+        with open(directory / f"{name}{tag}.stdout", "w") as stdout, \
+                open(self.stderr_path, "w") as stderr:
+            self.popen = subprocess.Popen([executable(name), *args], env=env, stdout=stdout,
+                                          stderr=stderr)
+
+    def wait(self, timeout: float) -> int:
+        return self.popen.wait(timeout=timeout)
+
+    @property
+    def stderr(self) -> str:
+        return self.stderr_path.read_text()
+
+    def running(self) -> bool:
+        return self.popen.poll() is None
+
+    def kill(self) -> None:
+        if self.running():
+            self.popen.kill()
+            self.popen.wait()
+
+
+@pytest.fixture
+def processes() -> Iterator[list[NodeProcess]]:
+    """Node processes a test starts; killed afterwards so a failed test leaves none running."""
+    started: list[NodeProcess] = []
+    yield started
+    for process in started:
+        process.kill()

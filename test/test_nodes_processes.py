@@ -6,15 +6,12 @@ round of bad configurations, each with all processes started at once.
 """
 from __future__ import annotations
 
-import shutil
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-import pytest
+from conftest import NodeProcess
 from rclpy.node import Node
 from rclpy.parameter_client import AsyncParameterClient
 
@@ -31,52 +28,6 @@ EXECUTABLES = ("plant", "trajectory_manager", "translational_controller",
 DT_NS = 1_000_000
 
 
-def executable(name: str) -> str:
-    """The console script installed next to the test interpreter (the venv's bin)."""
-    path = Path(sys.executable).parent / name
-    found = str(path) if path.exists() else shutil.which(name)
-    if found is None:
-        pytest.skip(f"console script {name} is not installed")
-    return found
-
-
-class Process:
-    """A node executable with stdout/stderr in files (no pipe can fill up and block it)."""
-
-    def __init__(self, name: str, args: list[str], env: dict, directory: Path,
-                 tag: str = "") -> None:
-        self.name = name
-        self.stderr_path = directory / f"{name}{tag}.stderr"
-        self._stdout = open(directory / f"{name}{tag}.stdout", "w")  # noqa: SIM115
-        self._stderr = open(self.stderr_path, "w")  # noqa: SIM115
-        self.popen = subprocess.Popen([executable(name), *args], env=env,
-                                      stdout=self._stdout, stderr=self._stderr)
-
-    def wait(self, timeout: float) -> int:
-        try:
-            return self.popen.wait(timeout=timeout)
-        finally:
-            self._stdout.close()
-            self._stderr.close()
-
-    @property
-    def stderr(self) -> str:
-        return self.stderr_path.read_text()
-
-    def kill(self) -> None:
-        if self.popen.poll() is None:
-            self.popen.kill()
-            self.popen.wait()
-
-
-@pytest.fixture
-def processes():
-    started: list[Process] = []
-    yield started
-    for process in started:  # a failed test must not leave nodes running
-        process.kill()
-
-
 def test_four_processes_close_the_loop_and_reproduce_the_in_process_run(
         spinner, subprocess_env, tmp_path, processes) -> None:
     duration = 0.5
@@ -84,7 +35,7 @@ def test_four_processes_close_the_loop_and_reproduce_the_in_process_run(
     collector = spinner.add(CollectorNode(context=spinner.context))
     common = ["--ros-args", "--params-file", str(CONFIG)]
     for name in ("trajectory_manager", "translational_controller", "attitude_controller"):
-        processes.append(Process(name, common, subprocess_env, tmp_path))
+        processes.append(NodeProcess(name, common, subprocess_env, tmp_path))
     # The plant only waits for its own subscribers: the collector's subscriptions to the
     # controllers' topics must be matched before it starts, or their first answers are
     # missed (a late match gets only the latest sample).
@@ -92,7 +43,7 @@ def test_four_processes_close_the_loop_and_reproduce_the_in_process_run(
         subscription.get_publisher_count() >= 1 for subscription in collector.subscriptions
         if not subscription.topic_name.startswith("/plant/")), timeout=60.0)
     # plant/pose listeners: trajectory manager, attitude controller, this test's collector.
-    plant = Process("plant", [*common, "-p", f"duration:={duration}",
+    plant = NodeProcess("plant", [*common, "-p", f"duration:={duration}",
                               "-p", "wait_for_subscribers:=3"], subprocess_env, tmp_path)
     processes.append(plant)
 
@@ -141,14 +92,14 @@ def test_every_node_exits_cleanly_on_sigint_and_sigterm(
     # Each executable twice, one per signal, in two namespaces. The plant waits for 100
     # subscribers, so no loop runs and the processes only idle in their executors.
     # config/*.yaml keys its nodes as /**/<node>, so it applies in any namespace.
-    started: dict[tuple[str, int], Process] = {}
+    started: dict[tuple[str, int], NodeProcess] = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         namespace = f"/{sig.name.lower()}"
         for name in EXECUTABLES:
             args = ["--ros-args", "--params-file", str(CONFIG), "-r", f"__ns:={namespace}"]
             if name == "plant":
                 args += ["-p", "wait_for_subscribers:=100"]
-            process = Process(name, args, subprocess_env, tmp_path, tag=namespace[1:])
+            process = NodeProcess(name, args, subprocess_env, tmp_path, tag=namespace[1:])
             processes.append(process)
             started[(name, sig)] = process
 
@@ -185,7 +136,7 @@ def test_configuration_errors_give_one_line_and_exit_code_2(
     ]
     runs = []
     for index, (name, args, needle) in enumerate(cases):
-        process = Process(name, ["--ros-args", *args], subprocess_env, tmp_path,
+        process = NodeProcess(name, ["--ros-args", *args], subprocess_env, tmp_path,
                           tag=f"_bad{index}")
         processes.append(process)
         runs.append((process, needle))

@@ -8,13 +8,11 @@ exactly that (and the plant/trajectory-manager topics exactly one message per st
 from __future__ import annotations
 
 import dataclasses
-import shutil
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import NodeProcess
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import (
     AccelStamped,
@@ -40,48 +38,6 @@ STAMPED = ("/plant/pose", "/plant/twist", "/trajectory/velocity_setpoint",
            "/trajectory/accel_setpoint", "/trajectory/error", "/control/force",
            "/control/torque")
 CONTROLLERS = ("trajectory_manager", "translational_controller", "attitude_controller")
-
-
-def executable(name: str) -> str:
-    """The console script installed next to the test interpreter (the venv's bin)."""
-    path = Path(sys.executable).parent / name
-    found = str(path) if path.exists() else shutil.which(name)
-    if found is None:
-        pytest.skip(f"console script {name} is not installed")
-    return found
-
-
-class Process:
-    """A node executable with stdout/stderr in files (no pipe can fill up and block it)."""
-
-    def __init__(self, name: str, args: list[str], env: dict, directory: Path,
-                 tag: str = "") -> None:
-        self.name = name
-        self.stderr_path = directory / f"{name}{tag}.stderr"
-        with open(directory / f"{name}{tag}.stdout", "w") as stdout, \
-                open(self.stderr_path, "w") as stderr:
-            self.popen = subprocess.Popen([executable(name), *args], env=env, stdout=stdout,
-                                          stderr=stderr)
-
-    @property
-    def stderr(self) -> str:
-        return self.stderr_path.read_text()
-
-    def running(self) -> bool:
-        return self.popen.poll() is None
-
-    def stop(self) -> None:
-        if self.running():
-            self.popen.kill()
-            self.popen.wait()
-
-
-@pytest.fixture
-def processes():
-    started: list[Process] = []
-    yield started
-    for process in started:  # a failed test must not leave nodes running
-        process.stop()
 
 
 def params_file(directory: Path, name: str, overrides: dict, drop: tuple[str, ...] = (),
@@ -155,7 +111,7 @@ def test_killed_translational_controller_restarts_and_the_bag_loses_nothing(
     common = ["--ros-args", "--params-file", str(config)]
     recorder = spinner.add(Recorder(tmp_path / "bag", context=spinner.context))
     counter = spinner.add(Counter(spinner.context))
-    started = {name: Process(name, common, subprocess_env, tmp_path) for name in CONTROLLERS}
+    started = {name: NodeProcess(name, common, subprocess_env, tmp_path) for name in CONTROLLERS}
     processes.extend(started.values())
     # The plant gates t_0 on its own subscribers only: the recorder's and the counter's
     # subscriptions to the controllers' topics must be matched before it starts.
@@ -164,7 +120,7 @@ def test_killed_translational_controller_restarts_and_the_bag_loses_nothing(
     assert spinner.spin_until(lambda: matched(recorder, controller_topics)
                               and matched(counter, controller_topics), timeout=60.0)
     # plant/pose listeners: trajectory manager, attitude controller, recorder, counter.
-    plant = Process("plant", [*common, "-p", "wait_for_subscribers:=4"], subprocess_env,
+    plant = NodeProcess("plant", [*common, "-p", "wait_for_subscribers:=4"], subprocess_env,
                     tmp_path)
     processes.append(plant)
 
@@ -178,7 +134,7 @@ def test_killed_translational_controller_restarts_and_the_bag_loses_nothing(
         timeout=30.0), plant.stderr
     # A new process: it gets the latest state through the transient-local QoS and holds
     # its first answer until the plant, the recorder and the counter have matched it.
-    reborn = Process("translational_controller", [*common, "-p", "wait_for_subscribers:=3"],
+    reborn = NodeProcess("translational_controller", [*common, "-p", "wait_for_subscribers:=3"],
                      subprocess_env, tmp_path, tag="_reborn")
     processes.append(reborn)
 
@@ -238,11 +194,11 @@ def test_diverging_plant_process_exits_1_and_the_bag_holds_the_run_until_then(
     config = params_file(tmp_path, "q2", overrides)
     common = ["--ros-args", "--params-file", str(config)]
     recorder = spinner.add(Recorder(tmp_path / "bag", context=spinner.context))
-    controllers = [Process(name, common, subprocess_env, tmp_path) for name in CONTROLLERS]
+    controllers = [NodeProcess(name, common, subprocess_env, tmp_path) for name in CONTROLLERS]
     processes.extend(controllers)
     assert spinner.spin_until(lambda: matched(recorder, {
         "/control/force": 1, "/control/torque": 1, "/trajectory/error": 1}), timeout=60.0)
-    plant = Process("plant", [*common, "-p", "wait_for_subscribers:=3"], subprocess_env,
+    plant = NodeProcess("plant", [*common, "-p", "wait_for_subscribers:=3"], subprocess_env,
                     tmp_path)
     processes.append(plant)
     assert spinner.spin_until(lambda: not plant.running(), timeout=60.0), plant.stderr
@@ -292,7 +248,7 @@ def test_bad_params_files_stop_each_node_at_start_with_one_line(
     runs = []
     for index, (name, scenario, overrides, drop, needle) in enumerate(cases):
         path = params_file(tmp_path, scenario, overrides, drop, file_name=f"bad{index}.yaml")
-        process = Process(name, ["--ros-args", "--params-file", str(path)], subprocess_env,
+        process = NodeProcess(name, ["--ros-args", "--params-file", str(path)], subprocess_env,
                           tmp_path, tag=f"_bad{index}")
         processes.append(process)
         runs.append((process, needle))
