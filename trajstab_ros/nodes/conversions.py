@@ -146,11 +146,6 @@ def measurement_from_msgs(pose: PoseStamped, twist: TwistStamped) -> Measurement
                                (v.x, v.y, v.z, w.x, w.y, w.z))
 
 
-def linear_velocity_from_twist(twist: TwistStamped) -> np.ndarray:
-    """Linear velocity (m/s, world) of plant/twist."""
-    return vector3_to_array(twist.twist.linear, "twist.linear")
-
-
 # ---------------------------------------------------------------- setpoints and commands
 
 def setpoint_errors(setpoint: MotionSetpoint) -> np.ndarray:
