@@ -123,12 +123,6 @@ class Run:
         return Run(**{f.name: getattr(self, f.name)[selection] for f in fields(self)})
 
 
-# The criterion before the plant had an envelope (norm beyond this or non-finite); kept for
-# cli.divergence, which should move to validation.first_outside_envelope with the plant's
-# envelope so recorded ROS runs are judged like this loop.
-DIVERGENCE_LIMIT = 1e12
-
-
 class LoopDiverged(RuntimeError):
     """The closed loop left the plant's envelope (``validation.check_envelope``): ``run``
     holds the samples before that, ``t`` the time (s) of the state outside, ``divergence``
