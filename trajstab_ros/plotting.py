@@ -206,7 +206,12 @@ def plot_error(series: Series, path: Path, tolerances: Tolerances | None = None,
                        label=f"settling tolerance {tolerances.path_error:g}")
     bottom.set_ylabel("|e|, d (log)")
     bottom.set_xlabel("t [s]")
-    for ax in (top, bottom):
+    return _finish_time_plots(fig, (top, bottom), series, path)
+
+
+def _finish_time_plots(fig, axes, series: Series, path: Path) -> Path:
+    """Segment marks, grid and legend on each time axis; save the figure."""
+    for ax in axes:
         _mark_segments(ax, series)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=9)
@@ -227,12 +232,7 @@ def plot_speed(series: Series, path: Path, speed_setpoint: float | None = None,
     bottom.plot(series.t, series.error[:, 2], color="tab:orange", label="ṡ_des − ṡ")
     bottom.set_ylabel("speed error [m/s]")
     bottom.set_xlabel("t [s]")
-    for ax in (top, bottom):
-        _mark_segments(ax, series)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=9)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _finish_time_plots(fig, (top, bottom), series, path)
 
 
 def plot_attitude(series: Series, path: Path, tolerances: Tolerances | None = None,
