@@ -9,15 +9,16 @@ from setuptools import find_packages, setup
 
 PACKAGE = "trajstab_ros"
 
-# The node executables of ARCHITECTURE.md plus the `trajstab` command. Tests derive the list
+# The node executables (entered through nodes.runner, which installs the signal handlers
+# before anything heavy is imported) plus the `trajstab` command. Tests derive the list
 # of executables from the installed entry points, so adding one here adds it to the tests.
 CONSOLE_SCRIPTS = [
-    "plant = trajstab_ros.nodes.plant:main",
-    "trajectory_manager = trajstab_ros.nodes.trajectory_manager:main",
-    "translational_controller = trajstab_ros.nodes.translational_controller:main",
-    "attitude_controller = trajstab_ros.nodes.attitude_controller:main",
-    "recorder = trajstab_ros.nodes.recorder:main",
-    "player = trajstab_ros.nodes.player:main",
+    "plant = trajstab_ros.nodes.runner:plant",
+    "trajectory_manager = trajstab_ros.nodes.runner:trajectory_manager",
+    "translational_controller = trajstab_ros.nodes.runner:translational_controller",
+    "attitude_controller = trajstab_ros.nodes.runner:attitude_controller",
+    "recorder = trajstab_ros.nodes.runner:recorder",
+    "player = trajstab_ros.nodes.runner:player",
     "trajstab = trajstab_ros.cli:main",
 ]
 

@@ -36,14 +36,19 @@ def domain_id() -> int:
     return next_domain_id()
 
 
-@pytest.fixture
-def subprocess_env(domain_id: int) -> dict[str, str]:
+def subprocess_environment(domain_id: int) -> dict[str, str]:
     """Environment for child processes that start rclpy: own domain, localhost discovery."""
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["PYTHONUNBUFFERED"] = "1"
     return env
+
+
+@pytest.fixture
+def subprocess_env(domain_id: int) -> dict[str, str]:
+    """The environment of ``subprocess_environment`` on the test's own domain."""
+    return subprocess_environment(domain_id)
 
 
 @pytest.fixture

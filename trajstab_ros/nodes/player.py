@@ -30,7 +30,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from trajstab_ros.bag import BagEmptyError, BagError, BagReader, QosProfile, TopicSummary
 from trajstab_ros.bag.msgdef import MessageDefinitionError, split_type_name
 from trajstab_ros.bag.playback import PlaybackSchedule
-from trajstab_ros.nodes.recorder import init_with_stop_event, split_ros_args
+from trajstab_ros.nodes.recorder import split_ros_args
+from trajstab_ros.nodes.runner import SPIN_SLICE, STOP, init_context
 
 #: rosbag2's default --clock rate (Hz) and publisher depth.
 DEFAULT_CLOCK_HZ = 40.0
@@ -326,7 +327,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"player: error: {error}", file=sys.stderr)
         return 1
 
-    context, stop = init_with_stop_event(argv[0], ros_args)
+    context = init_context(argv[0], ros_args)
     player = None
     try:
         try:
@@ -342,8 +343,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         executor = EventsExecutor(context=context)
         executor.add_node(player)
         player.start()
-        while not stop.is_set() and not player.done.is_set():
-            executor.spin_once(timeout_sec=0.1)
+        while not STOP and not player.done.is_set():
+            executor.spin_once(timeout_sec=SPIN_SLICE)
         player.stop()
         print(f"player: {player.summary()}", flush=True)
         executor.remove_node(player)

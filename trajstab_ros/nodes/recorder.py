@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import signal
 import struct
 import sys
 import threading
@@ -39,7 +38,6 @@ from datetime import datetime
 from functools import partial
 from pathlib import Path
 
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -59,6 +57,7 @@ from trajstab_ros.bag.msgdef import (
     split_type_name,
     type_description_hash,
 )
+from trajstab_ros.nodes.runner import SPIN_SLICE, STOP, init_context
 
 #: Depth hint of the recording subscriptions (their history is keep_all).
 RECORD_DEPTH = 1000
@@ -432,21 +431,6 @@ def split_ros_args(args: Sequence[str]) -> tuple[list[str], list[str]]:
     return own, ros
 
 
-def init_with_stop_event(program: str, ros_args: Sequence[str]
-                         ) -> tuple[rclpy.Context, threading.Event]:
-    """An initialised Context for a tool that spins until SIGINT/SIGTERM set the returned
-    event (rclpy's own handlers are off, so the tool finalises its bag first)."""
-    from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
-
-    stop = threading.Event()
-    context = rclpy.Context()
-    rclpy.init(args=[program, *ros_args], context=context,
-               signal_handler_options=SignalHandlerOptions.NO)
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
-    return context, stop
-
-
 def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="recorder",
@@ -474,7 +458,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     own_args, ros_args = split_ros_args(argv[1:])
     args = _parse_args(own_args)  # --help exits here, before rclpy starts
 
-    context, stop = init_with_stop_event(argv[0], ros_args)
+    context = init_context(argv[0], ros_args)
+    failed = threading.Event()
     recorder = None
     try:
         try:
@@ -482,7 +467,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 use_sim_time=True if args.use_sim_time else None,
                                 compression=args.compression, chunk_size=args.chunk_size,
                                 flush_period=args.flush_period,
-                                on_failure=lambda _: stop.set())
+                                on_failure=lambda _: failed.set())
         except (BagError, ValueError) as error:
             print(f"recorder: error: {error}", file=sys.stderr)
             return 1
@@ -490,8 +475,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         executor = EventsExecutor(context=context)
         executor.add_node(recorder)
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
+        while not (STOP or failed.is_set()):
+            executor.spin_once(timeout_sec=SPIN_SLICE)
         recorder.close()
         counts = ", ".join(f"{t} {n}" for t, n in sorted(recorder.message_counts.items()))
         print(f"recorder: {recorder.message_count} messages in {recorder.bag_path}"

@@ -1,11 +1,25 @@
-"""The common ``main()`` of every node executable.
+"""The common ``main()`` of every executable, and its signal handling.
+
+Console scripts enter through the functions at the bottom of this module (``plant``,
+``recorder``, ...): they install the SIGINT/SIGTERM handlers as their first statement, before
+rclpy, numpy or the node's module are imported, so a signal at any moment after the
+interpreter started the script ends the process cleanly with exit code 0 and no traceback.
+
+Why not rclpy's own handlers: they shut the Context down from a signal thread while the
+executor may be inside a callback that uses it (the plant's 10 ms watchdog queries the
+graph), which surfaces as ``RCLError: ... rcl node's context is invalid`` and exit 1. Here a
+handler only notes the signal; a steady-clock timer on the node turns the note into the end
+of the spin; the executor, the node and then the Context are shut down in that order, on
+the main thread, when nothing else uses them. A handler never raises (a Python exception
+raised inside rclpy's C++ spin surfaces as pybind's RuntimeError) and never takes a lock
+(it runs on the main thread, possibly in the middle of code that holds one).
 
 ``run_node`` parses the node's own command line (after ``remove_ros_args``) so ``--help``
 works without starting rclpy, builds the node, spins it with an EventsExecutor, and exits
-cleanly: 0 on Ctrl-C (SIGINT), SIGTERM or when the node says it is done, 2 with one line on
-stderr when the configuration (parameters) is unusable, and the node's ``exit_code`` when it
-ended the run itself (the plant: 1 when the loop diverged, with its ``failure`` as the last
-line on stderr).
+cleanly: 0 on SIGINT, SIGTERM or when the node says it is done, 2 with one line on stderr
+when the configuration (parameters) is unusable, and the node's ``exit_code`` when it ended
+the run itself (the plant: 1 when the loop diverged, with its ``failure`` as the last line on
+stderr).
 
 A node that completes ``done`` may offer ``flush(timeout)``: called before the node is
 destroyed, so its last messages reach the subscribers of other processes.
@@ -13,17 +27,64 @@ destroyed, so its last messages reach the subscribers of other processes.
 from __future__ import annotations
 
 import argparse
+import importlib
 import re
 import signal
 import sys
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
-from rclpy.node import Node
+if TYPE_CHECKING:
+    from rclpy.context import Context
+    from rclpy.node import Node
 
 EXIT_OK = 0
 EXIT_CONFIG_ERROR = 2
-SPIN_SLICE = 0.1  # s wall; how soon a signal is noticed
+SPIN_SLICE = 0.1  # s wall; longest spin between two looks at the stop flag
+STOP_POLL_PERIOD = 0.02  # s wall (steady clock); how soon a signal ends a busy spin
 FLUSH_TIMEOUT = 1.0  # s wall; longest wait for the last messages to be acknowledged
+
+
+class StopSignals:
+    """SIGINT and SIGTERM, noted and nothing else: ``requested`` is the first signal's number
+    (None before one arrived). The process's one instance is ``STOP``."""
+
+    def __init__(self) -> None:
+        self.requested: int | None = None
+        self._installed = False
+
+    def install(self) -> StopSignals:
+        """Take SIGINT and SIGTERM over from Python's defaults (idempotent)."""
+        if not self._installed:
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(signum, self._note)
+            self._installed = True
+        return self
+
+    def _note(self, signum: int, frame: object) -> None:
+        # Runs on the main thread between two bytecodes of whatever runs there (possibly a
+        # callback inside the C++ spin): an attribute store, no raise, no lock.
+        if self.requested is None:
+            self.requested = signum
+
+    def __bool__(self) -> bool:
+        return self.requested is not None
+
+
+STOP = StopSignals()
+
+
+def init_context(program: str, ros_args: Sequence[str]) -> Context:
+    """A new initialised Context for a tool with its own spin loop (recorder, player) that
+    ends when ``STOP`` is set; rclpy installs no signal handlers of its own."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    STOP.install()
+    context = rclpy.Context()
+    rclpy.init(args=[program, *ros_args], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
+    return context
 
 
 def _config_exceptions() -> tuple[type[BaseException], ...]:
@@ -45,12 +106,14 @@ def _config_exceptions() -> tuple[type[BaseException], ...]:
 
 def run_node(executable: str, description: str, make_node: Callable[[], Node],
              args: Sequence[str] | None = None, parameters_help: str = "") -> int:
-    """Run one node until shutdown (or until ``node.done`` (a Future) completes).
+    """Run one node until a signal (or until ``node.done`` (a Future) completes).
 
     ``make_node`` is called after ``rclpy.init``; it raises on a bad configuration.
     ``parameters_help`` is appended to ``--help``. Returns the process exit code.
     """
+    STOP.install()
     import rclpy
+    from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if args is None else args)
@@ -71,23 +134,18 @@ def run_node(executable: str, description: str, make_node: Callable[[], Node],
     node = None
     try:
         try:
-            # rclpy's signal handlers turn SIGINT/SIGTERM into a context shutdown, then call
-            # the previous Python handler. Python's default SIGINT handler would raise
-            # KeyboardInterrupt inside rclpy's C++ spin, which pybind turns into a
-            # RuntimeError and a traceback; the shutdown alone ends the spin.
-            signal.signal(signal.SIGINT, lambda signum, frame: None)
-            rclpy.init(args=argv)
+            rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
             node = make_node()
         except _config_exceptions() as error:
             print(f"{executable}: error: {_one_line(error)}", file=sys.stderr)
             return EXIT_CONFIG_ERROR
+        if STOP:  # a signal while the node was being built
+            return EXIT_OK
         code = _spin(node)
         failure = getattr(node, "failure", None)
-        if failure:
+        if failure and code != EXIT_OK:
             print(f"{executable}: error: {failure}", file=sys.stderr)
         return code
-    except KeyboardInterrupt:  # Ctrl-C while the node was being built
-        return EXIT_OK
     finally:
         if node is not None:
             node.destroy_node()
@@ -101,6 +159,8 @@ def _one_line(error: BaseException) -> str:
 
 
 def _spin(node: Node) -> int:
+    """Spin ``node`` until ``STOP`` or ``node.done``; the node's exit code (0 on a signal)."""
+    from rclpy.clock import Clock, ClockType
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
     from rclpy.task import Future
@@ -108,16 +168,50 @@ def _spin(node: Node) -> int:
     executor = EventsExecutor(context=node.context)
     executor.add_node(node)
     done = getattr(node, "done", None) or Future()
+    finished = Future()  # touched only by callbacks of this executor, never by a handler
+
+    def on_stop_poll() -> None:
+        if (STOP or done.done()) and not finished.done():
+            finished.set_result(None)
+
+    # A busy lockstep graph keeps the executor's queue full, so spin_until_future_complete
+    # would not return at its timeout: the timer, a callback among the others, ends it.
+    stop_timer = node.create_timer(STOP_POLL_PERIOD, on_stop_poll,
+                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
+    done.add_done_callback(lambda _: on_stop_poll())
     try:
-        # In slices: EventsExecutor.spin() does not return when a signal shuts the context
-        # down; between slices the shutdown (and a Python KeyboardInterrupt) is seen.
-        while node.context.ok() and not done.done():
-            executor.spin_until_future_complete(done, timeout_sec=SPIN_SLICE)
+        while not (STOP or done.done()) and node.context.ok():
+            executor.spin_until_future_complete(finished, timeout_sec=SPIN_SLICE)
         flush = getattr(node, "flush", None)
-        if done.done() and node.context.ok() and flush is not None:
+        if done.done() and not STOP and node.context.ok() and flush is not None:
             flush(FLUSH_TIMEOUT)
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:  # someone else shut the Context down
         pass
     finally:
         executor.shutdown()
+        node.destroy_timer(stop_timer)
+    if STOP and not done.done():
+        return EXIT_OK
     return int(getattr(node, "exit_code", EXIT_OK))
+
+
+# ------------------------------------------------------------------ console-script entries
+
+
+def _entry(module: str) -> Callable[[], int]:
+    """A console script's target: the handlers first, then the executable's module."""
+
+    def main() -> int:
+        STOP.install()
+        return int(importlib.import_module(module).main() or 0)
+
+    main.__doc__ = f"Entry point: ``{module}.main()`` with the stop handlers installed first."
+    return main
+
+
+plant = _entry("trajstab_ros.nodes.plant")
+trajectory_manager = _entry("trajstab_ros.nodes.trajectory_manager")
+translational_controller = _entry("trajstab_ros.nodes.translational_controller")
+attitude_controller = _entry("trajstab_ros.nodes.attitude_controller")
+recorder = _entry("trajstab_ros.nodes.recorder")
+player = _entry("trajstab_ros.nodes.player")

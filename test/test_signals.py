@@ -1,0 +1,135 @@
+"""SIGINT and SIGTERM at any phase: every node executable exits 0, with no traceback.
+
+Each round starts a whole lockstep graph as separate processes (plant with a 1 s run, the
+trajectory manager, both controllers, the recorder) plus a player looping a bag, and
+delivers one signal to each process a round-dependent delay after that process installed its
+handlers (read from ``/proc/PID/status``, SigCgt): from the first instant (imports, rclpy
+start-up), through building the node and the start-up handshake, the lockstep run, to the
+plant finishing. Over the rounds that is more than 100 deliveries at about 20 phases per
+executable. Every process must exit 0 (a signal or a finished run), print no traceback, and
+the recorder's bag must open with every chain stamp it holds contiguous from 0.
+
+The delays aim the signals at phases; no assertion depends on where a signal actually
+landed. Before the fix of the watchdog race (rclpy's handler shutting the Context down
+while a timer callback queried the graph) this failed in about one round in three.
+"""
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+from conftest import NodeProcess, next_domain_id, subprocess_environment
+from geometry_msgs.msg import PoseStamped
+from rclpy.serialization import serialize_message
+
+from trajstab_ros.bag import BagWriter, QosProfile
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config" / "q2.yaml"
+ROUNDS = 20
+PHASE_STEP = 0.15  # s wall between the delays of two rounds: 0 ... 2.85 s after install
+GRAPH = ("plant", "trajectory_manager", "translational_controller", "attitude_controller",
+         "recorder")
+CHAIN = ("/plant/pose", "/plant/twist", "/trajectory/error", "/control/force",
+         "/control/torque")
+CAUGHT = (1 << (signal.SIGINT - 1)) | (1 << (signal.SIGTERM - 1))
+
+
+def handlers_installed(pid: int) -> bool:
+    """Whether the process catches SIGINT and SIGTERM (its SigCgt mask in /proc)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:  # gone already
+        return True
+    mask = next(line for line in status.splitlines() if line.startswith("SigCgt:"))
+    return int(mask.split()[1], 16) & CAUGHT == CAUGHT
+
+
+def write_loop_bag(path: Path) -> Path:
+    """One second of plant/pose at 1 kHz: the player, looping it, is always mid-playback."""
+    with BagWriter(path) as writer:
+        writer.add_topic("/plant/pose", "geometry_msgs/msg/PoseStamped", [QosProfile()])
+        message = PoseStamped()
+        for k in range(1000):
+            message.header.stamp.nanosec = k * 1_000_000
+            writer.write("/plant/pose", serialize_message(message), k * 1_000_000)
+    return path
+
+
+def start_round(index: int, bag: Path, directory: Path) -> list[tuple[NodeProcess, int]]:
+    env = subprocess_environment(next_domain_id())
+    player_env = subprocess_environment(next_domain_id())  # its poses must not enter the loop
+    common = ["--ros-args", "--params-file", str(CONFIG)]
+    arguments = {
+        "plant": [*common, "-p", "duration:=1.0", "-p", "wait_for_subscribers:=3"],
+        "trajectory_manager": common,
+        "translational_controller": common,
+        "attitude_controller": common,
+        "recorder": ["-o", str(directory / f"bag{index}")],
+        "player": [str(bag), "--loop", "--rate", "2"],
+    }
+    signals = (signal.SIGINT, signal.SIGTERM)
+    return [(NodeProcess(name, args, player_env if name == "player" else env, directory,
+                         tag=str(index)),
+             signals[(index + position) % 2])
+            for position, (name, args) in enumerate(arguments.items())]
+
+
+def deliver(round_processes: list[tuple[NodeProcess, int]], delay: float) -> int:
+    """Signal each process ``delay`` s after its handlers are in; the deliveries made."""
+    due: dict[int, float] = {}
+    delivered = 0
+    deadline = time.monotonic() + 60.0
+    pending = list(range(len(round_processes)))
+    while pending and time.monotonic() < deadline:
+        now = time.monotonic()
+        for position in list(pending):
+            process, signum = round_processes[position]
+            if position not in due:
+                if handlers_installed(process.popen.pid):
+                    due[position] = now + delay
+                continue
+            if now >= due[position]:
+                pending.remove(position)
+                if process.popen.poll() is None:  # not yet exited (a finished plant has)
+                    process.popen.send_signal(signum)
+                    delivered += 1
+        time.sleep(0.002)  # the polling period of /proc, not a synchronisation
+    assert not pending, "a process never installed its signal handlers"
+    return delivered
+
+
+def test_signals_at_every_phase_end_every_executable_cleanly(tmp_path, processes) -> None:
+    bag = write_loop_bag(tmp_path / "loop_bag")
+    delivered = 0
+    for index in range(ROUNDS):
+        round_processes = start_round(index, bag, tmp_path)
+        processes.extend(process for process, _ in round_processes)
+        delivered += deliver(round_processes, delay=index * PHASE_STEP)
+        for process, signum in round_processes:
+            code = process.wait(timeout=30.0)
+            context = (index, process.name, signal.Signals(signum).name, process.stderr)
+            assert code == 0, context
+            assert "Traceback" not in process.stderr, context
+        check_contiguous_chain(tmp_path / f"bag{index}")
+    assert delivered >= 100, delivered
+
+
+def check_contiguous_chain(bag: Path) -> None:
+    """rosbags opens the bag; each chain topic holds stamps 0, 1 ms, 2 ms, ... once each."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    stamps: dict[str, list[int]] = {}
+    with Reader(bag) as reader:
+        for connection, _, data in reader.messages():
+            if connection.topic in CHAIN:
+                header = typestore.deserialize_cdr(data, connection.msgtype).header
+                stamps.setdefault(connection.topic, []).append(
+                    header.stamp.sec * 1_000_000_000 + header.stamp.nanosec)
+    for topic, values in stamps.items():
+        expected = np.arange(len(values), dtype=np.int64) * 1_000_000
+        np.testing.assert_array_equal(np.sort(values), expected, topic)
