@@ -19,9 +19,10 @@ import pytest
 # inherited by every subprocess a test starts.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
-# Domains 101..200 are ours; each test (and each subprocess group) takes the next one.
-_DOMAIN_BASE = 101
-_DOMAIN_COUNT = 100
+# Domains 101..200 are ours (TRAJSTAB_TEST_DOMAINS=FIRST:COUNT moves them, e.g. for two
+# suites run at once on one machine); each test (and each subprocess group) takes the next.
+_DOMAIN_BASE, _DOMAIN_COUNT = (int(v) for v in os.environ.get(
+    "TRAJSTAB_TEST_DOMAINS", "101:100").split(":"))
 _domains = itertools.count((os.getpid() * 7) % _DOMAIN_COUNT)
 
 

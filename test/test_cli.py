@@ -365,48 +365,6 @@ def test_bench_hook_calls_the_benchmark_main(monkeypatch, capsys):
     assert "trajstab_ros.bench" in capsys.readouterr().err
 
 
-def test_fast_cdr_encoder_and_decoder_equal_rclpy():
-    from geometry_msgs.msg import PoseStamped, Vector3Stamped, WrenchStamped
-    from rclpy.serialization import deserialize_message, serialize_message
-    from rosgraph_msgs.msg import Clock
-    from std_msgs.msg import Header
-
-    from trajstab_ros.runbag import decode_stamped_fast, encode_clock_fast, encode_stamped_fast
-
-    rng = np.random.default_rng(5)
-    for frame in ("", "w", "world", "a_longer_frame_id"):
-        messages = []
-        for k in range(5):
-            msg = PoseStamped()
-            msg.header.frame_id = frame
-            msg.header.stamp.sec, msg.header.stamp.nanosec = k, 999_999_999 - k
-            values = rng.normal(size=7)
-            (msg.pose.position.x, msg.pose.position.y, msg.pose.position.z,
-             msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z,
-             msg.pose.orientation.w) = values
-            messages.append((msg, values))
-        serialized = [serialize_message(m) for m, _ in messages]
-        stamps, decoded = decode_stamped_fast(serialized, 7)
-        assert stamps.tolist() == [k * 10**9 + 999_999_999 - k for k in range(5)]
-        np.testing.assert_array_equal(decoded, np.array([v for _, v in messages]))
-        # Encoding: the same bytes rclpy makes, up to its (uninitialised) padding bytes.
-        encoded = encode_stamped_fast(stamps, decoded, frame)
-        assert [len(data) for data in encoded] == [len(data) for data in serialized]
-        assert [deserialize_message(data, PoseStamped) for data in encoded] == \
-            [m for m, _ in messages]
-        (wrench,) = encode_stamped_fast(np.array([7 * 10**9]),
-                                        np.array([[0, 1.5, 0, 0, 0, -2.25]]), frame)
-        wrench = deserialize_message(wrench, WrenchStamped)
-        assert (wrench.header.stamp.sec, wrench.header.frame_id) == (7, frame)
-        assert (wrench.wrench.force.y, wrench.wrench.torque.z) == (1.5, -2.25)
-    clock = Clock()
-    clock.clock.sec, clock.clock.nanosec = 12, 345
-    assert encode_clock_fast(np.array([12 * 10**9 + 345])) == [serialize_message(clock)]
-    mixed = [serialize_message(Vector3Stamped()),
-             serialize_message(Vector3Stamped(header=Header(frame_id="world")))]
-    assert decode_stamped_fast(mixed, 3) is None  # different layouts: caller falls back
-
-
 @pytest.mark.parametrize("command", [[], ["run"], ["report"], ["plot"]])
 def test_help_on_every_command(command, capsys):
     assert _main([*command, "--help"]) == 0

@@ -15,6 +15,7 @@ from conftest import NodeProcess
 from rclpy.node import Node
 from rclpy.parameter_client import AsyncParameterClient
 
+from trajstab_ros.contract import topics
 from trajstab_ros.core import scenarios
 from trajstab_ros.core.config import loop_config_from_parameters
 from trajstab_ros.core.reference import run_discrete
@@ -39,9 +40,10 @@ def test_four_processes_close_the_loop_and_reproduce_the_in_process_run(
     # The plant only waits for its own subscribers: the collector's subscriptions to the
     # controllers' topics must be matched before it starts, or their first answers are
     # missed (a late match gets only the latest sample).
+    answers = (topics.PATH_ERROR, topics.FORCE, topics.TORQUE)
     assert spinner.spin_until(lambda: all(
-        subscription.get_publisher_count() >= 1 for subscription in collector.subscriptions
-        if not subscription.topic_name.startswith("/plant/")), timeout=60.0)
+        collector.subscriptions_by_topic[topic].get_publisher_count() >= 1
+        for topic in answers), timeout=60.0)
     # plant/pose listeners: trajectory manager, attitude controller, this test's collector.
     plant = NodeProcess("plant", [*common, "-p", f"duration:={duration}",
                               "-p", "wait_for_subscribers:=3"], subprocess_env, tmp_path)
@@ -50,7 +52,7 @@ def test_four_processes_close_the_loop_and_reproduce_the_in_process_run(
     def complete() -> bool:
         return (plant.popen.poll() is not None
                 and all(collector.count(topic) >= samples
-                        for topic in ("pose", "twist", "error", "force", "torque")))
+                        for topic in (topics.PLANT_POSE, topics.PLANT_TWIST, *answers)))
 
     assert spinner.spin_until(complete, timeout=90.0), plant.stderr
     assert plant.wait(timeout=10.0) == 0, plant.stderr

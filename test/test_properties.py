@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import math
 
+import messages as conversions  # noqa: E402 (typed-message helpers of the tests)
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
+from messages import InvalidMessage  # noqa: E402
 
 from trajstab_ros.core import attitude, guidance, plant, validation
 from trajstab_ros.core.guidance import (
@@ -39,9 +41,6 @@ from trajstab_ros.core.paths import (
     SpaceCurve,
     Sphere,
 )
-
-conversions = pytest.importorskip("trajstab_ros.nodes.conversions")
-from trajstab_ros.nodes.conversions import InvalidMessage  # noqa: E402
 
 FAST = settings(max_examples=100, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow])

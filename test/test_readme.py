@@ -24,10 +24,10 @@ def test_readme_parameter_table_equals_the_schema(node: str) -> None:
 
 
 def test_readme_names_every_contract_topic() -> None:
-    from trajstab_ros.nodes.recorder import CONTRACT_TOPICS
+    from trajstab_ros.contract.topics import TOPICS
 
-    for topic in CONTRACT_TOPICS:
-        assert f"`{topic}`" in README, f"README does not document topic {topic}"
+    for topic in TOPICS:
+        assert f"`{topic.name}`" in README, f"README does not document topic {topic.name}"
 
 
 def test_readme_shows_the_example_params_file_and_it_runs() -> None:

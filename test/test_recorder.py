@@ -23,7 +23,9 @@ from std_msgs.msg import String
 
 from trajstab_ros.bag import BagReader
 from trajstab_ros.bag.metadata import BagMetadata
-from trajstab_ros.nodes.recorder import CONTRACT_TOPICS, Recorder, split_ros_args
+from trajstab_ros.contract.topics import TOPICS
+from trajstab_ros.nodes.recorder import Recorder
+from trajstab_ros.nodes.runner import split_ros_args
 
 DT_NS = 1_000_000  # 1 kHz lockstep
 CHAIN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -91,7 +93,7 @@ def test_lockstep_run_recorded_without_loss(spinner, tmp_path):
     bag = tmp_path / "run"
     counts = {"/clock": steps, "/plant/pose": steps, "/plant/twist": steps,
               "/control/force": steps, "/trajectory/segment": 1}
-    contract = {("/" + t).replace("//", "/"): spec.type for t, spec in CONTRACT_TOPICS.items()}
+    contract = {topic.resolved(): topic.type for topic in TOPICS}
 
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore

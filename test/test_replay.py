@@ -23,6 +23,7 @@ from rclpy.serialization import deserialize_message
 
 from trajstab_ros import cli
 from trajstab_ros.bag import BagReader
+from trajstab_ros.contract import qos
 from trajstab_ros.core import parameters as schema
 from trajstab_ros.core import scenarios
 from trajstab_ros.core.config import (
@@ -31,7 +32,6 @@ from trajstab_ros.core.config import (
 )
 from trajstab_ros.core.controllers import TrajectoryLogic, translational_command
 from trajstab_ros.core.plant import Measurement, seconds
-from trajstab_ros.nodes import qos
 from trajstab_ros.nodes.attitude_controller import AttitudeControllerNode
 from trajstab_ros.nodes.graph import build_graph, run_lockstep, to_ros_parameters
 from trajstab_ros.nodes.player import Player

@@ -21,16 +21,19 @@ from geometry_msgs.msg import (
     Vector3Stamped,
     WrenchStamped,
 )
+from messages import stamp_to_ns
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
 from trajstab_ros.bag import BagReader
+from trajstab_ros.contract import qos
+from trajstab_ros.contract.ports import message_class
+from trajstab_ros.contract.topics import TOPICS
 from trajstab_ros.core import scenarios
 from trajstab_ros.core.config import loop_config_from_parameters
 from trajstab_ros.core.reference import LoopDiverged, run_discrete
-from trajstab_ros.nodes.conversions import stamp_to_ns
-from trajstab_ros.nodes.recorder import CONTRACT_TOPICS, Recorder, _import_message
+from trajstab_ros.nodes.recorder import Recorder
 
 DT_NS = 1_000_000
 OK, ERROR = DiagnosticStatus.OK, DiagnosticStatus.ERROR
@@ -64,13 +67,14 @@ class Counter(Node):
     def __init__(self, context) -> None:
         super().__init__("restart_counter", context=context)
         self.messages: dict[str, list[bytes]] = {}
-        for name, spec in CONTRACT_TOPICS.items():
-            topic = "/" + name.lstrip("/")
+        for spec in TOPICS:
+            topic = spec.resolved()
             self.messages[topic] = []
-            profile = KEEP_ALL if spec.durability == "transient_local" else QoSProfile(
+            latched = qos.PUBLISHER[spec.role].durability == DurabilityPolicy.TRANSIENT_LOCAL
+            profile = KEEP_ALL if latched else QoSProfile(
                 history=HistoryPolicy.KEEP_ALL, depth=1000,
                 reliability=ReliabilityPolicy.RELIABLE)
-            self.create_subscription(_import_message(spec.type), topic,
+            self.create_subscription(message_class(spec.type), topic,
                                      lambda data, topic=topic: self.messages[topic].append(data),
                                      profile, raw=True)
 

@@ -13,6 +13,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 
+import messages as conversions
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -32,12 +33,11 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 
+from trajstab_ros.contract import codec, qos
 from trajstab_ros.core import plant as rigid_body
 from trajstab_ros.core import scenarios
 from trajstab_ros.core.config import ConfigError, loop_config_from_parameters
 from trajstab_ros.core.reference import LoopDiverged, run_discrete
-from trajstab_ros.nodes import conversions, qos
-from trajstab_ros.nodes import plant as plant_module
 from trajstab_ros.nodes.diagnostics import DiagnosticsReporter
 from trajstab_ros.nodes.graph import Graph, build_graph, run_lockstep, to_ros_parameters
 from trajstab_ros.nodes.plant import PlantNode
@@ -455,7 +455,7 @@ def test_bad_state_is_rejected_and_the_plant_timeout_holds(
     is rejected by every node that reads it; nothing answers its stamp, so in lockstep the
     plant steps once with the last commands held, and the loop goes on."""
     bad_stamp = BAD_STATE_STEP * DT_NS
-    original = plant_module.measurement_to_cdr
+    original = codec.measurement_to_cdr
 
     def faulty(measurement, t_ns, frame_id):
         if t_ns != bad_stamp:
@@ -465,7 +465,7 @@ def test_bad_state_is_rejected_and_the_plant_timeout_holds(
         corrupt(pose, twist)
         return serialize_message(pose), serialize_message(twist)
 
-    monkeypatch.setattr(plant_module, "measurement_to_cdr", faulty)
+    monkeypatch.setattr(codec, "measurement_to_cdr", faulty)  # what the plant calls
     parameters = scenario_parameters("q2", plant={"duration": 0.08, "command_timeout": 0.05})
     listener = spinner.add(Listener(spinner.context))
     graph = start_graph(spinner, parameters)

@@ -307,7 +307,7 @@ def _floor_nodes(context, steps: int, dt_ns: int, raw: bool = False) -> tuple[An
     from std_msgs.msg import String
     from visualization_msgs.msg import MarkerArray
 
-    from trajstab_ros.nodes import qos
+    from trajstab_ros.contract import qos
 
     if raw:
         def stamp_of(data: bytes) -> bytes:
@@ -336,6 +336,7 @@ def _floor_nodes(context, steps: int, dt_ns: int, raw: bool = False) -> tuple[An
             super().__init__("plant", context=context)
             self.steps = 0
             self.started = False
+            self.failure = None
             self.finished = False
             self.done = Future()
             self._join = _StampJoin(2)
@@ -348,6 +349,10 @@ def _floor_nodes(context, steps: int, dt_ns: int, raw: bool = False) -> tuple[An
             # The real plant's start gate and watchdog period.
             self._timer = self.create_timer(0.01, self._on_watchdog,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+        @property
+        def step_count(self) -> int:
+            return self.steps
 
         def _on_watchdog(self) -> None:
             if self.started:
@@ -443,48 +448,22 @@ def _floor_nodes(context, steps: int, dt_ns: int, raw: bool = False) -> tuple[An
 # --------------------------------------------------------------------------- in-process
 
 
-@dataclass
-class LockstepTiming:
-    """Steps done between the first published state and the end, and the wall time (s)."""
+def _lockstep_rate(executor, plant, steps: int, on_start: Callable[[], None] | None = None
+                   ) -> float:
+    """Steps/s of a lockstep run from t_0 out to the plant's end (start-up excluded), with
+    the package's one lockstep loop. A real plant that steps on a command timeout makes no
+    lockstep measurement: BenchError."""
+    from trajstab_ros.nodes.graph import LockstepStalled, spin_lockstep
 
-    steps: int
-    wall: float
-
-    @property
-    def steps_per_s(self) -> float:
-        return self.steps / self.wall
-
-
-#: Wall seconds between two checks for command timeouts during a lockstep run.
-_CHECK_PERIOD = 0.5
-
-
-def spin_lockstep(executor, plant, steps_done: Callable[[], int], timeout: float,
-                  on_start: Callable[[], None] | None = None) -> LockstepTiming:
-    """Spin until ``plant.started`` (t_0 out: start-up excluded), then until ``plant.done``.
-    ``on_start`` is called once t_0 is out (the profiler attaches then). A real plant that
-    steps on a command timeout ends the run at once: that is no lockstep measurement."""
-    deadline = time.monotonic() + timeout
-    while not plant.started:
-        if time.monotonic() > deadline:
-            raise BenchError(f"the lockstep graph did not start within {timeout:g} s"
-                             f"{_CROSS_TALK_HINT}")
-        executor.spin_once(timeout_sec=0.01)
-    if on_start is not None:
-        on_start()
-    start = time.perf_counter()
-    first = steps_done()
+    try:
+        run = spin_lockstep(plant, executor, stall_timeout=_timeout(steps), on_start=on_start)
+    except LockstepStalled as error:
+        raise BenchError(f"{error}{_CROSS_TALK_HINT}") from None
     stats = getattr(plant, "stats", None)  # the floor plant has no timeouts
-    while not plant.done.done() and time.monotonic() < deadline:
-        executor.spin_until_future_complete(plant.done, timeout_sec=_CHECK_PERIOD)
-        if stats is not None and stats.timeouts:
-            raise BenchError(f"command timeout at step {steps_done()} of the in-process "
-                             f"lockstep run{_CROSS_TALK_HINT}")
-    wall = time.perf_counter() - start
-    if not plant.finished:
-        raise BenchError(f"the lockstep run did not finish within {timeout:g} s "
-                         f"(at step {steps_done()}){_CROSS_TALK_HINT}")
-    return LockstepTiming(steps_done() - first, wall)
+    if stats is not None and stats.timeouts:
+        raise BenchError(f"{stats.timeouts} command timeouts in the in-process lockstep "
+                         f"run{_CROSS_TALK_HINT}")
+    return run.steps_per_second
 
 
 _CROSS_TALK_HINT = ("; is another ROS graph on this domain? (set ROS_DOMAIN_ID or "
@@ -547,8 +526,7 @@ def bench_floor(executor_name: str, steps: int, domain_id: int, raw: bool = Fals
         executor = _executor(executor_name, context)
         for node in nodes:
             executor.add_node(node)
-        return spin_lockstep(executor, plant, lambda: plant.steps,
-                             _timeout(steps)).steps_per_s
+        return _lockstep_rate(executor, plant, steps)
     finally:
         _teardown(executor, nodes, context)
 
@@ -576,9 +554,7 @@ def bench_inprocess(executor_name: str, steps: int, domain_id: int,
         executor = _executor(executor_name, context)
         for node in nodes:
             executor.add_node(node)
-        timing = spin_lockstep(executor, graph.plant, lambda: graph.plant.stats.steps,
-                               _timeout(steps), on_start)
-        return timing.steps_per_s
+        return _lockstep_rate(executor, graph.plant, steps, on_start)
     finally:
         _teardown(executor, nodes, context)
 
@@ -653,7 +629,7 @@ def bench_multiprocess(steps: int, domain_id: int, work_dir: Path) -> float:
     from rclpy.node import Node
     from rclpy.serialization import deserialize_message
 
-    from trajstab_ros.nodes import qos
+    from trajstab_ros.contract import qos
 
     params = params_file(work_dir)
     arrivals: list[tuple[float, bytes]] = []  # [(first), (latest)]

@@ -415,8 +415,7 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
         recorder.set_custom_data(custom_data)  # the run record, in metadata.yaml
         nodes.append(recorder)
         monitor = RunMonitorNode(_target_quaternion(setup.loop), context=context,
-                                 frame_id=setup.loop.plant.frame_id,
-                                 tick_period=min(progress.period, 0.25))
+                                 frame_id=setup.loop.plant.frame_id)
         nodes.append(monitor)
         parameters = {node: dict(values) for node, values in setup.parameters.items()}
         # The plant starts when every plant/pose listener is matched: the graph's own and
@@ -456,74 +455,34 @@ def _spin_lockstep(graph, recorder, monitor, executor, progress: Progress,
                    shutdown_error: type[BaseException], stall_timeout: float = 60.0
                    ) -> EngineResult:
     """Spin until the plant finished and the recorder holds the answers to its last state.
-    Returns the wall time (s) from the first spin (start-up handshake included).
-
-    The progress line and the stall check run in the monitor node's steady-clock timer: a
-    busy lockstep graph keeps the executor's queue full, so spin_until_future_complete
-    returns only at the end, whatever its timeout."""
-    from rclpy.task import Future
-
+    Returns the wall time (s) from the first spin (start-up handshake included)."""
     from trajstab_ros.core.plant import seconds
+    from trajstab_ros.nodes.graph import LockstepStalled, spin_lockstep
 
     plant = graph.plant
-    stop = Future()  # the plant finished, or the graph stalled (result: a failure text)
-    plant.done.add_done_callback(lambda _: stop.done() or stop.set_result(None))
-    watch = {"step": -1, "since": time.monotonic()}
-
-    def on_tick() -> None:
-        now = time.monotonic()
-        if _SignalState.requested and not stop.done():
-            stop.set_result(_SignalState.requested)
-        elif plant.step_count != watch["step"]:
-            watch["step"], watch["since"] = plant.step_count, now
-        elif plant.started and now - watch["since"] > stall_timeout and not stop.done():
-            stop.set_result(f"the graph stalled at t = {seconds(plant.stamp_ns):g} s (no step "
-                            f"for {stall_timeout:g} s wall)")
-        elif not plant.started and now - start > stall_timeout and not stop.done():
-            # e.g. another graph on the same ROS_DOMAIN_ID answering our plant's topics
-            stop.set_result(f"the graph did not start within {stall_timeout:g} s wall "
-                            f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})")
-        progress.update(seconds(plant.stamp_ns), monitor.path_error)
-
-    monitor.on_tick = on_tick
-    start = time.monotonic()
     _SignalState.defer, _SignalState.requested = True, None
     try:
-        while not stop.done():  # (rclpy 7.1's EventsExecutor busy-waits without a timeout)
-            executor.spin_until_future_complete(stop, timeout_sec=3600.0)
-        if stop.result() in (Terminated, KeyboardInterrupt):
-            raise stop.result()
-        if stop.result() is not None:
-            raise CliError(stop.result())
-        if plant.exit_code != 0:  # the plant stopped early (left its envelope)
-            executor.spin_once(timeout_sec=0.1)  # let the recorder take the last messages
-            progress.update(seconds(plant.stamp_ns), monitor.path_error, force=True)
-            failure = getattr(plant, "failure", None) or (
-                f"the plant stopped at t = {seconds(plant.stamp_ns):.6g} s")
-            return EngineResult(time.monotonic() - start, failure)
-        samples = plant.step_count + 1
-        chain = ["/plant/pose", "/plant/twist", "/trajectory/error", "/control/force"]
-        if graph.attitude_controller is not None:
-            chain.append("/control/torque")
-        deadline = time.monotonic() + 10.0
-        while (any(recorder.message_counts.get(topic, 0) < samples for topic in chain)
-               and time.monotonic() < deadline and not _SignalState.requested):
-            executor.spin_once(timeout_sec=0.05)
-        if _SignalState.requested:
-            raise _SignalState.requested
-    except shutdown_error:  # rclpy's own signal handler shut the context down
+        run = spin_lockstep(
+            plant, executor, [recorder], graph.step_topics, stall_timeout=stall_timeout,
+            should_stop=lambda: _SignalState.requested is not None,
+            on_tick=lambda: progress.update(seconds(plant.stamp_ns), monitor.path_error),
+            tick_period=min(progress.period, 0.25))
+    except LockstepStalled as error:
+        raise CliError(str(error)) from None
+    except shutdown_error:  # someone shut the context down
         raise (_SignalState.requested or KeyboardInterrupt) from None
     finally:
-        monitor.on_tick = None
         _SignalState.defer = False
-    end = time.monotonic()
+    if run.stopped:
+        raise _SignalState.requested or KeyboardInterrupt
     progress.update(seconds(plant.stamp_ns), monitor.path_error, force=True)
-    missing = {topic: samples - recorder.message_counts.get(topic, 0) for topic in chain
-               if recorder.message_counts.get(topic, 0) < samples}
-    if missing:
+    if run.failure is not None or plant.exit_code != 0:  # the plant left its envelope
+        failure = run.failure or f"the plant stopped at t = {seconds(plant.stamp_ns):.6g} s"
+        return EngineResult(run.wall_time, failure)
+    if run.missing:
         raise CliError("the recording is incomplete: "
-                       + ", ".join(f"{topic} lacks {n}" for topic, n in missing.items()))
-    return EngineResult(end - start)
+                       + ", ".join(f"{topic} lacks {n}" for topic, n in run.missing.items()))
+    return EngineResult(run.wall_time)
 
 
 # ---------------------------------------------------------------- analysis and figures

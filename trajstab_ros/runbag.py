@@ -20,29 +20,25 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped, QuaternionStamped, TwistStamped, Vector3Stamped
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from trajstab_ros import cdr
 from trajstab_ros.analysis import Series, first_order_distance
-from trajstab_ros.bag import BagReader, BagWriter, QosProfile
+from trajstab_ros.bag import BagReader, BagWriter
+from trajstab_ros.contract import codec, qos, topics
+from trajstab_ros.contract.topics import Topic
 from trajstab_ros.core import parameters as schema
 from trajstab_ros.core.config import LoopConfig, segment_path_spec
 from trajstab_ros.core.paths import PlanarPath
 from trajstab_ros.core.plant import seconds
 from trajstab_ros.core.reference import Run
-from trajstab_ros.nodes.conversions import stamp_to_ns
 from trajstab_ros.nodes.markers import path_markers
-from trajstab_ros.nodes.recorder import CONTRACT_TOPICS
-from trajstab_ros.nodes.run_monitor import attitude_setpoint_msg
 
 #: rosbag2 custom_data key under which ``trajstab run`` stores scenario, engine, parameters.
 RUN_INFO_KEY = "trajstab.run"
-POSE, TWIST, ERROR = "plant/pose", "plant/twist", "trajectory/error"
-SEGMENT, MARKERS, ATTITUDE_SETPOINT = ("trajectory/segment", "trajectory/markers",
-                                       "attitude/setpoint")
+POSE, TWIST, ERROR = topics.PLANT_POSE, topics.PLANT_TWIST, topics.PATH_ERROR
+SEGMENT, MARKERS, ATTITUDE_SETPOINT = topics.SEGMENT, topics.MARKERS, topics.ATTITUDE_SETPOINT
 REQUIRED_TOPICS = (POSE, TWIST, ERROR)
 
 
@@ -51,20 +47,6 @@ class RunBagError(ValueError):
 
 
 # ---------------------------------------------------------------- writing
-
-def contract_qos(topic: str) -> QosProfile:
-    """The QoS the topic contract's publisher offers (what the recorder stores)."""
-    spec = CONTRACT_TOPICS[topic]
-    return QosProfile(history="keep_last", depth=spec.depth, reliability="reliable",
-                      durability=spec.durability)
-
-
-# The CDR codec of our fixed-layout messages lives in trajstab_ros.cdr (one codec, used by
-# the nodes too); these names are the bag-side view of it.
-encode_stamped_fast = cdr.encode_stamped_many
-encode_clock_fast = cdr.encode_clock_many
-decode_stamped_fast = cdr.decode_stamped_many
-
 
 def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[str, str],
                   target_quaternion: np.ndarray | None = None) -> int:
@@ -86,39 +68,39 @@ def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[s
     n = len(run)
     stamps = np.arange(n, dtype=np.int64) * loop.plant.dt_ns
     zeros = np.zeros((n, 3))
-    per_step: list[tuple[str, list[bytes]]] = [
-        ("plant/pose", encode_stamped_fast(stamps, np.hstack([run.position, run.quaternion]),
-                                           frame)),
-        ("plant/twist", encode_stamped_fast(
-            stamps, np.hstack([run.velocity, run.angular_velocity]), frame)),
-        ("/clock", encode_clock_fast(stamps)),
-        ("trajectory/velocity_setpoint", encode_stamped_fast(
-            stamps, np.hstack([run.velocity_setpoint, zeros]), frame)),
-        ("trajectory/accel_setpoint", encode_stamped_fast(
-            stamps, np.hstack([run.accel_setpoint, zeros]), frame)),
-        (ERROR, encode_stamped_fast(
-            stamps, np.stack([run.phi1, run.phi2, run.speed_error], axis=1), frame)),
+    per_step: list[tuple[Topic, list[bytes]]] = [
+        (POSE, codec.encode_many(POSE, stamps, np.hstack([run.position, run.quaternion]),
+                                 frame)),
+        (TWIST, codec.encode_many(
+            TWIST, stamps, np.hstack([run.velocity, run.angular_velocity]), frame)),
+        (topics.CLOCK_TOPIC, codec.encode_clock_many(stamps)),
+        (topics.VELOCITY_SETPOINT, codec.encode_many(
+            topics.VELOCITY_SETPOINT, stamps, np.hstack([run.velocity_setpoint, zeros]), frame)),
+        (topics.ACCEL_SETPOINT, codec.encode_many(
+            topics.ACCEL_SETPOINT, stamps, np.hstack([run.accel_setpoint, zeros]), frame)),
+        (ERROR, codec.encode_many(
+            ERROR, stamps, np.stack([run.phi1, run.phi2, run.speed_error], axis=1), frame)),
     ]
-    commands = [("control/force", encode_stamped_fast(stamps, np.hstack([run.force, zeros]),
-                                                      frame))]
+    commands = [(topics.FORCE, codec.encode_many(
+        topics.FORCE, stamps, np.hstack([run.force, zeros]), frame))]
     if loop.attitude is not None:
-        commands.append(("control/torque", encode_stamped_fast(
-            stamps, np.hstack([zeros, run.torque]), "body")))
+        commands.append((topics.TORQUE, codec.encode_many(
+            topics.TORQUE, stamps, np.hstack([zeros, run.torque]), "body")))
     switches = {k: run.segment[k] for k in range(n)
                 if k == 0 or run.segment[k] != run.segment[k - 1]}
-    topics = [topic for topic, _ in per_step] + [SEGMENT, MARKERS] + \
+    written = [topic for topic, _ in per_step] + [SEGMENT, MARKERS] + \
         [topic for topic, _ in commands]
     if loop.attitude is not None:
-        topics.append(ATTITUDE_SETPOINT)
+        written.append(ATTITUDE_SETPOINT)
     with BagWriter(path, custom_data=custom_data) as writer:
-        names = {topic: topic if topic.startswith("/") else "/" + topic for topic in topics}
-        for topic in topics:
-            writer.add_topic(names[topic], CONTRACT_TOPICS[topic].type, [contract_qos(topic)])
+        names = {topic: topic.resolved() for topic in written}
+        for topic in written:
+            writer.add_topic(names[topic], topic.type, [qos.offered(topic)])
         writer.write(names[MARKERS], serialize_message(
             path_markers([(s.name, s.path) for s in segments], frame)), 0)
         if loop.attitude is not None:
-            writer.write(names[ATTITUDE_SETPOINT], serialize_message(
-                attitude_setpoint_msg(target_quaternion, 0, frame)), 0)
+            writer.write(names[ATTITUDE_SETPOINT],
+                         codec.attitude_setpoint_to_cdr(target_quaternion, 0, frame), 0)
         for k in range(n):
             t_ns = int(stamps[k])
             for topic, datas in per_step:
@@ -166,47 +148,28 @@ class RunBag:
 def _find_namespace(topics: Mapping[str, Any]) -> str:
     """The prefix under which the bag has plant/pose: '' for /plant/pose, '/robot1' for
     /robot1/plant/pose. Raises RunBagError if there is none or several."""
-    if "/" + POSE in topics:
+    pose = POSE.name
+    if "/" + pose in topics:
         return ""
-    candidates = sorted(name[: -len(POSE) - 1] for name in topics
-                        if name.endswith("/" + POSE))
+    candidates = sorted(name[: -len(pose) - 1] for name in topics
+                        if name.endswith("/" + pose))
     if len(candidates) == 1:
         return candidates[0]
     if not candidates:
         listed = ", ".join(sorted(topics)) or "none"
-        raise RunBagError(f"no {POSE} topic in the bag (topics: {listed}); is it a trajstab "
+        raise RunBagError(f"no {pose} topic in the bag (topics: {listed}); is it a trajstab "
                           "run?")
-    raise RunBagError(f"several namespaces with {POSE}: {', '.join(candidates)}")
+    raise RunBagError(f"several namespaces with {pose}: {', '.join(candidates)}")
 
 
-#: Topic -> (message class, number of float64 after the header) of the stamped messages read
-#: with the fast decoder.
-_STAMPED = {POSE: (PoseStamped, 7), TWIST: (TwistStamped, 6), ERROR: (Vector3Stamped, 3),
-            ATTITUDE_SETPOINT: (QuaternionStamped, 4)}
-_STAMPED_FIELDS = {
-    POSE: lambda m: [m.pose.position.x, m.pose.position.y, m.pose.position.z,
-                     m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
-                     m.pose.orientation.w],
-    TWIST: lambda m: [m.twist.linear.x, m.twist.linear.y, m.twist.linear.z,
-                      m.twist.angular.x, m.twist.angular.y, m.twist.angular.z],
-    ERROR: lambda m: [m.vector.x, m.vector.y, m.vector.z],
-    ATTITUDE_SETPOINT: lambda m: [m.quaternion.x, m.quaternion.y, m.quaternion.z,
-                                  m.quaternion.w],
-}
+#: The stamped topics a run bag is read from (chain layouts, decoded by contract.codec).
+_STAMPED = (POSE, TWIST, ERROR, ATTITUDE_SETPOINT)
 
 
-def _stamped_arrays(topic: str, datas: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+def _stamped_arrays(topic: Topic, datas: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
     """(stamps ns, values) of one of our stamped topics, sorted by stamp, one row per
     distinct stamp (the first kept)."""
-    cls, doubles = _STAMPED[topic]
-    decoded = decode_stamped_fast(datas, doubles)
-    if decoded is None:
-        messages = [deserialize_message(data, cls) for data in datas]
-        stamps = np.array([stamp_to_ns(m.header.stamp) for m in messages], dtype=np.int64)
-        values = np.array([_STAMPED_FIELDS[topic](m) for m in messages],
-                          dtype=float).reshape(len(messages), doubles)
-    else:
-        stamps, values = decoded
+    stamps, values = codec.decode_many(topic, datas)
     stamps, first = np.unique(stamps, return_index=True)
     return stamps, values[first]
 
@@ -220,17 +183,17 @@ def read_run_bag(path: str | Path) -> RunBag:
     reader = BagReader(path)
     namespace = _find_namespace(reader.topics)
 
-    def name(topic: str) -> str:
-        return f"{namespace}/{topic}"
+    def name(topic: Topic) -> str:
+        return topic.resolved(namespace or "/")
 
     missing = [topic for topic in REQUIRED_TOPICS if name(topic) not in reader.topics]
     if missing:
         raise RunBagError(f"the bag has no {', '.join(name(t) for t in missing)}; a run needs "
-                          f"{', '.join(REQUIRED_TOPICS)}")
+                          f"{', '.join(t.name for t in REQUIRED_TOPICS)}")
     # One pass over the bag, raw bytes per topic (log time kept for the latched topics).
     wanted = {name(topic): topic for topic in (*_STAMPED, SEGMENT, MARKERS)}
-    raw: dict[str, list[bytes]] = {topic: [] for topic in wanted.values()}
-    log_times: dict[str, list[int]] = {SEGMENT: [], MARKERS: []}
+    raw: dict[Topic, list[bytes]] = {topic: [] for topic in wanted.values()}
+    log_times: dict[Topic, list[int]] = {SEGMENT: [], MARKERS: []}
     for message in reader.messages([n for n in wanted if n in reader.topics]):
         topic = wanted[message.topic]
         raw[topic].append(message.data)

@@ -16,35 +16,25 @@ bounded torque there, which is published.
 """
 from __future__ import annotations
 
-from collections.abc import Callable
+from functools import partial
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped, QuaternionStamped, TwistStamped, WrenchStamped
 from rclpy.node import Node
 
-from trajstab_ros.cdr import Stamped
+from trajstab_ros.contract import codec, ports, topics
+from trajstab_ros.contract.codec import InvalidMessage, Stamped
+from trajstab_ros.contract.topics import Topic
 from trajstab_ros.core import attitude
 from trajstab_ros.core import parameters as schema
 from trajstab_ros.core.config import AttitudeConfig
 from trajstab_ros.core.controllers import attitude_command
 from trajstab_ros.core.plant import seconds
-from trajstab_ros.nodes import qos
-from trajstab_ros.nodes.conversions import (
-    InvalidMessage,
-    checked_quaternion,
-    decode_attitude_setpoint,
-    decode_pose,
-    decode_twist,
-    measurement_from_stamped,
-    torque_to_cdr,
-)
-from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
+from trajstab_ros.nodes.diagnostics import ERROR, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
-POSE = "pose"
-TWIST = "twist"
+POSE, TWIST, SETPOINT = topics.PLANT_POSE, topics.PLANT_TWIST, topics.ATTITUDE_SETPOINT
 
 
 class AttitudeControllerNode(Node):
@@ -59,19 +49,15 @@ class AttitudeControllerNode(Node):
         self._pairer = StampPairer((POSE, TWIST))
         self.answered = 0
         self.last_angle_error = float("nan")
-        self._torque_pub = self.create_publisher(WrenchStamped, "control/torque",
-                                                 qos.CHAIN_PUBLISHER)
+        self._torque_pub = ports.publisher(self, topics.TORQUE)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
         self._output_gate = OutputGate(
             self, [self._torque_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer)
-        # Raw: the chain is CDR bytes in and out (nodes/conversions gives them meaning).
-        self.create_subscription(PoseStamped, "plant/pose", self._on_pose,
-                                 qos.CHAIN_SUBSCRIPTION, raw=True)
-        self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
-                                 qos.CHAIN_SUBSCRIPTION, raw=True)
-        self.create_subscription(QuaternionStamped, "attitude/setpoint", self._on_setpoint,
-                                 qos.CHAIN_SUBSCRIPTION, raw=True)
+        # Raw: the chain is CDR bytes in and out (contract.codec gives them meaning).
+        for topic in (POSE, TWIST):
+            ports.subscription(self, topic, partial(self._add, topic))
+        ports.subscription(self, SETPOINT, self._on_setpoint)
 
     def _on_config(self, config: AttitudeConfig) -> None:
         if not np.array_equal(config.target_rotvec, self._config.target_rotvec):
@@ -82,50 +68,42 @@ class AttitudeControllerNode(Node):
     def _on_setpoint(self, data: bytes) -> None:
         stamp_ns = None
         try:
-            msg = decode_attitude_setpoint(data)
+            msg = codec.decode(SETPOINT, data)
             stamp_ns = msg.stamp_ns
-            quaternion = checked_quaternion(msg.values, "attitude/setpoint.quaternion")
+            quaternion = codec.checked_quaternion(msg.values, f"{SETPOINT.name}.quaternion")
         except InvalidMessage as problem:
             self.diagnostics.report("invalid_setpoint", ERROR,
-                                    f"ignored attitude/setpoint: {problem}; target unchanged",
+                                    f"ignored {SETPOINT.name}: {problem}; target unchanged",
                                     stamp_ns=stamp_ns)
             return
-        if self.diagnostics.level("invalid_setpoint") != OK:
-            self.diagnostics.clear("invalid_setpoint", "attitude/setpoint valid again")
+        self.diagnostics.clear("invalid_setpoint", f"{SETPOINT.name} valid again")
         self._target_rotation = attitude.quat_to_matrix(quaternion)
 
-    def _on_pose(self, data: bytes) -> None:
-        self._add(POSE, data, decode_pose)
-
-    def _on_twist(self, data: bytes) -> None:
-        self._add(TWIST, data, decode_twist)
-
-    def _add(self, slot: str, data: bytes, decode: Callable[[bytes], Stamped]) -> None:
+    def _add(self, topic: Topic, data: bytes) -> None:
         """Decode one input sample and pair it by stamp; answer once its set is complete."""
         try:
-            msg = decode(data)
+            msg = codec.decode(topic, data)
         except InvalidMessage as problem:  # not our layout: cannot even read its stamp
             self.diagnostics.report("invalid_state", ERROR, f"ignored: {problem}")
             return
-        pair = self._pairer.add(slot, msg.stamp_ns, msg)
+        pair = self._pairer.add(topic, msg.stamp_ns, msg)
         if pair is not None:
             self._output_gate.submit(pair[POSE], pair[TWIST])
 
     def _answer(self, pose: Stamped, twist: Stamped) -> None:
         t_ns = pose.stamp_ns
         try:
-            measurement = measurement_from_stamped(pose, twist)
+            measurement = codec.measurement_from_stamped(pose, twist)
         except InvalidMessage as problem:
             self.diagnostics.report(
                 "invalid_state", ERROR,
-                f"rejected plant/pose + plant/twist: {problem}; no torque for that stamp",
+                f"rejected {POSE.name} + {TWIST.name}: {problem}; no torque for that stamp",
                 {"t": seconds(t_ns), "stamp_ns": t_ns}, stamp_ns=t_ns)
             return
-        if self.diagnostics.level("invalid_state") != OK:
-            self.diagnostics.clear("invalid_state", "states valid again", stamp_ns=t_ns)
+        self.diagnostics.clear("invalid_state", "states valid again", stamp_ns=t_ns)
         command = attitude_command(self._config, measurement, self._target_rotation)
         try:
-            msg = torque_to_cdr(command.torque, t_ns, "body")
+            msg = codec.torque_to_cdr(command.torque, t_ns, "body")
         except InvalidMessage as problem:  # the core guarantees a finite torque; a guard
             self.diagnostics.report("invalid_torque", ERROR, f"not published: {problem}",
                                     {"t": seconds(t_ns)}, stamp_ns=t_ns)
@@ -136,7 +114,7 @@ class AttitudeControllerNode(Node):
                 f"attitude at or near a singular point of the {self._config.law} law: "
                 "bounded torque",
                 {"t": seconds(t_ns), "angle_error_rad": command.angle_error}, stamp_ns=t_ns)
-        elif self.diagnostics.level("singular") != OK:
+        else:
             self.diagnostics.clear("singular", "away from singular attitudes", stamp_ns=t_ns)
         self._torque_pub.publish(msg)
         self.answered += 1

@@ -1,4 +1,4 @@
-"""A listener node that records the lockstep chain of one run, for tests, CLI and bench.
+"""A listener node that records the lockstep chain of one run, for the tests.
 
 Subscribes plant/pose, plant/twist, trajectory/error, control/force, control/torque and
 trajectory/segment (relative names: put it in the graph's namespace) and keeps every
@@ -7,14 +7,14 @@ message's stamp and values in arrival order. ``data()`` returns numpy arrays.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from trajstab_ros import cdr
-from trajstab_ros.nodes import qos
+from trajstab_ros.contract import codec, ports, topics
+from trajstab_ros.contract.topics import Topic
 
 
 @dataclass
@@ -50,68 +50,53 @@ def _rows(rows: list[tuple[float, ...]], width: int) -> np.ndarray:
     return np.array(rows, dtype=float).reshape(-1, width)
 
 
+#: What the collector keeps of each chain topic: RunData's field prefix and the values.
+_KEPT: dict[Topic, tuple[str, slice]] = {
+    topics.PLANT_POSE: ("pose", slice(0, 7)),  # position, quaternion
+    topics.PLANT_TWIST: ("twist", slice(0, 6)),  # linear, angular
+    topics.PATH_ERROR: ("error", slice(0, 3)),
+    topics.FORCE: ("force", slice(0, 3)),
+    topics.TORQUE: ("torque", slice(3, 6)),
+}
+
+
 class CollectorNode(Node):
     """Records the chain topics (see module docstring)."""
 
     def __init__(self, node_name: str = "collector", **kwargs) -> None:
         super().__init__(node_name, **kwargs)
-        self._pose: list[tuple[float, ...]] = []
-        self._twist: list[tuple[float, ...]] = []
-        self._error: list[tuple[float, ...]] = []
-        self._force: list[tuple[float, ...]] = []
-        self._torque: list[tuple[float, ...]] = []
-        self._stamps: dict[str, list[int]] = {
-            name: [] for name in ("pose", "twist", "error", "force", "torque")}
+        self._rows: dict[Topic, list[tuple[float, ...]]] = {topic: [] for topic in _KEPT}
+        self._stamps: dict[Topic, list[int]] = {topic: [] for topic in _KEPT}
         self.segments: list[str] = []
-        sub = qos.CHAIN_SUBSCRIPTION
-        # Raw CDR bytes, as the nodes themselves (trajstab_ros.cdr decodes the values).
-        self.create_subscription(PoseStamped, "plant/pose", self._on_pose, sub, raw=True)
-        self.create_subscription(TwistStamped, "plant/twist", self._on_twist, sub, raw=True)
-        self.create_subscription(Vector3Stamped, "trajectory/error", self._on_error, sub,
-                                 raw=True)
-        self.create_subscription(WrenchStamped, "control/force", self._on_force, sub,
-                                 raw=True)
-        self.create_subscription(WrenchStamped, "control/torque", self._on_torque, sub,
-                                 raw=True)
-        self.create_subscription(String, "trajectory/segment", self._on_segment, qos.LATCHED)
+        # Raw CDR bytes, as the nodes themselves (contract.codec decodes the values).
+        self.subscriptions_by_topic = {
+            topic: ports.subscription(self, topic, partial(self._keep, topic))
+            for topic in _KEPT}
+        ports.subscription(self, topics.SEGMENT, self._on_segment)
 
-    def count(self, topic: str) -> int:
-        """Messages received on 'pose', 'twist', 'error', 'force' or 'torque'."""
+    def count(self, topic: Topic) -> int:
+        """Messages received on a chain ``topic``."""
         return len(self._stamps[topic])
 
-    def _keep(self, topic: str, rows: list, data: bytes, doubles: int,
-              wanted: slice = slice(None)) -> None:
-        msg = cdr.decode_stamped(data, doubles)
+    def _keep(self, topic: Topic, data: bytes) -> None:
+        msg = codec.decode(topic, data)
         self._stamps[topic].append(msg.stamp_ns)
-        rows.append(msg.values[wanted])
-
-    def _on_pose(self, data: bytes) -> None:
-        self._keep("pose", self._pose, data, cdr.POSE_STAMPED)  # position, quaternion
-
-    def _on_twist(self, data: bytes) -> None:
-        self._keep("twist", self._twist, data, cdr.TWIST_STAMPED)  # linear, angular
-
-    def _on_error(self, data: bytes) -> None:
-        self._keep("error", self._error, data, cdr.VECTOR3_STAMPED)
-
-    def _on_force(self, data: bytes) -> None:
-        self._keep("force", self._force, data, cdr.WRENCH_STAMPED, slice(0, 3))
-
-    def _on_torque(self, data: bytes) -> None:
-        self._keep("torque", self._torque, data, cdr.WRENCH_STAMPED, slice(3, 6))
+        self._rows[topic].append(msg.values[_KEPT[topic][1]])
 
     def _on_segment(self, msg: String) -> None:
         self.segments.append(msg.data)
 
     def data(self) -> RunData:
-        pose = _rows(self._pose, 7)
-        twist = _rows(self._twist, 6)
-        stamps = {name: np.array(values, dtype=np.int64) for name, values in self._stamps.items()}
+        rows = {name: _rows(self._rows[topic], kept.stop - kept.start)
+                for topic, (name, kept) in _KEPT.items()}
+        stamps = {name: np.array(self._stamps[topic], dtype=np.int64)
+                  for topic, (name, _) in _KEPT.items()}
+        pose, twist = rows["pose"], rows["twist"]
         return RunData(
             pose_stamps=stamps["pose"], position=pose[:, :3], quaternion=pose[:, 3:],
             twist_stamps=stamps["twist"], velocity=twist[:, :3],
             angular_velocity=twist[:, 3:],
-            error_stamps=stamps["error"], error=_rows(self._error, 3),
-            force_stamps=stamps["force"], force=_rows(self._force, 3),
-            torque_stamps=stamps["torque"], torque=_rows(self._torque, 3),
+            error_stamps=stamps["error"], error=rows["error"],
+            force_stamps=stamps["force"], force=rows["force"],
+            torque_stamps=stamps["torque"], torque=rows["torque"],
             segments=list(self.segments))

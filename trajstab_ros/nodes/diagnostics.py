@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
-from trajstab_ros.nodes import qos
+from trajstab_ros.contract import ports, topics
 
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
@@ -49,10 +49,10 @@ class DiagnosticsReporter:
     with the data (else the node clock's now).
     """
 
-    def __init__(self, node: Node, throttle: float = 1.0, topic: str = "/diagnostics") -> None:
+    def __init__(self, node: Node, throttle: float = 1.0) -> None:
         self._node = node
         self.throttle = throttle
-        self._publisher = node.create_publisher(DiagnosticArray, topic, qos.DIAGNOSTICS)
+        self._publisher = ports.publisher(node, topics.DIAGNOSTICS_TOPIC)
         self._episodes: dict[str, _Episode] = {}
         self.published = 0
 

@@ -3,23 +3,31 @@
 Used by the tests, the ``trajstab`` CLI and the benchmarks::
 
     graph = build_graph(context, scenario.parameters)
-    result = run_lockstep(graph, executor)      # until the plant's duration
-    result.data.position, result.steps_per_second
+    run = run_lockstep(graph, executor)      # until the plant's duration
+    run.data.position, run.steps_per_second
+
+``spin_lockstep`` is the one lockstep loop (``trajstab run``, the bench and the tests use
+it); ``run_lockstep`` is it with the graph's collector as the sink.
 
 ``parameters`` is {node_name: {flat parameter name: value}} (``core.scenarios``); a node
 without an entry is not started (Q1 has no attitude controller).
 """
 from __future__ import annotations
 
+import os
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
+from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.task import Future
 
+from trajstab_ros.contract import topics
+from trajstab_ros.contract.topics import Topic
 from trajstab_ros.core import parameters as schema
 from trajstab_ros.nodes.attitude_controller import AttitudeControllerNode
 from trajstab_ros.nodes.collector import CollectorNode, RunData
@@ -52,6 +60,12 @@ class Graph:
     collector: CollectorNode | None
 
     @property
+    def step_topics(self) -> list[Topic]:
+        """The chain topics that carry an answer to every state in this graph."""
+        chain = [topics.PLANT_POSE, topics.PLANT_TWIST, topics.PATH_ERROR, topics.FORCE]
+        return chain + ([topics.TORQUE] if self.attitude_controller is not None else [])
+
+    @property
     def nodes(self) -> list[Node]:
         return [node for node in (self.collector, self.attitude_controller,
                                   self.translational_controller, self.trajectory_manager,
@@ -60,21 +74,6 @@ class Graph:
     def destroy(self) -> None:
         for node in self.nodes:
             node.destroy_node()
-
-
-@dataclass
-class RunResult:
-    """Collected data (None without a collector), steps done and wall time (s);
-    ``failure`` says why the plant ended the run early (it diverged), else None."""
-
-    data: RunData | None
-    steps: int
-    wall_time: float
-    failure: str | None = None
-
-    @property
-    def steps_per_second(self) -> float:
-        return self.steps / self.wall_time if self.wall_time > 0 else float("nan")
 
 
 def build_graph(context: Context, parameters: Mapping[str, Mapping[str, Any]],
@@ -114,34 +113,129 @@ def build_graph(context: Context, parameters: Mapping[str, Mapping[str, Any]],
     return Graph(plant, trajectory, translational, attitude, collector)
 
 
-def run_lockstep(graph: Graph, executor, timeout: float = 600.0) -> RunResult:
-    """Spin ``executor`` (the graph's nodes are added to it) until the plant finishes, then
-    until the collector holds the answers to the last state. ``timeout`` (wall s) is a
-    safety net: TimeoutError if the run did not finish in time. A run the plant ended early
-    (divergence) returns normally with ``failure`` set and the data up to its last state."""
+class LockstepStalled(RuntimeError):
+    """The lockstep graph did not start, or stopped stepping, within the stall timeout."""
+
+
+class Sink(Protocol):
+    """What the loop waits for after the plant's last state: messages received per topic."""
+
+    def count(self, topic: Topic) -> int: ...
+
+
+@dataclass
+class LockstepRun:
+    """One spin of a lockstep graph: the plant's ``steps`` at its end, ``stepping_time``
+    (wall s from t_0 out, at step ``first_step``, to the plant's end), ``wall_time`` from
+    the first spin (start-up included),
+    ``stopped`` if ``should_stop`` ended it early, ``failure`` if the plant did (it
+    diverged), ``missing`` the messages a sink still lacked when the drain gave up."""
+
+    steps: int
+    wall_time: float
+    stepping_time: float
+    first_step: int = 0
+    stopped: bool = False
+    failure: str | None = None
+    missing: dict[str, int] = field(default_factory=dict)
+    data: RunData | None = None  # the collector's data (``run_lockstep``)
+
+    @property
+    def steps_per_second(self) -> float:
+        stepped = self.steps - self.first_step
+        return stepped / self.stepping_time if self.stepping_time > 0 else float("nan")
+
+
+def spin_lockstep(plant, executor, sinks: Sequence[Sink] = (),
+                  chain: Sequence[Topic] = (), *, stall_timeout: float = 60.0,
+                  should_stop: Callable[[], bool] | None = None,
+                  on_tick: Callable[[], None] | None = None,
+                  on_start: Callable[[], None] | None = None,
+                  tick_period: float = 0.25, drain_timeout: float = 10.0) -> LockstepRun:
+    """Spin ``executor`` (which holds the graph's nodes) until the plant finished, then
+    until every sink holds the answers to its last state on every ``chain`` topic.
+
+    The one lockstep loop of the package (``trajstab run``, the bench, the tests). ``plant``
+    offers ``started``, ``done`` (a Future), ``step_count`` and optionally ``failure``.
+    ``on_start`` runs once t_0 is out; ``on_tick`` and ``should_stop`` every
+    ``tick_period`` wall s while it steps (from a steady timer: a busy lockstep graph keeps
+    the executor's queue full, so spin_until_future_complete would not return at its
+    timeout). Raises LockstepStalled when the graph does not start, or makes no step, for
+    ``stall_timeout`` wall s.
+    """
+    begin = time.monotonic()
+    stopped = False
+    while not plant.started:
+        if should_stop is not None and should_stop():
+            return LockstepRun(0, time.monotonic() - begin, 0.0, stopped=True)
+        if time.monotonic() - begin > stall_timeout:
+            raise LockstepStalled(f"the graph did not start within {stall_timeout:g} s wall "
+                                  f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}; "
+                                  "is another graph on this domain?)")
+        executor.spin_once(timeout_sec=0.01)
+    if on_start is not None:
+        on_start()
+    first = plant.step_count
+    stepping_start = time.perf_counter()
+    stop = Future()  # the plant finished, a stop was asked for, or the graph stalled
+    plant.done.add_done_callback(lambda _: stop.done() or stop.set_result(None))
+    watch = {"step": first, "since": time.monotonic()}
+
+    def tick() -> None:
+        if stop.done():
+            return
+        now = time.monotonic()
+        if should_stop is not None and should_stop():
+            stop.set_result("stop")
+        elif plant.step_count != watch["step"]:
+            watch["step"], watch["since"] = plant.step_count, now
+        elif now - watch["since"] > stall_timeout:
+            stop.set_result(LockstepStalled(
+                f"the graph stalled at step {plant.step_count} (no step for "
+                f"{stall_timeout:g} s wall)"))
+        if on_tick is not None:
+            on_tick()
+
+    timer = plant.create_timer(tick_period, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    try:
+        while not stop.done():  # (rclpy 7.1's EventsExecutor busy-waits without a timeout)
+            executor.spin_until_future_complete(stop, timeout_sec=3600.0)
+    finally:
+        plant.destroy_timer(timer)
+    stepping_time = time.perf_counter() - stepping_start
+    if isinstance(stop.result(), LockstepStalled):
+        raise stop.result()
+    stopped = stop.result() == "stop"
+    steps = plant.step_count
+    failure = getattr(plant, "failure", None)
+    samples = plant.step_count + 1
+    deadline = time.monotonic() + drain_timeout
+
+    def missing() -> dict[str, int]:
+        return {topic.name: samples - sink.count(topic) for sink in sinks for topic in chain
+                if sink.count(topic) < samples}
+
+    # A plant that stopped early (divergence) did not publish its last state: one more look
+    # lets the sinks take what it did publish.
+    while not stopped and failure is None and missing() and time.monotonic() < deadline:
+        if should_stop is not None and should_stop():
+            stopped = True
+        executor.spin_once(timeout_sec=0.05)
+    if failure is not None:
+        executor.spin_once(timeout_sec=0.1)
+    return LockstepRun(steps, time.monotonic() - begin, stepping_time, first, stopped, failure,
+                       {} if stopped or failure else missing())
+
+
+def run_lockstep(graph: Graph, executor, timeout: float = 600.0) -> LockstepRun:
+    """``spin_lockstep`` of an in-process graph with its collector as the sink (the tests'
+    way), the collected data in ``data``. ``timeout`` (wall s) is a safety net on a stall."""
     for node in graph.nodes:
         if node not in executor.get_nodes():
             executor.add_node(node)
-    start = time.monotonic()
-    deadline = start + timeout
-    # In slices, so a signal (Ctrl-C) that shuts the context down ends the wait.
-    while (not graph.plant.done.done() and graph.plant.context.ok()
-           and time.monotonic() < deadline):
-        executor.spin_until_future_complete(graph.plant.done, timeout_sec=0.1)
-    wall = time.monotonic() - start
-    if not graph.plant.finished:
-        raise TimeoutError(f"lockstep run did not finish within {timeout:g} s wall "
-                           f"(at step {graph.plant.step_count})")
-    collector = graph.collector
-    failure = graph.plant.failure
-    if collector is None:
-        return RunResult(None, graph.plant.stats.steps, wall, failure)
-    samples = graph.plant.step_count + 1
-    topics = ["pose", "twist", "error", "force"]
-    if graph.attitude_controller is not None:
-        topics.append("torque")
-    deadline = time.monotonic() + 10.0
-    while (any(collector.count(topic) < samples for topic in topics)
-           and time.monotonic() < deadline):
-        executor.spin_once(timeout_sec=0.05)
-    return RunResult(collector.data(), graph.plant.stats.steps, wall, failure)
+    chain = graph.step_topics
+    run = spin_lockstep(graph.plant, executor, [graph.collector] if graph.collector else (),
+                        chain, stall_timeout=timeout)
+    if graph.collector is not None:
+        run.data = graph.collector.data()
+    return run

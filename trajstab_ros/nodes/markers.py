@@ -1,109 +1,11 @@
-"""The reference paths as points (for RViz / Foxglove markers), traced on the implicit curve.
-
-One tracer for both kinds of path: project a seed onto the curve {F(q) = 0} (F = φ for a
-planar path, F = (φ1, φ2) for a space curve) by Gauss-Newton, then walk along the tangent
-(∇φ rotated by 90° in the plane, ∇φ1 × ∇φ2 in space) with a fixed step, re-projecting after
-every step. A closed curve ends when the walk returns to its start; an open curve (a line)
-is traced both ways until it leaves the box |q_i| <= extent. Only values and gradients of
-the fields are used, so built-ins and expressions are handled alike. Visualisation only:
-no control law uses these points.
-"""
+"""The reference paths as a visualization_msgs/MarkerArray (for RViz / Foxglove): one
+LINE_STRIP per segment, its points traced by ``core.curves.sample_path``."""
 from __future__ import annotations
 
-import numpy as np
 from geometry_msgs.msg import Point
 from visualization_msgs.msg import Marker, MarkerArray
 
-from trajstab_ros.core.paths import PlanarPath, SpaceCurve
-
-Path = PlanarPath | SpaceCurve
-
-# Seeds tried in turn (3D; planar paths use x, y). Off the origin so that the common
-# centred shapes (whose gradient vanishes at their centre) do not stall the projection.
-_SEEDS = np.array([[0.3, 0.7, 0.5], [7.0, -3.0, 2.0], [-11.0, 13.0, -5.0], [30.0, 25.0, 10.0]])
-
-
-def _residual_and_jacobian(path: Path, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    if isinstance(path, PlanarPath):
-        point = q[:2]
-        residual = np.array([path.phi.value(point)])
-        jacobian = np.zeros((1, 3))
-        jacobian[0, :2] = path.phi.gradient(point)
-        return residual, jacobian
-    residual = np.array([path.phi1.value(q), path.phi2.value(q)])
-    jacobian = np.vstack([path.phi1.gradient(q), path.phi2.gradient(q)])
-    return residual, jacobian
-
-
-def _tangent(path: Path, q: np.ndarray) -> np.ndarray | None:
-    _, jacobian = _residual_and_jacobian(path, q)
-    if isinstance(path, PlanarPath):
-        gx, gy = jacobian[0, 0], jacobian[0, 1]
-        tangent = np.array([gy, -gx, 0.0])
-    else:
-        tangent = np.cross(jacobian[0], jacobian[1])
-    norm = float(np.linalg.norm(tangent))
-    return tangent / norm if norm > 1e-12 and np.isfinite(norm) else None
-
-
-def _project(path: Path, q: np.ndarray, iterations: int = 50) -> np.ndarray | None:
-    """Gauss-Newton (minimum-norm) projection of q onto the curve; None if it fails."""
-    q = q.astype(float).copy()
-    if isinstance(path, PlanarPath):
-        q[2] = 0.0
-    for _ in range(iterations):
-        residual, jacobian = _residual_and_jacobian(path, q)
-        gram = jacobian @ jacobian.T
-        if not np.all(np.isfinite(gram)) or abs(np.linalg.det(gram)) < 1e-18:
-            return None
-        q = q - jacobian.T @ np.linalg.solve(gram, residual)
-        if not np.all(np.isfinite(q)):
-            return None
-        if np.linalg.norm(residual) < 1e-10:
-            return q
-    residual, _ = _residual_and_jacobian(path, q)
-    return q if np.linalg.norm(residual) < 1e-6 else None
-
-
-def _walk(path: Path, start: np.ndarray, direction: float, step: float, extent: float,
-          max_points: int) -> tuple[list[np.ndarray], bool]:
-    """Points from ``start`` along ±tangent; (points, closed)."""
-    points = [start]
-    q = start
-    travelled = 0.0
-    for _ in range(max_points):
-        tangent = _tangent(path, q)
-        if tangent is None:
-            return points, False
-        candidate = _project(path, q + direction * step * tangent)
-        if candidate is None:
-            return points, False
-        travelled += float(np.linalg.norm(candidate - q))
-        q = candidate
-        if travelled > 3.0 * step and np.linalg.norm(q - start) < 0.75 * step:
-            points.append(start.copy())
-            return points, True
-        if np.max(np.abs(q)) > extent:
-            return points, False
-        points.append(q)
-    return points, False
-
-
-def sample_path(path: Path, step: float = 0.25, extent: float = 100.0,
-                max_points: int = 5000) -> np.ndarray:
-    """Points (n, 3) on ``path`` about ``step`` m apart, in order; empty if none was found
-    within the box |q_i| <= ``extent`` m (z = 0 for planar paths)."""
-    for seed in _SEEDS:
-        start = _project(path, seed)
-        if start is None or np.max(np.abs(start)) > extent:
-            continue
-        forward, closed = _walk(path, start, +1.0, step, extent, max_points)
-        if closed:
-            return np.array(forward)
-        backward, _ = _walk(path, start, -1.0, step, extent, max_points)
-        return np.array(backward[::-1] + forward[1:])
-    return np.zeros((0, 3))
-
+from trajstab_ros.core.curves import Path, sample_path
 
 # A colour per segment (RGBA), cycled.
 _COLOURS = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16),

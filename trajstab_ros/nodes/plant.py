@@ -45,12 +45,12 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
-from rosgraph_msgs.msg import Clock as ClockMsg
 
+from trajstab_ros.contract import codec, ports, topics
+from trajstab_ros.contract.codec import InvalidMessage
 from trajstab_ros.core import parameters as schema
 from trajstab_ros.core import plant as rigid_body
 from trajstab_ros.core.config import ConfigError, PlantConfig
@@ -63,18 +63,11 @@ from trajstab_ros.core.validation import (
     check_envelope,
     divergence_message,
 )
-from trajstab_ros.nodes import qos
-from trajstab_ros.nodes.conversions import (
-    InvalidMessage,
-    clock_to_cdr,
-    decode_wrench,
-    force_values_of,
-    measurement_to_cdr,
-    torque_values_of,
-)
 from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
+
+COMMAND_TOPICS = {FORCE: topics.FORCE, TORQUE: topics.TORQUE}
 
 # Wall period (s) of the lockstep watchdog: start-up gating and command timeouts.
 WATCHDOG_PERIOD = 0.01
@@ -130,17 +123,14 @@ class PlantNode(Node):
         self.failure: str | None = None  # why the run ended early (divergence)
         self.done = Future()
 
-        self._pose_pub = self.create_publisher(PoseStamped, "plant/pose", qos.CHAIN_PUBLISHER)
-        self._twist_pub = self.create_publisher(TwistStamped, "plant/twist",
-                                                qos.CHAIN_PUBLISHER)
-        self._clock_pub = self.create_publisher(ClockMsg, "/clock", qos.CLOCK)
+        self._pose_pub = ports.publisher(self, topics.PLANT_POSE)
+        self._twist_pub = ports.publisher(self, topics.PLANT_TWIST)
+        self._clock_pub = ports.publisher(self, topics.CLOCK_TOPIC)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
-        # Raw (CDR bytes, decoded by nodes/conversions): no typed message objects on the
+        # Raw (CDR bytes, decoded by contract.codec): no typed message objects on the
         # lockstep chain, the dominant cost of a step otherwise.
-        self.create_subscription(WrenchStamped, "control/force", self._on_force,
-                                 qos.CHAIN_SUBSCRIPTION, raw=True)
-        self.create_subscription(WrenchStamped, "control/torque", self._on_torque,
-                                 qos.CHAIN_SUBSCRIPTION, raw=True)
+        ports.subscription(self, topics.FORCE, self._on_force)
+        ports.subscription(self, topics.TORQUE, self._on_torque)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self._config.mode == "lockstep":
             self._timer = self.create_timer(WATCHDOG_PERIOD, self._on_watchdog, clock=steady)
@@ -220,14 +210,14 @@ class PlantNode(Node):
     def _on_command(self, kind: str, data: bytes) -> None:
         """A control/force or control/torque sample (WrenchStamped CDR bytes)."""
         try:
-            msg = decode_wrench(data, f"control/{kind}")
+            msg = codec.decode(COMMAND_TOPICS[kind], data)
         except InvalidMessage as problem:  # not our layout: cannot even read its stamp
             self.stats.invalid += 1
             self.diagnostics.report(f"invalid_{kind}", ERROR, f"ignored: {problem}",
                                     stamp_ns=self.stamp_ns)
             return
         stamp = msg.stamp_ns
-        values = force_values_of(msg) if kind == FORCE else torque_values_of(msg)
+        values = codec.force_values_of(msg) if kind == FORCE else codec.torque_values_of(msg)
         if self._config.mode == "realtime":
             self._on_realtime_command(kind, stamp, values)
             return
@@ -237,10 +227,9 @@ class PlantNode(Node):
         self._offer(kind, stamp, values)
         self._received.add(kind)
         if all(name in self._received for name in self._expected()):
-            if self.diagnostics.level("command_timeout") != OK:
-                self.diagnostics.clear(
-                    "command_timeout", "every command answers in time again",
-                    {"timeouts": self.stats.timeouts}, stamp_ns=stamp)
+            self.diagnostics.clear(
+                "command_timeout", "every command answers in time again",
+                {"timeouts": self.stats.timeouts}, stamp_ns=stamp)
             self._advance()
 
     def _offer(self, kind: str, stamp: int, values: np.ndarray) -> None:
@@ -249,14 +238,13 @@ class PlantNode(Node):
         decision = gate.offer(values)
         key = f"invalid_{kind}"
         if decision.accepted:
-            if self.diagnostics.level(key) != OK:
-                self.diagnostics.clear(key, f"control/{kind} valid again",
-                                       {"rejected": gate.rejected}, stamp_ns=stamp)
+            self.diagnostics.clear(key, f"{COMMAND_TOPICS[kind].name} valid again",
+                                   {"rejected": gate.rejected}, stamp_ns=stamp)
             return
         self.stats.invalid += 1
         replacement = "the last valid one" if gate.policy == HOLD else "zero"
         self.diagnostics.report(
-            key, ERROR, f"rejected control/{kind}: {decision.problem}; integrating "
+            key, ERROR, f"rejected {COMMAND_TOPICS[kind].name}: {decision.problem}; integrating "
             f"{replacement} instead",
             {"t": rigid_body.seconds(stamp), "rejected": gate.rejected,
              "invalid_command": gate.policy}, stamp_ns=stamp)
@@ -265,10 +253,9 @@ class PlantNode(Node):
 
     def _ready(self) -> bool:
         """Start-up gate of t_0 (see module docstring)."""
-        if self.count_publishers(self.resolve_topic_name("control/force")) < 1:
+        if ports.count_publishers(self, topics.FORCE) < 1:
             return False
-        if self._config.expect_torque and \
-                self.count_publishers(self.resolve_topic_name("control/torque")) < 1:
+        if self._config.expect_torque and ports.count_publishers(self, topics.TORQUE) < 1:
             return False
         wanted = self._config.wait_for_subscribers
         return (self._pose_pub.get_subscription_count() >= wanted
@@ -290,7 +277,8 @@ class PlantNode(Node):
             # controller makes one log line, not one per held step.
             self.diagnostics.report(
                 "command_timeout", ERROR,
-                f"no control/{' or control/'.join(missing)} within command_timeout = "
+                f"no {' or '.join(COMMAND_TOPICS[name].name for name in missing)} within "
+                f"command_timeout = "
                 f"{timeout:g} s; stepping with the last command held",
                 {"missing": ",".join(missing), "t": rigid_body.seconds(self.stamp_ns),
                  "waited_s": waited, "timeouts": self.stats.timeouts},
@@ -353,14 +341,13 @@ class PlantNode(Node):
             if age > config.command_timeout:
                 stale.append((kind, newest, age))
         if not stale:
-            if self.diagnostics.level("stale_command") != OK:
-                self.diagnostics.clear("stale_command", "commands are current again",
-                                       stamp_ns=self.stamp_ns)
+            self.diagnostics.clear("stale_command", "commands are current again",
+                                   stamp_ns=self.stamp_ns)
             return
-        kinds = " and control/".join(kind for kind, _, _ in stale)
+        kinds = " and ".join(COMMAND_TOPICS[kind].name for kind, _, _ in stale)
         self.diagnostics.report(
             "stale_command", ERROR,
-            f"control/{kinds} older than command_timeout = {config.command_timeout:g} s "
+            f"{kinds} older than command_timeout = {config.command_timeout:g} s "
             "(by its stamp); holding the last command",
             {f"{kind}_age_s": age for kind, _, age in stale}
             | {f"{kind}_stamp_ns": newest for kind, newest, _ in stale},
@@ -414,8 +401,8 @@ class PlantNode(Node):
 
     def _publish_state(self) -> None:
         t_ns = self.stamp_ns
-        pose, twist = measurement_to_cdr(rigid_body.measure(self._state), t_ns,
-                                         self._config.frame_id)
+        pose, twist = codec.measurement_to_cdr(rigid_body.measure(self._state), t_ns,
+                                               self._config.frame_id)
         self._received.clear()
         self._waiting = self._config.mode == "lockstep"
         self._published_at = time.monotonic()
@@ -423,7 +410,7 @@ class PlantNode(Node):
             self._publish_times.append((t_ns, self._published_at))
         # /clock first: a recorder logging in sim time then logs the pose and twist of t_k
         # at t_k (after them it would log them at t_{k-1}).
-        self._clock_pub.publish(clock_to_cdr(t_ns))
+        self._clock_pub.publish(codec.encode_clock(t_ns))
         self._pose_pub.publish(pose)
         self._twist_pub.publish(twist)
 

@@ -30,8 +30,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from trajstab_ros.bag import BagEmptyError, BagError, BagReader, QosProfile, TopicSummary
 from trajstab_ros.bag.msgdef import MessageDefinitionError, split_type_name
 from trajstab_ros.bag.playback import PlaybackSchedule
-from trajstab_ros.nodes.recorder import split_ros_args
-from trajstab_ros.nodes.runner import SPIN_SLICE, STOP, init_context
+from trajstab_ros.contract import codec, ports
+from trajstab_ros.contract.topics import CLOCK_TOPIC
+from trajstab_ros.nodes.runner import SPIN_SLICE, STOP, init_context, split_ros_args
 
 #: rosbag2's default --clock rate (Hz) and publisher depth.
 DEFAULT_CLOCK_HZ = 40.0
@@ -138,8 +139,8 @@ class Player(Node):
             if (wanted is not None and name not in wanted) or topic.message_count == 0:
                 continue
             reason = self._unplayable(topic)
-            if name == "/clock" and clock_hz is not None:
-                reason = "/clock is generated from bag time (--clock)"
+            if name == CLOCK_TOPIC.name and clock_hz is not None:
+                reason = f"{name} is generated from bag time (--clock)"
             if reason:
                 self.skipped[name] = reason
                 self.get_logger().warning(f"skipping {name}: {reason}")
@@ -156,11 +157,7 @@ class Player(Node):
                                    else ""))
         self._clock_publisher = None
         if clock_hz is not None:
-            from rosgraph_msgs.msg import Clock  # noqa: PLC0415
-
-            self._clock_class = Clock
-            self._clock_publisher = self.create_publisher(
-                Clock, "/clock", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            self._clock_publisher = ports.publisher(self, CLOCK_TOPIC)
         self.clock_stamps: list[int] = []
 
     def _unplayable(self, topic: TopicSummary) -> str:
@@ -254,9 +251,7 @@ class Player(Node):
             due, bag_time = self.schedule.clock_tick(tick, self.clock_hz)
             if due > offset or not self._sleep_until(origin + due):
                 return tick
-            clock = self._clock_class()
-            clock.clock.sec, clock.clock.nanosec = divmod(bag_time, 1_000_000_000)
-            self._clock_publisher.publish(clock)
+            self._clock_publisher.publish(codec.encode_clock(bag_time))
             self.clock_stamps.append(bag_time)
             tick += 1
 

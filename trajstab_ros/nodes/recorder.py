@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import struct
 import sys
 import threading
 import time
@@ -49,7 +48,6 @@ from trajstab_ros.bag import (
     BagWriteError,
     BagWriter,
     MessageDefinitionError,
-    QosProfile,
 )
 from trajstab_ros.bag.msgdef import (
     MessageDefinition,
@@ -57,59 +55,18 @@ from trajstab_ros.bag.msgdef import (
     split_type_name,
     type_description_hash,
 )
-from trajstab_ros.nodes.runner import SPIN_SLICE, STOP, init_context
+from trajstab_ros.contract import codec, qos, topics
+from trajstab_ros.contract.topics import TOPICS, Topic
+from trajstab_ros.nodes.runner import SPIN_SLICE, STOP, init_context, split_ros_args
 
 #: Depth hint of the recording subscriptions (their history is keep_all).
 RECORD_DEPTH = 1000
-CLOCK_TOPIC = "/clock"
-_LATCHED = "transient_local"
-_VOLATILE = "volatile"
-
-
-@dataclass(frozen=True)
-class ContractTopic:
-    """A topic of ARCHITECTURE.md's contract: type and the QoS its publisher offers."""
-
-    type: str
-    durability: str
-    depth: int
-
-
-#: The topic contract (ARCHITECTURE.md and the lead's lockstep QoS decisions).
-CONTRACT_TOPICS: dict[str, ContractTopic] = {
-    "plant/pose": ContractTopic("geometry_msgs/msg/PoseStamped", _LATCHED, 1),
-    "plant/twist": ContractTopic("geometry_msgs/msg/TwistStamped", _LATCHED, 1),
-    "trajectory/velocity_setpoint": ContractTopic("geometry_msgs/msg/TwistStamped", _LATCHED, 1),
-    "trajectory/accel_setpoint": ContractTopic("geometry_msgs/msg/AccelStamped", _LATCHED, 1),
-    "trajectory/error": ContractTopic("geometry_msgs/msg/Vector3Stamped", _LATCHED, 1),
-    "trajectory/segment": ContractTopic("std_msgs/msg/String", _LATCHED, 1),
-    "trajectory/markers": ContractTopic("visualization_msgs/msg/MarkerArray", _LATCHED, 1),
-    "attitude/setpoint": ContractTopic("geometry_msgs/msg/QuaternionStamped", _LATCHED, 1),
-    "control/force": ContractTopic("geometry_msgs/msg/WrenchStamped", _LATCHED, 1),
-    "control/torque": ContractTopic("geometry_msgs/msg/WrenchStamped", _LATCHED, 1),
-    CLOCK_TOPIC: ContractTopic("rosgraph_msgs/msg/Clock", _VOLATILE, 10),
-    "/diagnostics": ContractTopic("diagnostic_msgs/msg/DiagnosticArray", _VOLATILE, 10),
-}
+CLOCK = topics.CLOCK_TOPIC.name
 
 
 def default_bag_name(now: datetime | None = None) -> str:
     """rosbag2's default output name, ``rosbag2_YYYY_MM_DD-HH_MM_SS``."""
     return (now or datetime.now()).strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
-
-
-def qos_from_endpoint(profile: QoSProfile) -> QosProfile:
-    """An rclpy QoSProfile (as offered by a publisher) in the bag's representation."""
-    return QosProfile(
-        history=profile.history.name.lower(),
-        depth=int(profile.depth),
-        reliability=profile.reliability.name.lower(),
-        durability=profile.durability.name.lower(),
-        deadline_ns=int(profile.deadline.nanoseconds),
-        lifespan_ns=int(profile.lifespan.nanoseconds),
-        liveliness=profile.liveliness.name.lower(),
-        liveliness_lease_duration_ns=int(profile.liveliness_lease_duration.nanoseconds),
-        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
-    )
 
 
 def _recording_qos(reliable: bool, transient_local: bool) -> QoSProfile:
@@ -130,7 +87,7 @@ class _Recording:
     type_name: str
     reliable: bool
     transient_local: bool
-    contract: ContractTopic | None
+    contract: Topic | None
     subscription: object = None
     in_bag: bool = False
 
@@ -182,16 +139,17 @@ class Recorder(Node):
             raise
         self.bag_path = self.writer.path
 
-        contract = {self.resolve_topic_name(name, only_expand=True): spec
-                    for name, spec in CONTRACT_TOPICS.items()}
-        requested = list(topics) if topics else list(CONTRACT_TOPICS)
+        contract = {self.resolve_topic_name(topic.name, only_expand=True): topic
+                    for topic in TOPICS}
+        requested = list(topics) if topics else [topic.name for topic in TOPICS]
         for name in dict.fromkeys(self.resolve_topic_name(t, only_expand=True)
                                   for t in requested):
             spec = contract.get(name)
             if spec is None:
                 self._pending.append(name)  # type comes from the graph
                 continue
-            self._subscribe(_Recording(name, spec.type, True, spec.durability == _LATCHED, spec))
+            latched = qos.PUBLISHER[spec.role].durability == DurabilityPolicy.TRANSIENT_LOCAL
+            self._subscribe(_Recording(name, spec.type, True, latched, spec))
 
         # Graph polling and idle flushing run on wall time even with use_sim_time.
         self._graph_timer = self.create_timer(
@@ -214,6 +172,11 @@ class Recorder(Node):
     def message_counts(self) -> dict[str, int]:
         """Messages written per topic (absolute name)."""
         return self.writer.message_counts
+
+    def count(self, topic: Topic) -> int:
+        """Messages written of a contract ``topic`` (resolved in this node's namespace)."""
+        return self.writer.message_counts.get(
+            self.resolve_topic_name(topic.name, only_expand=True), 0)
 
     @property
     def message_count(self) -> int:
@@ -239,16 +202,16 @@ class Recorder(Node):
 
     def _on_clock_message(self, data: bytes) -> None:
         """Record /clock after taking its time as the latest simulated time."""
-        stamp = clock_message_ns(data)
+        stamp = codec.decode_clock(data)
         if stamp is not None:
             self._sim_time_ns = stamp
-        self._on_message(CLOCK_TOPIC, data)
+        self._on_message(CLOCK, data)
 
     def _log_time(self) -> int:
         """The node clock's current time in ns (sim time from the cached /clock)."""
         if not self._use_sim_time:
             return time.time_ns()
-        if CLOCK_TOPIC in self._recordings:
+        if CLOCK in self._recordings:
             return self._sim_time_ns
         return self.get_clock().now().nanoseconds
 
@@ -282,7 +245,7 @@ class Recorder(Node):
             self._warn_once(recording.topic, f"not recording {recording.topic}: type "
                             f"{recording.type_name} is not installed")
             return
-        callback = (self._on_clock_message if recording.topic == CLOCK_TOPIC
+        callback = (self._on_clock_message if recording.topic == CLOCK
                     else partial(self._on_message, recording.topic))
         recording.subscription = self.create_subscription(
             message_class, recording.topic, callback,
@@ -329,10 +292,9 @@ class Recorder(Node):
     def _add_to_bag(self, recording: _Recording) -> None:
         """Declare the topic in the bag, with the QoS and type hash its publishers offer."""
         offers = self.get_publishers_info_by_topic(recording.topic)
-        profiles = [qos_from_endpoint(o.qos_profile) for o in offers]
+        profiles = [qos.from_endpoint(o.qos_profile) for o in offers]
         if not profiles and recording.contract is not None:
-            spec = recording.contract
-            profiles = [QosProfile(depth=spec.depth, durability=spec.durability)]
+            profiles = [qos.offered(recording.contract)]
         # The installed type's hash, else the one its publishers announce.
         announced = [str(o.topic_type_hash) for o in offers
                      if str(o.topic_type_hash) != "INVALID"]
@@ -390,19 +352,6 @@ class Recorder(Node):
             self.get_logger().warning(text)
 
 
-def clock_message_ns(data: bytes) -> int | None:
-    """The time in ns of a serialized rosgraph_msgs/Clock; None if it is too short or
-    before 1970 (not a log time).
-
-    CDR: a 4-byte encapsulation header (byte 1: 1 = little endian, 0 = big endian), then
-    ``builtin_interfaces/Time`` as int32 sec, uint32 nanosec.
-    """
-    if len(data) < 12:
-        return None
-    sec, nanosec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
-    return sec * 1_000_000_000 + nanosec if sec >= 0 else None
-
-
 def _import_message(type_name: str):
     """The Python message class of ``pkg/msg/Type`` (ImportError/AttributeError if absent)."""
     package, namespace, name = split_type_name(type_name)
@@ -410,27 +359,6 @@ def _import_message(type_name: str):
 
 
 # ---------------------------------------------------------------------- executable
-def split_ros_args(args: Sequence[str]) -> tuple[list[str], list[str]]:
-    """Split command-line arguments into the tool's own and the ``--ros-args ... [--]`` ones.
-
-    Only the ROS part goes to ``rclpy.init``: rcl would otherwise take a bare ``OLD:=NEW``
-    (the player's ``--remap`` values) for a deprecated global remap rule.
-    """
-    own: list[str] = []
-    ros: list[str] = []
-    in_ros = False
-    for arg in args:
-        if arg == "--ros-args":
-            in_ros = True
-            ros.append(arg)
-        elif in_ros:
-            ros.append(arg)
-            in_ros = arg != "--"
-        else:
-            own.append(arg)
-    return own, ros
-
-
 def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="recorder",

@@ -87,6 +87,27 @@ def init_context(program: str, ros_args: Sequence[str]) -> Context:
     return context
 
 
+def split_ros_args(args: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Split command-line arguments into the tool's own and the ``--ros-args ... [--]`` ones.
+
+    Only the ROS part goes to ``rclpy.init``: rcl would otherwise take a bare ``OLD:=NEW``
+    (the player's ``--remap`` values) for a deprecated global remap rule.
+    """
+    own: list[str] = []
+    ros: list[str] = []
+    in_ros = False
+    for arg in args:
+        if arg == "--ros-args":
+            in_ros = True
+            ros.append(arg)
+        elif in_ros:
+            ros.append(arg)
+            in_ros = arg != "--"
+        else:
+            own.append(arg)
+    return own, ros
+
+
 def _config_exceptions() -> tuple[type[BaseException], ...]:
     from rclpy._rclpy_pybind11 import RCLError
     from rclpy.exceptions import (

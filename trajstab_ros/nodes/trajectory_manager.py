@@ -20,34 +20,25 @@ On ``/diagnostics`` (once per episode, cleared when it ends):
 """
 from __future__ import annotations
 
-from collections.abc import Callable
+from functools import partial
 
-from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped, Vector3Stamped
 from rclpy.node import Node
 from std_msgs.msg import String
-from visualization_msgs.msg import MarkerArray
 
-from trajstab_ros.cdr import Stamped
+from trajstab_ros.contract import codec, ports, topics
+from trajstab_ros.contract.codec import InvalidMessage, Stamped
+from trajstab_ros.contract.topics import Topic
 from trajstab_ros.core import parameters as schema
 from trajstab_ros.core.config import TrajectoryConfig
 from trajstab_ros.core.controllers import TrajectoryLogic
 from trajstab_ros.core.plant import seconds
-from trajstab_ros.nodes import qos
-from trajstab_ros.nodes.conversions import (
-    InvalidMessage,
-    decode_pose,
-    decode_twist,
-    measurement_from_stamped,
-    setpoint_to_cdr,
-)
-from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
+from trajstab_ros.nodes.diagnostics import ERROR, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
 from trajstab_ros.nodes.markers import path_markers
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
-POSE = "pose"
-TWIST = "twist"
+POSE, TWIST = topics.PLANT_POSE, topics.PLANT_TWIST
 
 
 class TrajectoryManagerNode(Node):
@@ -62,25 +53,19 @@ class TrajectoryManagerNode(Node):
         self._pairer = StampPairer((POSE, TWIST))
         self.answered = 0
 
-        self._velocity_pub = self.create_publisher(
-            TwistStamped, "trajectory/velocity_setpoint", qos.CHAIN_PUBLISHER)
-        self._accel_pub = self.create_publisher(
-            AccelStamped, "trajectory/accel_setpoint", qos.CHAIN_PUBLISHER)
-        self._error_pub = self.create_publisher(
-            Vector3Stamped, "trajectory/error", qos.CHAIN_PUBLISHER)
-        self._segment_pub = self.create_publisher(String, "trajectory/segment", qos.LATCHED)
-        self._markers_pub = self.create_publisher(MarkerArray, "trajectory/markers",
-                                                  qos.LATCHED)
+        self._velocity_pub = ports.publisher(self, topics.VELOCITY_SETPOINT)
+        self._accel_pub = ports.publisher(self, topics.ACCEL_SETPOINT)
+        self._error_pub = ports.publisher(self, topics.PATH_ERROR)
+        self._segment_pub = ports.publisher(self, topics.SEGMENT)
+        self._markers_pub = ports.publisher(self, topics.MARKERS)
         self.diagnostics = DiagnosticsReporter(self, self._logic.config.diagnostics_period)
         self._output_gate = OutputGate(
             self, [self._velocity_pub, self._accel_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer,
             observed=[self._error_pub])
-        # Raw: the chain is CDR bytes in and out (nodes/conversions gives them meaning).
-        self.create_subscription(PoseStamped, "plant/pose", self._on_pose,
-                                 qos.CHAIN_SUBSCRIPTION, raw=True)
-        self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
-                                 qos.CHAIN_SUBSCRIPTION, raw=True)
+        # Raw: the chain is CDR bytes in and out (contract.codec gives them meaning).
+        for topic in (POSE, TWIST):
+            ports.subscription(self, topic, partial(self._add, topic))
         self._frame_id = "world"
         self._publish_markers()
         config = self._logic.config
@@ -103,20 +88,14 @@ class TrajectoryManagerNode(Node):
 
     # ------------------------------------------------------------------ states
 
-    def _on_pose(self, data: bytes) -> None:
-        self._add(POSE, data, decode_pose)
-
-    def _on_twist(self, data: bytes) -> None:
-        self._add(TWIST, data, decode_twist)
-
-    def _add(self, slot: str, data: bytes, decode: Callable[[bytes], Stamped]) -> None:
+    def _add(self, topic: Topic, data: bytes) -> None:
         """Decode one input sample and pair it by stamp; answer once its set is complete."""
         try:
-            msg = decode(data)
+            msg = codec.decode(topic, data)
         except InvalidMessage as problem:  # not our layout: cannot even read its stamp
             self.diagnostics.report("invalid_state", ERROR, f"ignored: {problem}")
             return
-        pair = self._pairer.add(slot, msg.stamp_ns, msg)
+        pair = self._pairer.add(topic, msg.stamp_ns, msg)
         if pair is not None:
             self._output_gate.submit(pair[POSE], pair[TWIST])
 
@@ -124,19 +103,18 @@ class TrajectoryManagerNode(Node):
         t_ns = pose.stamp_ns
         self._frame_id = pose.frame_id or self._frame_id
         try:
-            measurement = measurement_from_stamped(pose, twist)
+            measurement = codec.measurement_from_stamped(pose, twist)
         except InvalidMessage as problem:
             self.diagnostics.report(
                 "invalid_state", ERROR,
-                f"rejected plant/pose + plant/twist: {problem}; no setpoint for that stamp",
+                f"rejected {POSE.name} + {TWIST.name}: {problem}; no setpoint for that stamp",
                 {"t": seconds(t_ns), "stamp_ns": t_ns}, stamp_ns=t_ns)
             return
-        if self.diagnostics.level("invalid_state") != OK:
-            self.diagnostics.clear("invalid_state", "states valid again", stamp_ns=t_ns)
+        self.diagnostics.clear("invalid_state", "states valid again", stamp_ns=t_ns)
         index, setpoint = self._logic.setpoint(seconds(t_ns), measurement)
         name = self._logic.config.segments[index].name
         try:
-            velocity, accel, error = setpoint_to_cdr(setpoint, t_ns, self._frame_id)
+            velocity, accel, error = codec.setpoint_to_cdr(setpoint, t_ns, self._frame_id)
         except InvalidMessage as problem:  # the core guarantees finite setpoints; a guard
             self.diagnostics.report("invalid_setpoint", ERROR,
                                     f"not published: {problem}", {"segment": name},
@@ -148,7 +126,7 @@ class TrajectoryManagerNode(Node):
                 f"state at or near a singular point of segment '{name}': bounded setpoint",
                 {"segment": name, "t": seconds(t_ns),
                  "position": measurement.position.tolist()}, stamp_ns=t_ns)
-        elif self.diagnostics.level("singular") != OK:
+        else:
             self.diagnostics.clear("singular", "away from singular points", stamp_ns=t_ns)
         self._velocity_pub.publish(velocity)
         self._accel_pub.publish(accel)

@@ -10,35 +10,23 @@ then holds the last force after its ``command_timeout``); no NaN is ever publish
 """
 from __future__ import annotations
 
-from collections.abc import Callable
+from functools import partial
 
-from geometry_msgs.msg import AccelStamped, TwistStamped, WrenchStamped
 from rclpy.node import Node
 
-from trajstab_ros.cdr import Stamped
+from trajstab_ros.contract import codec, ports, topics
+from trajstab_ros.contract.codec import InvalidMessage, Stamped
+from trajstab_ros.contract.topics import Topic
 from trajstab_ros.core import parameters as schema
 from trajstab_ros.core.config import TranslationalConfig
 from trajstab_ros.core.controllers import translational_command
 from trajstab_ros.core.plant import Measurement, seconds
-from trajstab_ros.nodes import qos
-from trajstab_ros.nodes.conversions import (
-    InvalidMessage,
-    accel_setpoint_from_stamped,
-    decode_accel_setpoint,
-    decode_twist,
-    decode_velocity_setpoint,
-    force_to_cdr,
-    linear_velocity_from_stamped,
-    velocity_setpoint_from_stamped,
-)
-from trajstab_ros.nodes.diagnostics import ERROR, OK, DiagnosticsReporter
+from trajstab_ros.nodes.diagnostics import ERROR, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
-TWIST = "twist"
-VELOCITY = "velocity_setpoint"
-ACCEL = "accel_setpoint"
+TWIST, VELOCITY, ACCEL = topics.PLANT_TWIST, topics.VELOCITY_SETPOINT, topics.ACCEL_SETPOINT
 
 
 class TranslationalControllerNode(Node):
@@ -51,64 +39,49 @@ class TranslationalControllerNode(Node):
         self._config: TranslationalConfig = self._node_parameters.config
         self._pairer = StampPairer((TWIST, VELOCITY, ACCEL))
         self.answered = 0
-        self._force_pub = self.create_publisher(WrenchStamped, "control/force",
-                                                qos.CHAIN_PUBLISHER)
+        self._force_pub = ports.publisher(self, topics.FORCE)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
         self._output_gate = OutputGate(
             self, [self._force_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer)
-        # Raw: the chain is CDR bytes in and out (nodes/conversions gives them meaning).
-        self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
-                                 qos.CHAIN_SUBSCRIPTION, raw=True)
-        self.create_subscription(TwistStamped, "trajectory/velocity_setpoint",
-                                 self._on_velocity_setpoint, qos.CHAIN_SUBSCRIPTION, raw=True)
-        self.create_subscription(AccelStamped, "trajectory/accel_setpoint",
-                                 self._on_accel_setpoint, qos.CHAIN_SUBSCRIPTION, raw=True)
+        # Raw: the chain is CDR bytes in and out (contract.codec gives them meaning).
+        for topic in (TWIST, VELOCITY, ACCEL):
+            ports.subscription(self, topic, partial(self._add, topic))
 
     def _on_config(self, config: TranslationalConfig) -> None:
         self._config = config
         self.diagnostics.throttle = config.diagnostics_period
 
-    def _on_twist(self, data: bytes) -> None:
-        self._add(TWIST, data, decode_twist)
-
-    def _on_velocity_setpoint(self, data: bytes) -> None:
-        self._add(VELOCITY, data, decode_velocity_setpoint)
-
-    def _on_accel_setpoint(self, data: bytes) -> None:
-        self._add(ACCEL, data, decode_accel_setpoint)
-
-    def _add(self, slot: str, data: bytes, decode: Callable[[bytes], Stamped]) -> None:
+    def _add(self, topic: Topic, data: bytes) -> None:
         """Decode one input sample and pair it by stamp; answer once its set is complete."""
         try:
-            msg = decode(data)
+            msg = codec.decode(topic, data)
         except InvalidMessage as problem:  # not our layout: cannot even read its stamp
             self.diagnostics.report("invalid_input", ERROR, f"ignored: {problem}")
             return
-        inputs = self._pairer.add(slot, msg.stamp_ns, msg)
+        inputs = self._pairer.add(topic, msg.stamp_ns, msg)
         if inputs is not None:
             self._output_gate.submit(inputs)
 
-    def _answer(self, inputs: dict[str, Stamped]) -> None:
+    def _answer(self, inputs: dict[Topic, Stamped]) -> None:
         t_ns = inputs[TWIST].stamp_ns
         try:
-            velocity = linear_velocity_from_stamped(inputs[TWIST])
-            velocity_setpoint = velocity_setpoint_from_stamped(inputs[VELOCITY])
-            accel_setpoint = accel_setpoint_from_stamped(inputs[ACCEL])
+            velocity = codec.linear_velocity_from_stamped(inputs[TWIST])
+            velocity_setpoint = codec.velocity_setpoint_from_stamped(inputs[VELOCITY])
+            accel_setpoint = codec.accel_setpoint_from_stamped(inputs[ACCEL])
         except InvalidMessage as problem:
             self.diagnostics.report(
                 "invalid_input", ERROR, f"rejected input: {problem}; no force for that stamp",
                 {"t": seconds(t_ns), "stamp_ns": t_ns}, stamp_ns=t_ns)
             return
-        if self.diagnostics.level("invalid_input") != OK:
-            self.diagnostics.clear("invalid_input", "inputs valid again", stamp_ns=t_ns)
+        self.diagnostics.clear("invalid_input", "inputs valid again", stamp_ns=t_ns)
         # Only the linear velocity enters the law; the rest of Measurement is unused.
         measurement = Measurement(position=None, quaternion=None, linear_velocity=velocity,
                                   angular_velocity=None)
         force = translational_command(self._config, velocity_setpoint, accel_setpoint,
                                       measurement)
         try:
-            msg = force_to_cdr(force, t_ns, "world")
+            msg = codec.force_to_cdr(force, t_ns, "world")
         except InvalidMessage as problem:  # finite inputs, overflow in the law: a guard
             self.diagnostics.report("invalid_force", ERROR, f"not published: {problem}",
                                     {"t": seconds(t_ns)}, stamp_ns=t_ns)

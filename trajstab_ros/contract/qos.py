@@ -1,4 +1,5 @@
-"""QoS profiles of the topic contract (ARCHITECTURE.md, lockstep protocol).
+"""QoS profiles of the topic contract, by role (``contract.topics``): what each topic's
+publisher offers and what its subscriptions request.
 
 Lockstep chain publishers keep only the latest sample but make it durable, so a late-joining
 or restarted node receives the latest state/command exactly once; subscriptions keep all
@@ -9,6 +10,9 @@ of 100 lost all but the last 100).
 from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from trajstab_ros.bag import QosProfile as BagQosProfile
+from trajstab_ros.contract.topics import Topic
 
 #: Publishers of plant/pose, plant/twist, trajectory/*_setpoint, trajectory/error,
 #: control/force, control/torque, attitude/setpoint.
@@ -51,3 +55,33 @@ DIAGNOSTICS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+
+
+#: What a topic's publisher offers, by role.
+PUBLISHER: dict[str, QoSProfile] = {
+    "chain": CHAIN_PUBLISHER, "latched": LATCHED, "clock": CLOCK, "diagnostics": DIAGNOSTICS}
+
+#: What a subscription to a topic requests, by role.
+SUBSCRIPTION: dict[str, QoSProfile] = {
+    "chain": CHAIN_SUBSCRIPTION, "latched": LATCHED, "clock": CLOCK,
+    "diagnostics": DIAGNOSTICS}
+
+
+def from_endpoint(profile: QoSProfile) -> BagQosProfile:
+    """An rclpy QoSProfile (as offered by a publisher) in the bag's representation."""
+    return BagQosProfile(
+        history=profile.history.name.lower(),
+        depth=int(profile.depth),
+        reliability=profile.reliability.name.lower(),
+        durability=profile.durability.name.lower(),
+        deadline_ns=int(profile.deadline.nanoseconds),
+        lifespan_ns=int(profile.lifespan.nanoseconds),
+        liveliness=profile.liveliness.name.lower(),
+        liveliness_lease_duration_ns=int(profile.liveliness_lease_duration.nanoseconds),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+def offered(topic: Topic) -> BagQosProfile:
+    """What ``topic``'s publisher offers, as a bag stores it (metadata.yaml, MCAP)."""
+    return from_endpoint(PUBLISHER[topic.role])

@@ -1,4 +1,4 @@
-"""trajstab_ros.cdr against rclpy's own serialisation, for every chain message type.
+"""The chain codec (contract.codec) against rclpy's serialisation, for every chain type.
 
 Our bytes must deserialise with rclpy to the same message, and equal rclpy's bytes except
 the alignment padding (rmw leaves it uninitialised; ours is zero); rclpy's bytes must
@@ -27,7 +27,7 @@ from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 
-from trajstab_ros import cdr
+from trajstab_ros.contract import codec, topics
 
 
 def _xyz(v):
@@ -42,28 +42,28 @@ def _set_xyzw(q, values) -> None:
     q.x, q.y, q.z, q.w = values
 
 
-#: type -> (doubles, values of a message, set values on a message)
+#: type -> (a contract topic of that type, values of a message, set values on a message)
 TYPES = {
-    PoseStamped: (cdr.POSE_STAMPED,
+    PoseStamped: (topics.PLANT_POSE,
                   lambda m: _xyz(m.pose.position) + _xyz(m.pose.orientation)
                   + [m.pose.orientation.w],
                   lambda m, v: (_set_xyz(m.pose.position, v[:3]),
                                 _set_xyzw(m.pose.orientation, v[3:]))),
-    TwistStamped: (cdr.TWIST_STAMPED,
+    TwistStamped: (topics.PLANT_TWIST,
                    lambda m: _xyz(m.twist.linear) + _xyz(m.twist.angular),
                    lambda m, v: (_set_xyz(m.twist.linear, v[:3]),
                                  _set_xyz(m.twist.angular, v[3:]))),
-    AccelStamped: (cdr.ACCEL_STAMPED,
+    AccelStamped: (topics.ACCEL_SETPOINT,
                    lambda m: _xyz(m.accel.linear) + _xyz(m.accel.angular),
                    lambda m, v: (_set_xyz(m.accel.linear, v[:3]),
                                  _set_xyz(m.accel.angular, v[3:]))),
-    WrenchStamped: (cdr.WRENCH_STAMPED,
+    WrenchStamped: (topics.FORCE,
                     lambda m: _xyz(m.wrench.force) + _xyz(m.wrench.torque),
                     lambda m, v: (_set_xyz(m.wrench.force, v[:3]),
                                   _set_xyz(m.wrench.torque, v[3:]))),
-    Vector3Stamped: (cdr.VECTOR3_STAMPED, lambda m: _xyz(m.vector),
+    Vector3Stamped: (topics.PATH_ERROR, lambda m: _xyz(m.vector),
                      lambda m, v: _set_xyz(m.vector, v)),
-    QuaternionStamped: (cdr.QUATERNION_STAMPED,
+    QuaternionStamped: (topics.ATTITUDE_SETPOINT,
                         lambda m: _xyz(m.quaternion) + [m.quaternion.w],
                         lambda m, v: _set_xyzw(m.quaternion, v)),
 }
@@ -98,7 +98,7 @@ def padding_mask(frame_id: str, length: int) -> np.ndarray:
 
 
 def values_for(cls):
-    doubles = TYPES[cls][0]
+    doubles = codec.doubles_of(TYPES[cls][0])
     return st.lists(any_float, min_size=doubles, max_size=doubles)
 
 
@@ -112,13 +112,13 @@ def test_round_trips_with_rclpy(cls, data, sec, nanosec, frame_id) -> None:
     stamp_ns = sec * 1_000_000_000 + nanosec
 
     # rclpy's bytes -> ours
-    decoded = cdr.decode_stamped(theirs, TYPES[cls][0])
+    decoded = codec.decode(TYPES[cls][0], theirs)
     assert (decoded.stamp_ns, decoded.frame_id) == (stamp_ns, frame_id)
     assert bits(decoded.values) == bits(values)
-    assert cdr.decode_stamp(theirs) == stamp_ns
+    assert codec.decode_stamp(theirs) == stamp_ns
 
     # ours -> rclpy, and the same bytes up to the padding
-    ours = cdr.encode_stamped(stamp_ns, frame_id, values)
+    ours = codec.encode(TYPES[cls][0], stamp_ns, frame_id, values)
     assert len(ours) == len(theirs)
     mask = padding_mask(frame_id, len(ours))
     data_bytes = [bytes(np.frombuffer(b, np.uint8)[mask]) for b in (ours, theirs)]
@@ -136,12 +136,12 @@ def test_every_frame_id_length_aligns_like_rclpy(length) -> None:
     """0..20 ASCII characters: every residue of the doubles' alignment, for the 3-, 4-, 6-
     and 7-double layouts."""
     frame_id = "abcdefghijklmnopqrstu"[:length]
-    for cls, (doubles, _, _) in TYPES.items():
-        values = [0.5 + i for i in range(doubles)]
+    for cls, (topic, _, _) in TYPES.items():
+        values = [0.5 + i for i in range(codec.doubles_of(topic))]
         theirs = serialize_message(make(cls, 3, 7, frame_id, values))
-        ours = cdr.encode_stamped(3_000_000_007, frame_id, values)
+        ours = codec.encode(topic, 3_000_000_007, frame_id, values)
         assert len(ours) == len(theirs), (cls.__name__, length)
-        assert cdr.decode_stamped(theirs, doubles) == (3_000_000_007, frame_id, tuple(values))
+        assert codec.decode(topic, theirs) == (3_000_000_007, frame_id, tuple(values))
         assert deserialize_message(ours, cls) == make(cls, 3, 7, frame_id, values)
 
 
@@ -150,9 +150,10 @@ def test_clock_is_rclpys(sec, nanosec) -> None:
     msg = Clock()
     msg.clock.sec, msg.clock.nanosec = sec, nanosec
     stamp_ns = sec * 1_000_000_000 + nanosec
-    assert cdr.encode_clock(stamp_ns) == serialize_message(msg)
-    assert cdr.decode_stamp(serialize_message(msg)) == stamp_ns
-    assert cdr.encode_clock_many(np.array([stamp_ns])) == [serialize_message(msg)]
+    assert codec.encode_clock(stamp_ns) == serialize_message(msg)
+    assert codec.decode_stamp(serialize_message(msg)) == stamp_ns
+    assert codec.decode_clock(serialize_message(msg)) == stamp_ns
+    assert codec.encode_clock_many(np.array([stamp_ns])) == [serialize_message(msg)]
 
 
 @settings(max_examples=50, deadline=None)
@@ -162,43 +163,76 @@ def test_whole_topic_codec_equals_the_per_message_one(frame_id, rows, data) -> N
                                          max_size=rows)), dtype=np.int64)
     values = np.array(data.draw(st.lists(st.lists(any_float, min_size=6, max_size=6),
                                          min_size=rows, max_size=rows)))
-    many = cdr.encode_stamped_many(stamps, values, frame_id)
-    assert many == [cdr.encode_stamped(int(t), frame_id, row.tolist())
+    many = codec.encode_many(topics.FORCE, stamps, values, frame_id)
+    assert many == [codec.encode(topics.FORCE, int(t), frame_id, row.tolist())
                     for t, row in zip(stamps, values, strict=True)]
     theirs = [serialize_message(make(WrenchStamped, *divmod(int(t), 10**9), frame_id,
                                      row.tolist())) for t, row in zip(stamps, values,
                                                                        strict=True)]
-    decoded_stamps, decoded = cdr.decode_stamped_many(theirs, 6)
+    decoded_stamps, decoded = codec.decode_many(topics.FORCE, theirs)
     assert decoded_stamps.tolist() == stamps.tolist()
     assert bits(decoded.ravel()) == bits(values.ravel())
 
 
-def test_mixed_layouts_are_left_to_the_per_message_decoder() -> None:
+def test_mixed_layouts_are_decoded_one_by_one() -> None:
     mixed = [serialize_message(Vector3Stamped()),
              serialize_message(make(Vector3Stamped, 1, 2, "world", [1.0, 2.0, 3.0]))]
-    assert cdr.decode_stamped_many(mixed, 3) is None
-    assert [cdr.decode_stamped(data, 3).frame_id for data in mixed] == ["", "world"]
+    assert [codec.decode(topics.PATH_ERROR, data).frame_id for data in mixed] == ["", "world"]
+    stamps, values = codec.decode_many(topics.PATH_ERROR, mixed)
+    assert stamps.tolist() == [0, 1_000_000_002]
+    assert values.tolist() == [[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]]
 
 
 def test_big_endian_cdr_decodes() -> None:
     """Another DDS vendor may send big-endian CDR (encapsulation 00 00)."""
     data = struct.pack(">4siII6s6x3d", b"\0\0\0\0", 4, 5, 6, b"world\0", 1.5, -2.0, 3.25)
-    assert cdr.decode_stamped(data, 3) == (4_000_000_005, "world", (1.5, -2.0, 3.25))
-    assert cdr.decode_stamp(data) == 4_000_000_005
+    assert codec.decode(topics.PATH_ERROR, data) == (4_000_000_005, "world", (1.5, -2.0, 3.25))
+    assert codec.decode_stamp(data) == 4_000_000_005
 
 
-@pytest.mark.parametrize("data, doubles, problem", [
-    (b"", 3, "not a CDR message"),
-    (b"\x00\x05\x00\x00" + bytes(40), 3, "not a CDR message"),  # unknown encapsulation
-    (serialize_message(Vector3Stamped())[:-1], 3, "are not a header"),  # truncated
-    (serialize_message(Vector3Stamped()), 6, "are not a header"),  # another layout
-    (struct.pack("<4siII", b"\0\1\0\0", 0, 0, 2**31) + bytes(24), 3, "are not a header"),
+@pytest.mark.parametrize("data, topic, problem", [
+    (b"", topics.PATH_ERROR, "not a CDR message"),
+    (b"\x00\x05\x00\x00" + bytes(40), topics.PATH_ERROR,
+     "not a CDR message"),  # unknown encapsulation
+    (serialize_message(Vector3Stamped())[:-1], topics.PATH_ERROR,
+     "are not a header"),  # truncated
+    (serialize_message(Vector3Stamped()), topics.FORCE, "are not a header"),  # another layout
+    (struct.pack("<4siII", b"\0\1\0\0", 0, 0, 2**31) + bytes(24), topics.PATH_ERROR,
+     "are not a header"),
 ])
-def test_bad_bytes_raise_a_cdr_error_that_says_why(data, doubles, problem) -> None:
-    with pytest.raises(cdr.CdrError, match=problem):
-        cdr.decode_stamped(data, doubles)
+def test_bad_bytes_raise_a_cdr_error_that_names_the_topic_and_says_why(data, topic,
+                                                                       problem) -> None:
+    with pytest.raises(codec.CdrError, match=f"^{topic.name}: .*{problem}"):
+        codec.decode(topic, data)
 
 
-def test_an_unencodable_stamp_is_a_cdr_error() -> None:
-    with pytest.raises(cdr.CdrError, match="cannot encode stamp"):
-        cdr.encode_stamped(2**31 * 1_000_000_000, "world", [0.0, 0.0, 0.0])
+def test_an_unencodable_stamp_or_a_wrong_count_is_a_cdr_error() -> None:
+    with pytest.raises(codec.CdrError, match="cannot encode stamp"):
+        codec.encode(topics.PATH_ERROR, 2**31 * 1_000_000_000, "world", [0.0, 0.0, 0.0])
+    with pytest.raises(codec.CdrError, match="2 values, the layout has 3"):
+        codec.encode(topics.PATH_ERROR, 0, "world", [0.0, 0.0])
+    with pytest.raises(codec.CdrError, match="not a fixed-layout chain message"):
+        codec.decode(topics.SEGMENT, b"")
+
+
+def test_whole_topics_equal_rclpy_for_every_frame_id_length() -> None:
+    """(Moved from test_cli: the bag side of the codec.) Poses of 5 stamps, 4 frame_ids."""
+    from std_msgs.msg import Header
+
+    rng = np.random.default_rng(5)
+    for frame in ("", "w", "world", "a_longer_frame_id"):
+        messages = []
+        for k in range(5):
+            values = rng.normal(size=7).tolist()
+            messages.append((make(PoseStamped, k, 999_999_999 - k, frame, values), values))
+        serialized = [serialize_message(m) for m, _ in messages]
+        stamps, decoded = codec.decode_many(topics.PLANT_POSE, serialized)
+        assert stamps.tolist() == [k * 10**9 + 999_999_999 - k for k in range(5)]
+        np.testing.assert_array_equal(decoded, np.array([v for _, v in messages]))
+        encoded = codec.encode_many(topics.PLANT_POSE, stamps, decoded, frame)
+        assert [len(data) for data in encoded] == [len(data) for data in serialized]
+        assert [deserialize_message(data, PoseStamped) for data in encoded] == \
+            [m for m, _ in messages]
+    mixed = [serialize_message(Vector3Stamped()),
+             serialize_message(Vector3Stamped(header=Header(frame_id="world")))]
+    assert codec.decode_many(topics.PATH_ERROR, mixed)[0].tolist() == [0, 0]
