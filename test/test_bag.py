@@ -39,12 +39,12 @@ from trajstab_ros.bag import (
     BagWriteError,
     BagWriter,
     NotABagError,
-    QosProfile,
+    OfferedQos,
     message_definition,
 )
 from trajstab_ros.bag.metadata import BagMetadata
 
-LATCHED = QosProfile(depth=1, durability="transient_local")
+LATCHED = OfferedQos(depth=1, durability="transient_local")
 DT_NS = 10_000_000  # 10 ms steps of the fake run
 
 
@@ -97,14 +97,14 @@ def diagnostics(k: int) -> DiagnosticArray:
 #: A run of the topic contract: (topic, type, QoS, message factory by step or None = once).
 STEPS = 50
 CONTRACT_RUN = [
-    ("/clock", "rosgraph_msgs/msg/Clock", QosProfile(depth=10),
+    ("/clock", "rosgraph_msgs/msg/Clock", OfferedQos(depth=10),
      lambda k: Clock(clock=stamp(k * DT_NS))),
     ("/plant/pose", "geometry_msgs/msg/PoseStamped", LATCHED, pose),
     ("/plant/twist", "geometry_msgs/msg/TwistStamped", LATCHED, twist),
     ("/control/force", "geometry_msgs/msg/WrenchStamped", LATCHED, force),
     ("/trajectory/segment", "std_msgs/msg/String", LATCHED, None),
     ("/trajectory/markers", "visualization_msgs/msg/MarkerArray", LATCHED, None),
-    ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", QosProfile(depth=10), None),
+    ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", OfferedQos(depth=10), None),
 ]
 ONCE = {"/trajectory/segment": String(data="phi1"), "/trajectory/markers": markers(),
         "/diagnostics": diagnostics(7)}

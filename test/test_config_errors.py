@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from trajstab_ros.core import config, scenarios
+from trajstab_ros.core import config, scenarios, schema
 from trajstab_ros.core.config import ConfigError
-from trajstab_ros.core.parameters import ParameterError
+from trajstab_ros.core.schema import ParameterError
 
 Params = dict[str, dict]
 
@@ -143,11 +143,10 @@ def test_the_committed_presets_load_without_error():
 def test_a_malformed_expression_is_a_parameter_error_on_its_own():
     """The check is in the parameter's spec, so validating that one value (as a descriptor
     callback would) already rejects it, naming the parameter."""
-    from trajstab_ros.core import parameters
 
-    specs = {s.name: s for s in parameters.segment_specs("phi1", 2, ["expression"])}
+    specs = {s.name: s for s in schema.segment_specs("phi1", 2, ["expression"])}
     spec = specs["phi1.expression"]
-    assert parameters.validate(spec, "(x-10)**2 + (y-10)**2 - 36")
+    assert schema.validate(spec, "(x-10)**2 + (y-10)**2 - 36")
     with pytest.raises(ParameterError) as info:
-        parameters.validate(spec, "(x-10)**2 + (y-10)**2 - ")
+        schema.validate(spec, "(x-10)**2 + (y-10)**2 - ")
     assert info.value.name == "phi1.expression" and "malformed" in info.value.reason

@@ -8,14 +8,14 @@ import messages as conversions
 import numpy as np
 import pytest
 
-from trajstab_ros.core import parameters as schema
+from trajstab_ros.core import schema
 from trajstab_ros.core.curves import sample_path
 from trajstab_ros.core.guidance import MotionSetpoint
 from trajstab_ros.core.paths import Circle, Cylinder, Line, PlanarPath, Plane, SpaceCurve
 from trajstab_ros.core.plant import Measurement
 from trajstab_ros.nodes.lockstep import StampPairer
 from trajstab_ros.nodes.markers import path_markers
-from trajstab_ros.nodes.params import descriptor_for
+from trajstab_ros.nodes.parameters import descriptor_for
 
 # --------------------------------------------------------------------------- pairing
 

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from trajstab_ros.core import config, parameters, scenarios
-from trajstab_ros.core.parameters import ParameterError, ParamSpec, validate
+from trajstab_ros.core import config, scenarios, schema
+from trajstab_ros.core.schema import ParameterError, ParamSpec, validate
 
 GAIN = ParamSpec("k_e", "double", 10.0, "gain", low=0.0)
 SPEED_LIMIT = ParamSpec("speed", "double", 2.0, "speed", low=-10.0, high=10.0)
@@ -15,7 +15,7 @@ COUNT = ParamSpec("wait_for_subscribers", "integer", 1, "count", low=0, high=100
 FLAG = ParamSpec("normalized", "bool", False, "flag")
 MODE = ParamSpec("mode", "string", "lockstep", "mode", choices=("lockstep", "realtime"))
 VECTOR = ParamSpec("initial_position", "double_array", (0.0, 0.0, 0.0), "p", lengths=(3,))
-INERTIA = parameters.node_specs("plant")["inertia"]
+INERTIA = schema.node_specs("plant")["inertia"]
 NAMES = ParamSpec("segments", "string_array", None, "segments")
 
 
@@ -59,8 +59,8 @@ def test_good_values_come_back_canonical():
 
 
 def test_every_spec_is_described_and_expressible_as_a_ros_descriptor():
-    for node in parameters.NODE_NAMES:
-        for spec in parameters.node_specs(node).values():
+    for node in schema.NODE_NAMES:
+        for spec in schema.node_specs(node).values():
             assert spec.description, spec.name
             for bound in (spec.low, spec.high):
                 assert bound is None or (isinstance(bound, (int, float))
@@ -72,15 +72,15 @@ def test_every_spec_is_described_and_expressible_as_a_ros_descriptor():
 
 
 def test_segment_specs_depend_on_the_shape():
-    circle = {s.name for s in parameters.segment_specs("phi1", 2, ["circle"])}
+    circle = {s.name for s in schema.segment_specs("phi1", 2, ["circle"])}
     assert circle == {"phi1.switch", "phi1.duration", "phi1.tolerance", "phi1.shape",
                       "phi1.center", "phi1.radius"}
-    space = {s.name for s in parameters.segment_specs("curve", 3, ["cylinder", "plane"])}
+    space = {s.name for s in schema.segment_specs("curve", 3, ["cylinder", "plane"])}
     assert {"curve.surface1.shape", "curve.surface1.radius", "curve.surface2.normal",
             "curve.surface2.offset"} <= space
     with pytest.raises(ParameterError, match="'sphere' is not one of"):
-        parameters.segment_specs("phi1", 2, ["sphere"])
-    assert parameters.shape_parameter_names("curve", 3) == ("curve.surface1.shape",
+        schema.segment_specs("phi1", 2, ["sphere"])
+    assert schema.shape_parameter_names("curve", 3) == ("curve.surface1.shape",
                                                             "curve.surface2.shape")
 
 
@@ -91,10 +91,10 @@ def _q1_trajectory() -> dict:
 def test_segments_must_name_defined_segments():
     params = {**_q1_trajectory(), "segments": ["phi1", "x"]}
     with pytest.raises(ParameterError) as info:
-        parameters.validate_node("trajectory_manager", params)
+        schema.validate_node("trajectory_manager", params)
     assert info.value.name == "segments" and info.value.reason == "unknown segment 'x'"
     with pytest.raises(ParameterError, match="listed twice"):
-        parameters.validate_node("trajectory_manager",
+        schema.validate_node("trajectory_manager",
                                  {**_q1_trajectory(), "segments": ["phi1", "phi1"]})
 
 
@@ -108,7 +108,7 @@ def test_segments_must_name_defined_segments():
 ])
 def test_node_validation_names_the_bad_parameter(change, name, reason):
     with pytest.raises(ParameterError) as info:
-        parameters.validate_node("trajectory_manager", {**_q1_trajectory(), **change})
+        schema.validate_node("trajectory_manager", {**_q1_trajectory(), **change})
     assert info.value.name == name and reason in info.value.reason
 
 
@@ -116,11 +116,11 @@ def test_missing_required_segment_key_is_reported():
     params = _q1_trajectory()
     del params["phi1.radius"]
     with pytest.raises(ParameterError, match="phi1.radius.*required"):
-        parameters.validate_node("trajectory_manager", params)
+        schema.validate_node("trajectory_manager", params)
 
 
 def test_defaults_fill_in_and_ros_builtins_are_ignored():
-    values = parameters.validate_node("translational_controller", {"use_sim_time": True})
+    values = schema.validate_node("translational_controller", {"use_sim_time": True})
     assert values == {"mass": 2.3, "k_q": 7.0, "diagnostics_period": 1.0,
                       "wait_for_subscribers": 0}
 

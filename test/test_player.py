@@ -16,7 +16,7 @@ from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
-from trajstab_ros.bag import BagWriter, QosProfile
+from trajstab_ros.bag import BagWriter, OfferedQos
 from trajstab_ros.bag.msgdef import MessageDefinition
 from trajstab_ros.bag.playback import PlaybackSchedule
 from trajstab_ros.nodes.player import Player, playback_qos
@@ -30,11 +30,11 @@ TWIST_TIMES = [5_000_000, 25_000_000, 90_000_000, 250_000_000, 299_000_000]
 
 def write_bag(path: Path) -> Path:
     """Poses and twists (stamp = log time, x = index) and one message of an unknown type."""
-    latched = QosProfile(depth=1, durability="transient_local")
+    latched = OfferedQos(depth=1, durability="transient_local")
     with BagWriter(path) as writer:
         writer.add_topic("/plant/pose", "geometry_msgs/msg/PoseStamped", [latched])
         writer.add_topic("/plant/twist", "geometry_msgs/msg/TwistStamped", [latched])
-        writer.add_topic("/segment", "std_msgs/msg/String", [QosProfile()])
+        writer.add_topic("/segment", "std_msgs/msg/String", [OfferedQos()])
         writer.add_topic("/alien", "alien_msgs/msg/Probe", [],
                          definition=MessageDefinition("alien_msgs/msg/Probe", "ros2msg",
                                                       "float64 x\n"))
@@ -81,12 +81,12 @@ def test_schedule_start_offset_and_clock_ticks():
 
 
 def test_playback_qos_follows_recorded_offers():
-    latched = playback_qos([QosProfile(depth=1, durability="transient_local")] * 2)
+    latched = playback_qos([OfferedQos(depth=1, durability="transient_local")] * 2)
     assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL
     assert latched.reliability == ReliabilityPolicy.RELIABLE and latched.depth == 10
-    mixed = playback_qos([QosProfile(durability="transient_local"), QosProfile()])
+    mixed = playback_qos([OfferedQos(durability="transient_local"), OfferedQos()])
     assert mixed.durability == DurabilityPolicy.VOLATILE  # differing offers: the default
-    assert playback_qos([QosProfile(reliability="best_effort")]).reliability == \
+    assert playback_qos([OfferedQos(reliability="best_effort")]).reliability == \
         ReliabilityPolicy.BEST_EFFORT
 
 

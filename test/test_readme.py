@@ -8,9 +8,9 @@ import pytest
 
 from trajstab_ros import docs
 from trajstab_ros.core.config import loop_config_from_parameters
-from trajstab_ros.core.parameters import NODE_NAMES
 from trajstab_ros.core.reference import run_discrete
 from trajstab_ros.core.scenarios import load_params_file
+from trajstab_ros.core.schema import NODE_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()

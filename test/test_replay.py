@@ -24,8 +24,7 @@ from rclpy.serialization import deserialize_message
 from trajstab_ros import cli
 from trajstab_ros.bag import BagReader
 from trajstab_ros.contract import qos
-from trajstab_ros.core import parameters as schema
-from trajstab_ros.core import scenarios
+from trajstab_ros.core import scenarios, schema
 from trajstab_ros.core.config import (
     trajectory_config_from_parameters,
     translational_config_from_parameters,

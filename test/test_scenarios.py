@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trajstab_ros.core import config, parameters, scenarios
+from trajstab_ros.core import config, scenarios, schema
 from trajstab_ros.core.scenarios import ScenarioError
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
@@ -22,7 +22,7 @@ def test_committed_yaml_equals_what_the_preset_generates(name):
 
 
 def _canonical(params_by_node):
-    return {node: parameters.validate_node(node, values) for node, values in
+    return {node: schema.validate_node(node, values) for node, values in
             params_by_node.items()}
 
 
@@ -115,7 +115,7 @@ def test_missing_file_and_unknown_scenario():
 @pytest.mark.parametrize("name", sorted(scenarios.SCENARIOS))
 def test_preset_transients_stay_far_inside_the_command_limits_and_the_envelope(name):
     """The first 2 s hold the start-up transients (q2 peaks there: 1854 N, 21 m/s). Full
-    runs, measured once (parameters.PLANT_SPECS): no rejection, no envelope exit, margins
+    runs, measured once (schema.PLANT_SPECS): no rejection, no envelope exit, margins
     >= 30x; here at least 10x on the shortened runs."""
     from trajstab_ros.core import reference
 

@@ -24,7 +24,7 @@ from conftest import NodeProcess, next_domain_id, subprocess_environment
 from geometry_msgs.msg import PoseStamped
 from rclpy.serialization import serialize_message
 
-from trajstab_ros.bag import BagWriter, QosProfile
+from trajstab_ros.bag import BagWriter, OfferedQos
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "q2.yaml"
@@ -50,7 +50,7 @@ def handlers_installed(pid: int) -> bool:
 def write_loop_bag(path: Path) -> Path:
     """One second of plant/pose at 1 kHz: the player, looping it, is always mid-playback."""
     with BagWriter(path) as writer:
-        writer.add_topic("/plant/pose", "geometry_msgs/msg/PoseStamped", [QosProfile()])
+        writer.add_topic("/plant/pose", "geometry_msgs/msg/PoseStamped", [OfferedQos()])
         message = PoseStamped()
         for k in range(1000):
             message.header.stamp.nanosec = k * 1_000_000

@@ -220,7 +220,7 @@ def params_file(directory: Path) -> Path:
 def _scenario_parameters(steps: int, **plant_overrides: Any) -> dict[str, dict[str, Any]]:
     """The Q2 preset's parameters with the plant running ``steps`` steps."""
     from trajstab_ros.core import scenarios
-    from trajstab_ros.core.parameters import PLANT
+    from trajstab_ros.core.schema import PLANT
 
     scenario = scenarios.get_scenario(SCENARIO)
     dt = scenario.parameters[PLANT]["dt"]
@@ -720,7 +720,7 @@ def bench_realtime(warmup: float, window: float, domain_id: int,
     import numpy as np
     from rclpy.task import Future
 
-    from trajstab_ros.core.parameters import PLANT
+    from trajstab_ros.core.schema import PLANT
     from trajstab_ros.nodes.graph import to_ros_parameters
     from trajstab_ros.nodes.plant import PlantNode
 

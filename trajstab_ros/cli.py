@@ -153,7 +153,7 @@ def apply_override(parameters: dict[str, dict[str, Any]], text: str) -> list[str
 
     Without a node prefix the value goes to every node of the run that declares the
     parameter (``mass`` -> plant and translational_controller)."""
-    from trajstab_ros.core import parameters as schema
+    from trajstab_ros.core import schema
 
     if ":=" not in text:
         raise CliError(f"-p '{text}': expected [node.]name:=value", EXIT_USAGE)
@@ -183,7 +183,7 @@ def apply_override(parameters: dict[str, dict[str, Any]], text: str) -> list[str
 
 def build_setup(args: argparse.Namespace) -> RunSetup:
     """Scenario + --params + -p + --duration/--rate, validated into a loop config."""
-    from trajstab_ros.core import parameters as schema
+    from trajstab_ros.core import schema
     from trajstab_ros.core.config import ConfigError, loop_config_from_parameters
 
     name, parameters = load_scenario(args.scenario)
@@ -392,7 +392,7 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
     from rclpy.experimental import EventsExecutor
 
     from trajstab_ros.bag import BagError
-    from trajstab_ros.core import parameters as schema
+    from trajstab_ros.core import schema
     from trajstab_ros.core.config import ConfigError
     from trajstab_ros.nodes.graph import build_graph
     from trajstab_ros.nodes.run_monitor import RunMonitorNode

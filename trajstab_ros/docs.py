@@ -4,7 +4,7 @@
 """
 from __future__ import annotations
 
-from trajstab_ros.core.parameters import NODE_NAMES, NODE_SPECS, ParamSpec
+from trajstab_ros.core.schema import NODE_NAMES, NODE_SPECS, ParamSpec
 
 
 def _format(value: object) -> str:

@@ -28,7 +28,7 @@ from trajstab_ros.analysis import Series, first_order_distance
 from trajstab_ros.bag import BagReader, BagWriter
 from trajstab_ros.contract import codec, qos, topics
 from trajstab_ros.contract.topics import Topic
-from trajstab_ros.core import parameters as schema
+from trajstab_ros.core import schema
 from trajstab_ros.core.config import LoopConfig, segment_path_spec
 from trajstab_ros.core.paths import PlanarPath
 from trajstab_ros.core.plant import seconds

@@ -17,7 +17,7 @@ from trajstab_ros.bag.errors import (
 )
 from trajstab_ros.bag.metadata import BagMetadata, TopicMetadata
 from trajstab_ros.bag.msgdef import message_definition, type_description_hash
-from trajstab_ros.bag.qos import QosProfile
+from trajstab_ros.bag.qos import OfferedQos
 from trajstab_ros.bag.reader import BagMessage, BagReader, TopicSummary
 from trajstab_ros.bag.writer import DEFAULT_CHUNK_SIZE, BagWriter
 
@@ -35,7 +35,7 @@ __all__ = [
     "BagWriter",
     "MessageDefinitionError",
     "NotABagError",
-    "QosProfile",
+    "OfferedQos",
     "TopicMetadata",
     "TopicSummary",
     "message_definition",

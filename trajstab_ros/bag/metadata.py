@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-from trajstab_ros.bag.qos import QosProfile, qos_list_from_yaml
+from trajstab_ros.bag.qos import OfferedQos, qos_list_from_yaml
 
 #: The metadata format version rosbag2 writes on Jazzy.
 METADATA_VERSION = 9
@@ -28,7 +28,7 @@ class TopicMetadata:
     name: str
     type: str
     serialization_format: str = "cdr"
-    offered_qos_profiles: list[QosProfile] = field(default_factory=list)
+    offered_qos_profiles: list[OfferedQos] = field(default_factory=list)
     type_description_hash: str = ""
 
     def to_dict(self) -> dict[str, Any]:

@@ -26,7 +26,7 @@ _LIVELINESS = {0: "system_default", 1: "automatic", 3: "manual_by_topic", 4: "un
 
 
 @dataclass(frozen=True)
-class QosProfile:
+class OfferedQos:
     """One offered QoS profile. Durations in nanoseconds (INFINITE_NS = infinite)."""
 
     history: str = "keep_last"
@@ -54,7 +54,7 @@ class QosProfile:
         }
 
     @classmethod
-    def from_dict(cls, item: Mapping[str, Any]) -> QosProfile:
+    def from_dict(cls, item: Mapping[str, Any]) -> OfferedQos:
         """Parse one profile of any metadata version (integer or string policies)."""
         return cls(
             history=_policy(item.get("history", "unknown"), _HISTORY),
@@ -100,7 +100,7 @@ def _policy(value: Any, names: Sequence[str] | Mapping[int, str]) -> str:
     return str(value).lower()
 
 
-def qos_list_to_yaml(profiles: Iterable[QosProfile]) -> str:
+def qos_list_to_yaml(profiles: Iterable[OfferedQos]) -> str:
     """The channel-metadata string: the v9 sequence as YAML text (no trailing newline)."""
     items = [p.to_dict() for p in profiles]
     if not items:
@@ -108,7 +108,7 @@ def qos_list_to_yaml(profiles: Iterable[QosProfile]) -> str:
     return yaml.safe_dump(items, sort_keys=False, default_flow_style=False).rstrip("\n")
 
 
-def qos_list_from_yaml(value: Any) -> list[QosProfile]:
+def qos_list_from_yaml(value: Any) -> list[OfferedQos]:
     """Profiles from a metadata value: a YAML string (channel metadata, v<=8) or a sequence."""
     if value is None or value == "":
         return []
@@ -121,4 +121,4 @@ def qos_list_from_yaml(value: Any) -> list[QosProfile]:
             return []
     if not isinstance(value, list):
         raise ValueError("offered_qos_profiles is not a sequence")
-    return [QosProfile.from_dict(item) for item in value if isinstance(item, Mapping)]
+    return [OfferedQos.from_dict(item) for item in value if isinstance(item, Mapping)]

@@ -36,7 +36,7 @@ from trajstab_ros.bag.errors import (
     NotABagError,
 )
 from trajstab_ros.bag.metadata import BagMetadata
-from trajstab_ros.bag.qos import QosProfile, qos_list_from_yaml
+from trajstab_ros.bag.qos import OfferedQos, qos_list_from_yaml
 from trajstab_ros.bag.writer import METADATA_FILE
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -75,7 +75,7 @@ class TopicSummary:
     type: str
     message_count: int = 0
     serialization_format: str = "cdr"
-    offered_qos_profiles: list[QosProfile] = field(default_factory=list)
+    offered_qos_profiles: list[OfferedQos] = field(default_factory=list)
     type_description_hash: str = ""
     schema_encoding: str = ""
     definition: str = ""

@@ -38,7 +38,7 @@ from trajstab_ros.bag.msgdef import (
     normalize_type_name,
     type_description_hash,
 )
-from trajstab_ros.bag.qos import QosProfile, qos_list_to_yaml
+from trajstab_ros.bag.qos import OfferedQos, qos_list_to_yaml
 
 #: mcap's C++ default chunk size, which rosbag2 uses.
 DEFAULT_CHUNK_SIZE = 768 * 1024
@@ -117,7 +117,7 @@ class BagWriter:
         self,
         name: str,
         type_name: str,
-        offered_qos_profiles: Iterable[QosProfile] = (),
+        offered_qos_profiles: Iterable[OfferedQos] = (),
         type_hash: str | None = None,
         definition: MessageDefinition | None = None,
     ) -> TopicMetadata:

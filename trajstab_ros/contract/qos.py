@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from trajstab_ros.bag import QosProfile as BagQosProfile
+from trajstab_ros.bag import OfferedQos
 from trajstab_ros.contract.topics import Topic
 
 #: Publishers of plant/pose, plant/twist, trajectory/*_setpoint, trajectory/error,
@@ -67,9 +67,9 @@ SUBSCRIPTION: dict[str, QoSProfile] = {
     "diagnostics": DIAGNOSTICS}
 
 
-def from_endpoint(profile: QoSProfile) -> BagQosProfile:
+def from_endpoint(profile: QoSProfile) -> OfferedQos:
     """An rclpy QoSProfile (as offered by a publisher) in the bag's representation."""
-    return BagQosProfile(
+    return OfferedQos(
         history=profile.history.name.lower(),
         depth=int(profile.depth),
         reliability=profile.reliability.name.lower(),
@@ -82,6 +82,6 @@ def from_endpoint(profile: QoSProfile) -> BagQosProfile:
     )
 
 
-def offered(topic: Topic) -> BagQosProfile:
+def offered(topic: Topic) -> OfferedQos:
     """What ``topic``'s publisher offers, as a bag stores it (metadata.yaml, MCAP)."""
     return from_endpoint(PUBLISHER[topic.role])

@@ -2,7 +2,7 @@
 
 Input: one node's parameters as a flat mapping with dotted names, exactly as ROS flattens a
 nested yaml (``'phi1.shape'``, ``'curve.surface1.radius'``). Every value is validated by
-``parameters.validate_node`` first. Output: frozen dataclasses; a node that changes a
+``schema.validate_node`` first. Output: frozen dataclasses; a node that changes a
 parameter at run time merges the new value into its dict and builds the config again
 (paths are cached, so that is cheap), then hands it to the logic (``TrajectoryLogic.
 reconfigure`` keeps the schedule's state). Errors are ``ConfigError`` naming the node, the
@@ -18,15 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from trajstab_ros.core import attitude, parameters
+from trajstab_ros.core import attitude, schema
 from trajstab_ros.core.guidance import FieldGains, PassivityGains, TaskSpaceGains
-from trajstab_ros.core.parameters import (
-    ATTITUDE_CONTROLLER,
-    PLANT,
-    TRAJECTORY_MANAGER,
-    TRANSLATIONAL_CONTROLLER,
-    ParameterError,
-)
 from trajstab_ros.core.paths import Path, PathError, path_from_spec
 from trajstab_ros.core.plant import (
     RigidBodyParams,
@@ -36,6 +29,13 @@ from trajstab_ros.core.plant import (
     seconds,
 )
 from trajstab_ros.core.schedule import Segment
+from trajstab_ros.core.schema import (
+    ATTITUDE_CONTROLLER,
+    PLANT,
+    TRAJECTORY_MANAGER,
+    TRANSLATIONAL_CONTROLLER,
+    ParameterError,
+)
 from trajstab_ros.core.validation import Envelope
 
 
@@ -96,7 +96,7 @@ class TrajectoryConfig:
 
     @property
     def dim(self) -> int:
-        return parameters.law_dim(self.law)
+        return schema.law_dim(self.law)
 
     @property
     def gains(self) -> FieldGains | TaskSpaceGains | PassivityGains:
@@ -140,7 +140,7 @@ class LoopConfig:
 
 def _validated(node: str, params: Mapping[str, Any]) -> dict[str, Any]:
     try:
-        return parameters.validate_node(node, params)
+        return schema.validate_node(node, params)
     except ParameterError as exc:
         raise ConfigError(node, exc.name, exc.reason) from None
 
@@ -152,7 +152,7 @@ def plant_config_from_parameters(params: Mapping[str, Any]) -> PlantConfig:
     if step_ns < 1:
         raise ConfigError(PLANT, "dt", f"must be at least 1 ns (got {values['dt']:g} s)")
     try:
-        body = RigidBodyParams(values["mass"], parameters.inertia_matrix(values["inertia"]))
+        body = RigidBodyParams(values["mass"], schema.inertia_matrix(values["inertia"]))
     except ValueError as exc:
         raise ConfigError(PLANT, "inertia", str(exc)) from None
     state = make_state(values["initial_position"], values["initial_velocity"],
@@ -198,7 +198,7 @@ def trajectory_config_from_parameters(params: Mapping[str, Any]) -> TrajectoryCo
     """The trajectory manager's config. Raises ConfigError (also for a path that paths.py
     rejects, naming the segment)."""
     values = _validated(TRAJECTORY_MANAGER, params)
-    dim = parameters.law_dim(values["law"])
+    dim = schema.law_dim(values["law"])
     segments = []
     for name in values["segments"]:
         spec = segment_path_spec(values, name, dim)
@@ -235,7 +235,7 @@ def attitude_config_from_parameters(params: Mapping[str, Any]) -> AttitudeConfig
     values = _validated(ATTITUDE_CONTROLLER, params)
     target = np.array(values["target_rotvec"], dtype=float)
     return AttitudeConfig(
-        law=values["law"], inertia=parameters.inertia_matrix(values["inertia"]),
+        law=values["law"], inertia=schema.inertia_matrix(values["inertia"]),
         q2=attitude.Q2AttitudeGains(k_r=values["k_r"], k_omega=values["k_omega"]),
         q3=attitude.Q3AttitudeGains(k_w=values["k_w"], k_omega=values["k_omega"]),
         target_rotvec=target, target_rotation=attitude.rotvec_to_matrix(target),
@@ -251,10 +251,10 @@ CONFIG_BUILDERS = {
 
 
 def config_from_parameters(node: str, params: Mapping[str, Any]) -> Any:
-    """Dispatch on the node name (one of parameters.NODE_NAMES)."""
+    """Dispatch on the node name (one of schema.NODE_NAMES)."""
     if node not in CONFIG_BUILDERS:
         raise ConfigError(node, "-", f"unknown node; expected one of "
-                          f"{', '.join(parameters.NODE_NAMES)}")
+                          f"{', '.join(schema.NODE_NAMES)}")
     return CONFIG_BUILDERS[node](params)
 
 
@@ -262,10 +262,10 @@ def loop_config_from_parameters(params_by_node: Mapping[str, Mapping[str, Any]])
     """The closed loop from {node_name: flat parameters}. plant, trajectory_manager and
     translational_controller are required; attitude_controller is optional and must be
     present exactly when the plant's expect_torque is true."""
-    unknown = sorted(set(params_by_node) - set(parameters.NODE_NAMES))
+    unknown = sorted(set(params_by_node) - set(schema.NODE_NAMES))
     if unknown:
         raise ConfigError(unknown[0], "-", "unknown node; expected one of "
-                          f"{', '.join(parameters.NODE_NAMES)}")
+                          f"{', '.join(schema.NODE_NAMES)}")
     for node in (PLANT, TRAJECTORY_MANAGER, TRANSLATIONAL_CONTROLLER):
         if node not in params_by_node:
             raise ConfigError(node, "-", "no parameters for this node (the loop needs it)")

@@ -25,7 +25,7 @@ from typing import Any
 
 import yaml
 
-from trajstab_ros.core.parameters import (
+from trajstab_ros.core.schema import (
     ATTITUDE_CONTROLLER,
     NODE_NAMES,
     PLANT,

@@ -28,7 +28,7 @@ from rclpy.task import Future
 
 from trajstab_ros.contract import topics
 from trajstab_ros.contract.topics import Topic
-from trajstab_ros.core import parameters as schema
+from trajstab_ros.core import schema
 from trajstab_ros.nodes.attitude_controller import AttitudeControllerNode
 from trajstab_ros.nodes.collector import CollectorNode, RunData
 from trajstab_ros.nodes.plant import PlantNode

@@ -51,8 +51,8 @@ from rclpy.task import Future
 
 from trajstab_ros.contract import codec, ports, topics
 from trajstab_ros.contract.codec import InvalidMessage
-from trajstab_ros.core import parameters as schema
 from trajstab_ros.core import plant as rigid_body
+from trajstab_ros.core import schema
 from trajstab_ros.core.config import ConfigError, PlantConfig
 from trajstab_ros.core.validation import (
     FORCE,
@@ -64,7 +64,7 @@ from trajstab_ros.core.validation import (
     divergence_message,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
-from trajstab_ros.nodes.params import NodeParameters, describe
+from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
 COMMAND_TOPICS = {FORCE: topics.FORCE, TORQUE: topics.TORQUE}

@@ -27,7 +27,7 @@ from pathlib import Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from trajstab_ros.bag import BagEmptyError, BagError, BagReader, QosProfile, TopicSummary
+from trajstab_ros.bag import BagEmptyError, BagError, BagReader, OfferedQos, TopicSummary
 from trajstab_ros.bag.msgdef import MessageDefinitionError, split_type_name
 from trajstab_ros.bag.playback import PlaybackSchedule
 from trajstab_ros.contract import codec, ports
@@ -50,7 +50,7 @@ class PlayedMessage:
     pass_index: int
 
 
-def playback_qos(recorded: Sequence[QosProfile]) -> QoSProfile:
+def playback_qos(recorded: Sequence[OfferedQos]) -> QoSProfile:
     """The publisher QoS for a topic recorded with these offers (ros2 bag play's rule).
 
     If every recorded offer has the same compatibility-relevant policies, offer those;

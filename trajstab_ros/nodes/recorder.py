@@ -2,7 +2,7 @@
 
 ``ros2 run trajstab_ros recorder [-o DIR] [--topics T ...]`` or ``Recorder(...)`` in-process
 (e.g. next to the lockstep graph in one executor). Default topics: the whole topic contract
-of ARCHITECTURE.md (relative names resolve in the node's namespace) plus ``/clock`` and
+(``contract.topics``; relative names resolve in the node's namespace) plus ``/clock`` and
 ``/diagnostics``. A topic outside the contract is recorded once its type is discovered on
 the graph.
 

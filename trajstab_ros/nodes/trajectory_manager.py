@@ -28,14 +28,14 @@ from std_msgs.msg import String
 from trajstab_ros.contract import codec, ports, topics
 from trajstab_ros.contract.codec import InvalidMessage, Stamped
 from trajstab_ros.contract.topics import Topic
-from trajstab_ros.core import parameters as schema
+from trajstab_ros.core import schema
 from trajstab_ros.core.config import TrajectoryConfig
 from trajstab_ros.core.controllers import TrajectoryLogic
 from trajstab_ros.core.plant import seconds
 from trajstab_ros.nodes.diagnostics import ERROR, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
 from trajstab_ros.nodes.markers import path_markers
-from trajstab_ros.nodes.params import NodeParameters, describe
+from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
 POSE, TWIST = topics.PLANT_POSE, topics.PLANT_TWIST

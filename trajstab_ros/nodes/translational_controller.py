@@ -17,13 +17,13 @@ from rclpy.node import Node
 from trajstab_ros.contract import codec, ports, topics
 from trajstab_ros.contract.codec import InvalidMessage, Stamped
 from trajstab_ros.contract.topics import Topic
-from trajstab_ros.core import parameters as schema
+from trajstab_ros.core import schema
 from trajstab_ros.core.config import TranslationalConfig
 from trajstab_ros.core.controllers import translational_command
 from trajstab_ros.core.plant import Measurement, seconds
 from trajstab_ros.nodes.diagnostics import ERROR, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
-from trajstab_ros.nodes.params import NodeParameters, describe
+from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
 TWIST, VELOCITY, ACCEL = topics.PLANT_TWIST, topics.VELOCITY_SETPOINT, topics.ACCEL_SETPOINT

@@ -27,7 +27,7 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from trajstab_ros.core import parameters as schema
+from trajstab_ros.core import schema
 from trajstab_ros.core.config import ConfigError, config_from_parameters
 
 _ROS_TYPES = {
