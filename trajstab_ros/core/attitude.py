@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from trajstab_ros.core.plant import cross3
+
 
 @dataclass(frozen=True)
 class Q2AttitudeGains:
@@ -206,9 +208,9 @@ def _jr_inverse_coefficient(theta_sq: float) -> float:
 
 def _right_jacobian_inverse_times(rotvec: np.ndarray, vector: np.ndarray) -> np.ndarray:
     """J_r⁻¹(n) v = v + n×v/2 + c n×(n×v) without forming the matrix (hot path)."""
-    n_cross_v = _cross(rotvec, vector)
+    n_cross_v = cross3(rotvec, vector)
     coefficient = _jr_inverse_coefficient(float(rotvec @ rotvec))
-    return vector + 0.5 * n_cross_v + coefficient * _cross(rotvec, n_cross_v)
+    return vector + 0.5 * n_cross_v + coefficient * cross3(rotvec, n_cross_v)
 
 
 def inertia_matrix(inertia: np.ndarray) -> np.ndarray:
@@ -221,11 +223,6 @@ def inertia_matrix(inertia: np.ndarray) -> np.ndarray:
     if values.shape == (3, 3):
         return values
     raise ValueError(f"inertia must have 3, 9 or 3x3 values, got shape {values.shape}")
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
 
 
 def _zero_command() -> AttitudeCommand:
@@ -276,7 +273,7 @@ def q2_torque(inertia: np.ndarray, rotation: np.ndarray, omega_body: np.ndarray,
             and np.isfinite(omega).all()):
         return _zero_command()
     error = q2_rotation_error(rotation, target)
-    torque = _cross(omega, inertia @ omega) - gains.k_omega * omega - gains.k_r * error
+    torque = cross3(omega, inertia @ omega) - gains.k_omega * omega - gains.k_r * error
     angle = geodesic_angle(rotation, target)
     # At π from the target e_r = -sin(π)·axis = 0: no restoring torque (unstable equilibrium).
     return _finite_command(AttitudeCommand(torque, angle, error, math.pi - angle < _NEAR_PI))
@@ -296,11 +293,11 @@ def q3_desired_rate(rotvec: np.ndarray, target_rotvec: np.ndarray, k_w: float,
     n = rotvec
     n_c = target_rotvec
     gap = 1.0 - float(n @ n_c)
-    s_n = _cross(n, n_c)  # the seed's S(n_c) n
+    s_n = cross3(n, n_c)  # the seed's S(n_c) n
     omega_d = (-k_w * gap) * s_n
     n_dot = _right_jacobian_inverse_times(n, omega_body)
     # ∂ω_d/∂n ṅ = -k_w (gap S(n_c) ṅ - (S(n_c) n)(n_cᵀ ṅ))
-    omega_d_dot = -k_w * (gap * _cross(n_dot, n_c) - s_n * float(n_c @ n_dot))
+    omega_d_dot = -k_w * (gap * cross3(n_dot, n_c) - s_n * float(n_c @ n_dot))
     return omega_d, omega_d_dot
 
 
@@ -326,13 +323,13 @@ def q3_torque(inertia: np.ndarray, rotation: np.ndarray, omega_body: np.ndarray,
     # The log map (and so n and ṅ) jumps at π: flag it.
     singular = math.pi - math.sqrt(float(n @ n)) < _NEAR_PI
     gap = 1.0 - float(n @ n_c)
-    n_cross_target = _cross(n, n_c)
+    n_cross_target = cross3(n, n_c)
     offset = n - n_c
     if (math.sqrt(float(n_cross_target @ n_cross_target)) < _Q3_NO_RATE
             and abs(gap) > _Q3_NO_RATE and math.sqrt(float(offset @ offset)) > _Q3_NO_RATE):
         singular = True
     omega_d, omega_d_dot = q3_desired_rate(n, n_c, gains.k_w, omega)
-    torque = (_cross(omega, inertia @ omega) + inertia @ omega_d_dot
+    torque = (cross3(omega, inertia @ omega) + inertia @ omega_d_dot
               - gains.k_omega * (omega - omega_d))
     angle = geodesic_angle(rotation, _target_matrix(float(n_c[0]), float(n_c[1]),
                                                      float(n_c[2])))

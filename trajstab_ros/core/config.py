@@ -152,7 +152,7 @@ def plant_config_from_parameters(params: Mapping[str, Any]) -> PlantConfig:
     if step_ns < 1:
         raise ConfigError(PLANT, "dt", f"must be at least 1 ns (got {values['dt']:g} s)")
     try:
-        body = RigidBodyParams(values["mass"], schema.inertia_matrix(values["inertia"]))
+        body = RigidBodyParams(values["mass"], attitude.inertia_matrix(values["inertia"]))
     except ValueError as exc:
         raise ConfigError(PLANT, "inertia", str(exc)) from None
     state = make_state(values["initial_position"], values["initial_velocity"],
@@ -235,7 +235,7 @@ def attitude_config_from_parameters(params: Mapping[str, Any]) -> AttitudeConfig
     values = _validated(ATTITUDE_CONTROLLER, params)
     target = np.array(values["target_rotvec"], dtype=float)
     return AttitudeConfig(
-        law=values["law"], inertia=schema.inertia_matrix(values["inertia"]),
+        law=values["law"], inertia=attitude.inertia_matrix(values["inertia"]),
         q2=attitude.Q2AttitudeGains(k_r=values["k_r"], k_omega=values["k_omega"]),
         q3=attitude.Q3AttitudeGains(k_w=values["k_w"], k_omega=values["k_omega"]),
         target_rotvec=target, target_rotation=attitude.rotvec_to_matrix(target),

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trajstab_ros.core.paths import PlanarPath, SpaceCurve, evaluate
+from trajstab_ros.core.vec3 import Vec3, cross, dot, scaled
 
 # Below this gradient norm (φ units per metre) the path's normal and tangent are undefined
 # and J is not invertible. Q1 then drops u_s (and uses the plain field); Q2/Q3 divide by
@@ -232,24 +233,9 @@ def field_setpoint(path: PlanarPath, position: np.ndarray, velocity: np.ndarray,
 # --------------------------------------------------------------------------- Q2 / Q3
 
 
-Vec3 = tuple[float, float, float]
-
-
-def _dot(a: Vec3, b: Vec3) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _cross3(a: Vec3, b: Vec3) -> Vec3:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _scaled(k: float, a: Vec3) -> Vec3:
-    return (k * a[0], k * a[1], k * a[2])
-
-
 def _unit_rate(unit: Vec3, rate: Vec3, norm: float) -> Vec3:
     """d/dt(w/‖w‖) = (I - ŵŵᵀ) ẇ/‖w‖ for ŵ = ``unit``, ẇ = ``rate``."""
-    along = _dot(unit, rate)
+    along = dot(unit, rate)
     return ((rate[0] - unit[0] * along) / norm, (rate[1] - unit[1] * along) / norm,
             (rate[2] - unit[2] * along) / norm)
 
@@ -294,8 +280,8 @@ class CurveFrame:
 
     def rate_times(self, velocity: Vec3) -> Vec3:
         """J̇ q̇."""
-        return (_dot(self.tangent_rate, velocity), _dot(self.normal1_rate, velocity),
-                _dot(self.normal2_rate, velocity))
+        return (dot(self.tangent_rate, velocity), dot(self.normal1_rate, velocity),
+                dot(self.normal2_rate, velocity))
 
     def solve(self, rhs: Vec3) -> np.ndarray:
         """J⁻¹ rhs. Closed form from the rows' cross products (t̂ ⊥ both normals gives
@@ -304,8 +290,8 @@ class CurveFrame:
             return np.linalg.pinv(self.jacobian, rcond=SINE_EPS) @ np.asarray(rhs, float)
         t, n1, n2 = self.tangent, self.normal1, self.normal2
         # Columns of J⁻¹: (n1×n2)/det = t̂, (n2×t̂)/det, (t̂×n1)/det; det = t̂·(n1×n2) > 0.
-        col1, col2 = _cross3(n2, t), _cross3(t, n1)
-        det = _dot(t, _cross3(n1, n2))
+        col1, col2 = cross(n2, t), cross(t, n1)
+        det = dot(t, cross(n1, n2))
         b0, b1, b2 = rhs[0], rhs[1] / det, rhs[2] / det
         return np.array([t[0] * b0 + col1[0] * b1 + col2[0] * b2,
                          t[1] * b0 + col1[1] * b1 + col2[1] * b2,
@@ -316,7 +302,7 @@ def _field_at(phi, position: np.ndarray, velocity: Vec3):
     value, grad, hess = evaluate(phi, position)
     g = tuple(grad.tolist())
     h = hess.tolist()
-    hv = (_dot(h[0], velocity), _dot(h[1], velocity), _dot(h[2], velocity))
+    hv = (dot(h[0], velocity), dot(h[1], velocity), dot(h[2], velocity))
     h_inf = max(abs(h[0][0]) + abs(h[0][1]) + abs(h[0][2]),
                 abs(h[1][0]) + abs(h[1][1]) + abs(h[1][2]),
                 abs(h[2][0]) + abs(h[2][1]) + abs(h[2][2]))
@@ -329,10 +315,10 @@ def curve_frame(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray) ->
     v: Vec3 = (float(velocity[0]), float(velocity[1]), float(velocity[2]))
     phi1, grad1, hess1_v, h1_inf = _field_at(path.phi1, q, v)
     phi2, grad2, hess2_v, h2_inf = _field_at(path.phi2, q, v)
-    norm1 = math.sqrt(_dot(grad1, grad1))
-    norm2 = math.sqrt(_dot(grad2, grad2))
-    cross = _cross3(grad1, grad2)
-    norm_c = math.sqrt(_dot(cross, cross))
+    norm1 = math.sqrt(dot(grad1, grad1))
+    norm2 = math.sqrt(dot(grad2, grad2))
+    normal_cross = cross(grad1, grad2)
+    norm_c = math.sqrt(dot(normal_cross, normal_cross))
     # (the norms overflow to inf for absurd states: no usable frame there either)
     if not all(map(math.isfinite, (phi1, phi2, *grad1, *grad2, *hess1_v, *hess2_v, h1_inf,
                                    h2_inf, norm1, norm2, norm_c))):
@@ -342,10 +328,10 @@ def curve_frame(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray) ->
     singular = norm1 < GRADIENT_EPS or norm2 < GRADIENT_EPS or norm_c < sine_floor
     near_singular = (_near_critical(norm1, h1_inf) or _near_critical(norm2, h2_inf)
                      or norm_c < NEAR_SINE * norm1 * norm2)
-    tangent = _scaled(1.0 / max(norm_c, sine_floor), cross)
-    normal1 = _scaled(1.0 / max(norm1, GRADIENT_EPS), grad1)
-    normal2 = _scaled(1.0 / max(norm2, GRADIENT_EPS), grad2)
-    c1, c2 = _cross3(hess1_v, grad2), _cross3(grad1, hess2_v)
+    tangent = scaled(1.0 / max(norm_c, sine_floor), normal_cross)
+    normal1 = scaled(1.0 / max(norm1, GRADIENT_EPS), grad1)
+    normal2 = scaled(1.0 / max(norm2, GRADIENT_EPS), grad2)
+    c1, c2 = cross(hess1_v, grad2), cross(grad1, hess2_v)
     cross_rate = (c1[0] + c2[0], c1[1] + c2[1], c1[2] + c2[2])
     # Where a direction is undefined (regularised norm) its rate is taken as zero: the
     # feed-forward then stays bounded instead of scaling with 1/eps.
@@ -376,16 +362,16 @@ def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.nda
     if frame is None:
         return _unusable()
     v: Vec3 = (float(velocity[0]), float(velocity[1]), float(velocity[2]))
-    speed_along = _dot(frame.tangent, v)
+    speed_along = dot(frame.tangent, v)
     u_s = gains.k_s * (gains.speed - speed_along)
-    u_e1 = -gains.k1_e1 * _dot(frame.grad1, v) - gains.k2_e1 * frame.phi1
-    u_e2 = -gains.k1_e2 * _dot(frame.grad2, v) - gains.k2_e2 * frame.phi2
+    u_e1 = -gains.k1_e1 * dot(frame.grad1, v) - gains.k2_e1 * frame.phi1
+    u_e2 = -gains.k1_e2 * dot(frame.grad2, v) - gains.k2_e2 * frame.phi2
     rate = frame.rate_times(v)
     rhs = (u_s - rate[0], u_e1 - rate[1], u_e2 - rate[2])
     if not all(map(math.isfinite, rhs)):  # overflow for absurd states
         return _unusable(frame.phi1, frame.phi2)
     acceleration = frame.solve(rhs)
-    return _bounded_setpoint(np.array(_scaled(gains.speed, frame.tangent)), acceleration,
+    return _bounded_setpoint(np.array(scaled(gains.speed, frame.tangent)), acceleration,
                              frame.phi1, frame.phi2, gains.speed - speed_along,
                              frame.near_singular)
 
@@ -406,14 +392,14 @@ def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndar
     k_phi = gains.k_phi
     speed = gains.speed
     phi1, phi2, g1, g2 = frame.phi1, frame.phi2, frame.grad1, frame.grad2
-    e1_dot, e2_dot = _dot(g1, v), _dot(g2, v)
+    e1_dot, e2_dot = dot(g1, v), dot(g2, v)
     t, t_dot, h1v, h2v = frame.tangent, frame.tangent_rate, frame.hess1_v, frame.hess2_v
     v_d = np.array([speed * t[i] - k_phi[i] * (phi1 * g1[i] + phi2 * g2[i]) for i in range(3)])
     v_d_dot = np.array([speed * t_dot[i] - k_phi[i] * (e1_dot * g1[i] + phi1 * h1v[i]
                                                        + e2_dot * g2[i] + phi2 * h2v[i])
                         for i in range(3)])
     v_d, v_d_dot = saturate_velocity(v_d, v_d_dot, gains.max_speed)
-    return _bounded_setpoint(v_d, v_d_dot, phi1, phi2, speed - _dot(t, v),
+    return _bounded_setpoint(v_d, v_d_dot, phi1, phi2, speed - dot(t, v),
                              frame.near_singular)
 
 

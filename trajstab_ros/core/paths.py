@@ -494,6 +494,10 @@ _SHAPES: dict[str, tuple[tuple[int, ...], tuple[str, ...], tuple[str, ...]]] = {
     "sphere": ((3,), ("center", "radius"), ()),
     "expression": ((2, 3), ("expression",), ()),
 }
+#: The shapes of a planar path (one φ) and of a space curve's surfaces, in _SHAPES' order:
+#: the one list the parameter schema, the CLI and the figures use.
+PLANAR_SHAPES: tuple[str, ...] = tuple(s for s, (dims, _, _) in _SHAPES.items() if 2 in dims)
+SURFACE_SHAPES: tuple[str, ...] = tuple(s for s, (dims, _, _) in _SHAPES.items() if 3 in dims)
 _SHAPE_KEYS = {"shape"} | {k for _, req, opt in _SHAPES.values() for k in req + opt}
 # Keys of a segment that are not about its geometry (the schedule reads them).
 _SEGMENT_KEYS = {"switch", "duration", "tolerance", "name"}

@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from trajstab_ros.core import vec3
+
 NANOSECONDS_PER_SECOND = 1_000_000_000
 
 
@@ -110,10 +112,8 @@ def join_ns(sec: int, nanosec: int) -> int:
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b for 3-vectors; ~10x faster than np.cross on single vectors."""
-    return np.array((a[1] * b[2] - a[2] * b[1],
-                     a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]))
+    """a × b of 3-vectors as an array (``vec3.cross``; ~10x faster than np.cross)."""
+    return np.array(vec3.cross(a, b))
 
 
 def rotate(quaternion: np.ndarray, vector: np.ndarray) -> np.ndarray:

@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from trajstab_ros.core.paths import expression_problem
+from trajstab_ros.core.attitude import inertia_matrix
+from trajstab_ros.core.paths import PLANAR_SHAPES, SURFACE_SHAPES, expression_problem
 from trajstab_ros.core.validation import INVALID_COMMAND_POLICIES
 
 TYPES = ("double", "integer", "bool", "string", "double_array", "string_array")
@@ -40,8 +41,6 @@ ROS_BUILTIN_PREFIXES = ("qos_overrides.",)
 
 LAWS = ("field", "task_space", "passivity")
 SWITCHES = ("time", "event")
-PLANAR_SHAPES = ("circle", "line", "ellipse", "expression")
-SURFACE_SHAPES = ("cylinder", "plane", "sphere", "expression")
 
 
 class ParameterError(ValueError):
@@ -178,12 +177,6 @@ def _non_empty(text: str) -> str | None:
 
 def _all_positive(values: tuple[float, ...]) -> str | None:
     return None if all(v > 0.0 for v in values) else "every element must be > 0"
-
-
-def inertia_matrix(values: Sequence[float]) -> np.ndarray:
-    """The 3x3 inertia (kg·m², body) of a parameter value: 3 diagonal or 9 row-major."""
-    values = np.asarray(values, dtype=float)
-    return np.diag(values) if values.size == 3 else values.reshape(3, 3)
 
 
 def _inertia_check(values: tuple[float, ...]) -> str | None:

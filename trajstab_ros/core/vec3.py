@@ -1,0 +1,25 @@
+"""Plain-float 3-vector arithmetic: the one cross product and dot product of the core.
+
+On single 3-vectors numpy's per-call overhead dominates the arithmetic (``np.cross`` is
+~10x slower than these expressions), so the laws use these on tuples or arrays alike.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+Vec3 = tuple[float, float, float]
+
+
+def dot(a: Sequence[float], b: Sequence[float]) -> float:
+    """a · b."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def cross(a: Sequence[float], b: Sequence[float]) -> Vec3:
+    """a × b."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def scaled(k: float, a: Sequence[float]) -> Vec3:
+    """k a."""
+    return (k * a[0], k * a[1], k * a[2])
