@@ -32,7 +32,7 @@ from trajstab_ros.bag.msgdef import MessageDefinitionError, split_type_name
 from trajstab_ros.bag.playback import PlaybackSchedule
 from trajstab_ros.contract import codec, ports
 from trajstab_ros.contract.topics import CLOCK_TOPIC
-from trajstab_ros.nodes.runner import SPIN_SLICE, STOP, init_context, split_ros_args
+from trajstab_ros.nodes.runner import run_node
 
 #: rosbag2's default --clock rate (Hz) and publisher depth.
 DEFAULT_CLOCK_HZ = 40.0
@@ -285,7 +285,7 @@ def _non_negative(text: str) -> float:
     return value
 
 
-def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="player",
         description="Republish a rosbag2 MCAP bag with its original timing (like ros2 bag "
@@ -308,49 +308,30 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
                         help="start once every topic has N subscriptions")
     parser.add_argument("--recover", action="store_true",
                         help="play what is readable of a truncated bag")
-    return parser.parse_args(list(argv))
+    return parser
+
+
+class _PlayerTool(Player):
+    """The ``player`` executable's node: plays from its creation; at the end it stops and
+    prints the per-topic summary (exit 1 if playback failed)."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        super().__init__(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
+                         remap=dict(args.remap), start_offset=args.start_offset,
+                         clock_hz=args.clock, wait_for_subscribers=args.wait_for_subscribers,
+                         recover=args.recover)
+        self.start()
+
+    def finish(self) -> int:
+        self.stop()
+        print(f"player: {self.summary()}", flush=True)
+        return 1 if self.error is not None else 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run trajstab_ros player``; returns the exit code."""
-    argv = list(sys.argv if argv is None else argv)
-    own_args, ros_args = split_ros_args(argv[1:])
-    args = _parse_args(own_args)  # --help exits here, before rclpy starts
-    try:
-        reader = BagReader(args.bag, recover=args.recover)
-    except BagError as error:
-        print(f"player: error: {error}", file=sys.stderr)
-        return 1
-
-    context = init_context(argv[0], ros_args)
-    player = None
-    try:
-        try:
-            player = Player(reader, rate=args.rate, loop=args.loop, topics=args.topics,
-                            remap=dict(args.remap), start_offset=args.start_offset,
-                            clock_hz=args.clock, wait_for_subscribers=args.wait_for_subscribers,
-                            context=context)
-        except (BagError, ValueError) as error:
-            print(f"player: error: {error}", file=sys.stderr)
-            return 1
-        from rclpy.experimental import EventsExecutor  # noqa: PLC0415
-
-        executor = EventsExecutor(context=context)
-        executor.add_node(player)
-        player.start()
-        while not STOP and not player.done.is_set():
-            executor.spin_once(timeout_sec=SPIN_SLICE)
-        player.stop()
-        print(f"player: {player.summary()}", flush=True)
-        executor.remove_node(player)
-        executor.shutdown()
-        if player.error is not None:
-            return 1
-        return 0
-    finally:
-        if player is not None:
-            player.destroy_node()
-        context.try_shutdown()
+    return run_node("player", "", _PlayerTool, argv, parser=_parser(),
+                    runtime_errors=(BagError, ValueError))
 
 
 if __name__ == "__main__":

@@ -57,7 +57,7 @@ from trajstab_ros.bag.msgdef import (
 )
 from trajstab_ros.contract import codec, qos, topics
 from trajstab_ros.contract.topics import TOPICS, Topic
-from trajstab_ros.nodes.runner import SPIN_SLICE, STOP, init_context, split_ros_args
+from trajstab_ros.nodes.runner import run_node
 
 #: Depth hint of the recording subscriptions (their history is keep_all).
 RECORD_DEPTH = 1000
@@ -359,7 +359,7 @@ def _import_message(type_name: str):
 
 
 # ---------------------------------------------------------------------- executable
-def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="recorder",
         description="Record topics (default: the trajstab_ros topic contract) into a "
@@ -377,45 +377,32 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
                         help=f"bytes per chunk (default {DEFAULT_CHUNK_SIZE})")
     parser.add_argument("--flush-period", type=float, default=1.0,
                         help="flush at least every this many wall seconds (default 1)")
-    return parser.parse_args(list(argv))
+    return parser
+
+
+class _RecorderTool(Recorder):
+    """The ``recorder`` executable's node: done when a write fails; at the end it
+    finalises the bag and prints one summary line (exit 1 if the recording failed)."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.done = threading.Event()
+        super().__init__(args.output, args.topics,
+                         use_sim_time=True if args.use_sim_time else None,
+                         compression=args.compression, chunk_size=args.chunk_size,
+                         flush_period=args.flush_period, on_failure=lambda _: self.done.set())
+
+    def finish(self) -> int:
+        self.close()
+        counts = ", ".join(f"{t} {n}" for t, n in sorted(self.message_counts.items()))
+        print(f"recorder: {self.message_count} messages in {self.bag_path}"
+              + (f" ({counts})" if counts else ""), flush=True)
+        return 1 if self.error is not None else 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run trajstab_ros recorder``; returns the exit code."""
-    argv = list(sys.argv if argv is None else argv)
-    own_args, ros_args = split_ros_args(argv[1:])
-    args = _parse_args(own_args)  # --help exits here, before rclpy starts
-
-    context = init_context(argv[0], ros_args)
-    failed = threading.Event()
-    recorder = None
-    try:
-        try:
-            recorder = Recorder(args.output, args.topics, context=context,
-                                use_sim_time=True if args.use_sim_time else None,
-                                compression=args.compression, chunk_size=args.chunk_size,
-                                flush_period=args.flush_period,
-                                on_failure=lambda _: failed.set())
-        except (BagError, ValueError) as error:
-            print(f"recorder: error: {error}", file=sys.stderr)
-            return 1
-        from rclpy.experimental import EventsExecutor  # noqa: PLC0415
-
-        executor = EventsExecutor(context=context)
-        executor.add_node(recorder)
-        while not (STOP or failed.is_set()):
-            executor.spin_once(timeout_sec=SPIN_SLICE)
-        recorder.close()
-        counts = ", ".join(f"{t} {n}" for t, n in sorted(recorder.message_counts.items()))
-        print(f"recorder: {recorder.message_count} messages in {recorder.bag_path}"
-              + (f" ({counts})" if counts else ""), flush=True)
-        executor.remove_node(recorder)
-        executor.shutdown()
-        return 1 if recorder.error is not None else 0
-    finally:
-        if recorder is not None:
-            recorder.destroy_node()
-        context.try_shutdown()
+    return run_node("recorder", "", _RecorderTool, argv, parser=_parser(),
+                    runtime_errors=(BagError,))
 
 
 if __name__ == "__main__":

@@ -35,10 +35,10 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from rclpy.context import Context
     from rclpy.node import Node
 
 EXIT_OK = 0
+EXIT_RUNTIME_ERROR = 1
 EXIT_CONFIG_ERROR = 2
 SPIN_SLICE = 0.1  # s wall; longest spin between two looks at the stop flag
 STOP_POLL_PERIOD = 0.02  # s wall (steady clock); how soon a signal ends a busy spin
@@ -72,19 +72,6 @@ class StopSignals:
 
 
 STOP = StopSignals()
-
-
-def init_context(program: str, ros_args: Sequence[str]) -> Context:
-    """A new initialised Context for a tool with its own spin loop (recorder, player) that
-    ends when ``STOP`` is set; rclpy installs no signal handlers of its own."""
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
-    STOP.install()
-    context = rclpy.Context()
-    rclpy.init(args=[program, *ros_args], context=context,
-               signal_handler_options=SignalHandlerOptions.NO)
-    return context
 
 
 def split_ros_args(args: Sequence[str]) -> tuple[list[str], list[str]]:
@@ -125,12 +112,22 @@ def _config_exceptions() -> tuple[type[BaseException], ...]:
             ParameterUninitializedException, ValueError, TypeError)
 
 
-def run_node(executable: str, description: str, make_node: Callable[[], Node],
-             args: Sequence[str] | None = None, parameters_help: str = "") -> int:
-    """Run one node until a signal (or until ``node.done`` (a Future) completes).
+def run_node(executable: str, description: str, make_node: Callable[..., Node],
+             args: Sequence[str] | None = None, parameters_help: str = "", *,
+             parser: argparse.ArgumentParser | None = None,
+             runtime_errors: tuple[type[BaseException], ...] = ()) -> int:
+    """Run one node until a signal, or until the node is done; the process exit code.
 
-    ``make_node`` is called after ``rclpy.init``; it raises on a bad configuration.
-    ``parameters_help`` is appended to ``--help``. Returns the process exit code.
+    Nodes configured by ROS parameters (the four of the loop) give ``make_node`` (called
+    after ``rclpy.init``, raising on a bad configuration: one line, exit 2) and
+    ``parameters_help`` (appended to ``--help``). Tools with a command line of their own
+    (recorder, player) give their ``parser``; ``make_node(args)`` then receives the parsed
+    arguments, and ``runtime_errors`` it raises (a broken bag) give one line and exit 1.
+
+    The node may offer ``done`` (a Future or a threading.Event: the run is over),
+    ``exit_code`` (read at the end), ``flush(timeout)`` (called when done, so the last
+    messages reach the subscribers of other processes) and ``finish()`` (called at the end
+    in any case, e.g. to finalise a bag and print a summary; its int is the exit code).
     """
     STOP.install()
     import rclpy
@@ -138,31 +135,46 @@ def run_node(executable: str, description: str, make_node: Callable[[], Node],
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if args is None else args)
-    epilog = ("ROS arguments follow --ros-args, e.g.\n  --ros-args --params-file "
-              "config/q2.yaml -p duration:=5.0 -r __ns:=/robot1")
-    if parameters_help:
-        epilog += "\n\nparameters:\n" + parameters_help
-    parser = argparse.ArgumentParser(
-        prog=executable, description=description, epilog=epilog,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+    if parser is None:
+        epilog = ("ROS arguments follow --ros-args, e.g.\n  --ros-args --params-file "
+                  "config/q2.yaml -p duration:=5.0 -r __ns:=/robot1")
+        if parameters_help:
+            epilog += "\n\nparameters:\n" + parameters_help
+        parser = argparse.ArgumentParser(
+            prog=executable, description=description, epilog=epilog,
+            formatter_class=argparse.RawDescriptionHelpFormatter)
+        build = make_node
+    else:
+        def build() -> Node:
+            return make_node(parsed)
     try:
-        own_args = remove_ros_args(argv)[1:]
+        # A tool's own arguments may look like deprecated ROS remaps (player --remap a:=b),
+        # which remove_ros_args would take away.
+        if build is make_node:
+            own_args, init_args = remove_ros_args(argv)[1:], argv
+        else:  # only the ROS part goes to rclpy.init
+            own_args, ros_args = split_ros_args(argv[1:])
+            init_args = [argv[0], *ros_args]
     except _config_exceptions() as error:  # e.g. an unreadable or malformed --params-file
         print(f"{executable}: error: {_one_line(error)}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
-    parser.parse_args(own_args)  # --help exits 0 here, before rclpy starts
+    parsed = parser.parse_args(own_args)  # --help exits 0 here, before rclpy starts
 
     node = None
     try:
         try:
-            rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-            node = make_node()
+            rclpy.init(args=init_args, signal_handler_options=SignalHandlerOptions.NO)
+            node = build()
+        except runtime_errors as error:
+            print(f"{executable}: error: {_one_line(error)}", file=sys.stderr)
+            return EXIT_RUNTIME_ERROR
         except _config_exceptions() as error:
             print(f"{executable}: error: {_one_line(error)}", file=sys.stderr)
             return EXIT_CONFIG_ERROR
-        if STOP:  # a signal while the node was being built
-            return EXIT_OK
-        code = _spin(node)
+        code = EXIT_OK if STOP else _spin(node)  # STOP: a signal while the node was built
+        finish = getattr(node, "finish", None)
+        if finish is not None:
+            code = int(finish())
         failure = getattr(node, "failure", None)
         if failure and code != EXIT_OK:
             print(f"{executable}: error: {failure}", file=sys.stderr)
@@ -179,8 +191,13 @@ def _one_line(error: BaseException) -> str:
     return text or type(error).__name__
 
 
+def _is_done(done: object) -> bool:
+    """A Future's ``done()`` or a threading.Event's ``is_set()``."""
+    return done.done() if hasattr(done, "done") else done.is_set()
+
+
 def _spin(node: Node) -> int:
-    """Spin ``node`` until ``STOP`` or ``node.done``; the node's exit code (0 on a signal)."""
+    """Spin ``node`` until ``STOP`` or its ``done``; its exit code (0 on a signal)."""
     from rclpy.clock import Clock, ClockType
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
@@ -192,26 +209,25 @@ def _spin(node: Node) -> int:
     finished = Future()  # touched only by callbacks of this executor, never by a handler
 
     def on_stop_poll() -> None:
-        if (STOP or done.done()) and not finished.done():
+        if (STOP or _is_done(done)) and not finished.done():
             finished.set_result(None)
 
     # A busy lockstep graph keeps the executor's queue full, so spin_until_future_complete
     # would not return at its timeout: the timer, a callback among the others, ends it.
     stop_timer = node.create_timer(STOP_POLL_PERIOD, on_stop_poll,
                                    clock=Clock(clock_type=ClockType.STEADY_TIME))
-    done.add_done_callback(lambda _: on_stop_poll())
     try:
-        while not (STOP or done.done()) and node.context.ok():
+        while not (STOP or _is_done(done)) and node.context.ok():
             executor.spin_until_future_complete(finished, timeout_sec=SPIN_SLICE)
         flush = getattr(node, "flush", None)
-        if done.done() and not STOP and node.context.ok() and flush is not None:
+        if _is_done(done) and not STOP and node.context.ok() and flush is not None:
             flush(FLUSH_TIMEOUT)
     except ExternalShutdownException:  # someone else shut the Context down
         pass
     finally:
         executor.shutdown()
         node.destroy_timer(stop_timer)
-    if STOP and not done.done():
+    if STOP and not _is_done(done):
         return EXIT_OK
     return int(getattr(node, "exit_code", EXIT_OK))
 
