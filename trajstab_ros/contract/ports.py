@@ -16,15 +16,21 @@ from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
 from rclpy.subscription import Subscription
 
+from trajstab_ros.bag.errors import MessageDefinitionError
+from trajstab_ros.bag.msgdef import split_type_name
 from trajstab_ros.contract import qos
 from trajstab_ros.contract.topics import CHAIN, CLOCK, Topic
 
 
 @cache
 def message_class(type_name: str) -> type:
-    """The rclpy message class of ``pkg/msg/Type``."""
-    package, _, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{package}.msg"), name)
+    """The rclpy message class of ``pkg/msg/Type`` (or ``pkg/Type``); ImportError if it is
+    not installed."""
+    try:
+        package, namespace, name = split_type_name(type_name)
+        return getattr(importlib.import_module(f"{package}.{namespace}"), name)
+    except (ImportError, AttributeError, MessageDefinitionError) as error:
+        raise ImportError(f"type {type_name} is not installed") from error
 
 
 def publisher(node: Node, topic: Topic, profile: QoSProfile | None = None) -> Publisher:

@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 import threading
 import time
@@ -28,7 +27,6 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from trajstab_ros.bag import BagEmptyError, BagError, BagReader, OfferedQos, TopicSummary
-from trajstab_ros.bag.msgdef import MessageDefinitionError, split_type_name
 from trajstab_ros.bag.playback import PlaybackSchedule
 from trajstab_ros.contract import codec, ports
 from trajstab_ros.contract.topics import CLOCK_TOPIC
@@ -67,15 +65,6 @@ def playback_qos(recorded: Sequence[OfferedQos]) -> QoSProfile:
         depth = max(depth, max(p.depth for p in recorded))
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
                       durability=durability)
-
-
-def import_message_class(type_name: str):
-    """The Python message class of ``pkg/msg/Type``; ImportError if it is not installed."""
-    try:
-        package, namespace, name = split_type_name(type_name)
-        return getattr(importlib.import_module(f"{package}.{namespace}"), name)
-    except (ImportError, AttributeError, MessageDefinitionError) as exc:
-        raise ImportError(f"type {type_name} is not installed") from exc
 
 
 def _absolute(topic: str) -> str:
@@ -145,7 +134,7 @@ class Player(Node):
                 self.skipped[name] = reason
                 self.get_logger().warning(f"skipping {name}: {reason}")
                 continue
-            message_class = import_message_class(topic.type)
+            message_class = ports.message_class(topic.type)
             self._bag_publishers[name] = self.create_publisher(
                 message_class, remap.get(name, name), playback_qos(topic.offered_qos_profiles))
             self.counts[name] = 0
@@ -164,7 +153,7 @@ class Player(Node):
         if topic.serialization_format != "cdr":
             return f"serialization format {topic.serialization_format!r} is not cdr"
         try:
-            import_message_class(topic.type)
+            ports.message_class(topic.type)
         except ImportError as exc:
             return str(exc)
         return ""

@@ -27,7 +27,6 @@ the graph.
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 import threading
 import time
@@ -52,10 +51,9 @@ from trajstab_ros.bag import (
 from trajstab_ros.bag.msgdef import (
     MessageDefinition,
     normalize_type_name,
-    split_type_name,
     type_description_hash,
 )
-from trajstab_ros.contract import codec, qos, topics
+from trajstab_ros.contract import codec, ports, qos, topics
 from trajstab_ros.contract.topics import TOPICS, Topic
 from trajstab_ros.nodes.runner import run_node
 
@@ -240,8 +238,8 @@ class Recorder(Node):
     # ------------------------------------------------------------------ subscriptions
     def _subscribe(self, recording: _Recording) -> None:
         try:
-            message_class = _import_message(recording.type_name)
-        except (ImportError, AttributeError, ValueError, MessageDefinitionError):
+            message_class = ports.message_class(recording.type_name)
+        except ImportError:
             self._warn_once(recording.topic, f"not recording {recording.topic}: type "
                             f"{recording.type_name} is not installed")
             return
@@ -350,12 +348,6 @@ class Recorder(Node):
         if key not in self._warned:
             self._warned.add(key)
             self.get_logger().warning(text)
-
-
-def _import_message(type_name: str):
-    """The Python message class of ``pkg/msg/Type`` (ImportError/AttributeError if absent)."""
-    package, namespace, name = split_type_name(type_name)
-    return getattr(importlib.import_module(f"{package}.{namespace}"), name)
 
 
 # ---------------------------------------------------------------------- executable
