@@ -109,6 +109,9 @@ def join_ns(sec: int, nanosec: int) -> int:
 
 
 # --- dynamics ------------------------------------------------------------------------------
+# The integrator and the sensors run every step: their arithmetic is on Python floats (numpy
+# costs ~0.3 µs per call on 3- and 4-vectors, more than the arithmetic). The array functions
+# below are thin wrappers of the same float kernels, so each equation exists once.
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -116,56 +119,75 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array(vec3.cross(a, b))
 
 
+def _rotated(qx: float, qy: float, qz: float, qw: float, vx: float, vy: float, vz: float
+             ) -> vec3.Vec3:
+    """v + w t + u × t with t = 2 u × v, u = (qx, qy, qz), w = qw: R(q) v for a unit q
+    (pass -qw for R(q)ᵀ v)."""
+    tx, ty, tz = 2.0 * (qy * vz - qz * vy), 2.0 * (qz * vx - qx * vz), 2.0 * (qx * vy - qy * vx)
+    return (vx + qw * tx + (qy * tz - qz * ty), vy + qw * ty + (qz * tx - qx * tz),
+            vz + qw * tz + (qx * ty - qy * tx))
+
+
 def rotate(quaternion: np.ndarray, vector: np.ndarray) -> np.ndarray:
     """R(q) v for a unit quaternion (x, y, z, w): body vector -> world vector."""
-    u = quaternion[:3]
-    w = quaternion[3]
-    t = 2.0 * cross3(u, vector)
-    return vector + w * t + cross3(u, t)
+    qx, qy, qz, qw = (float(c) for c in quaternion)
+    return np.array(_rotated(qx, qy, qz, qw, *vec3.xyz(vector)))
 
 
 def rotate_inverse(quaternion: np.ndarray, vector: np.ndarray) -> np.ndarray:
     """R(q)ᵀ v: world vector -> body vector."""
-    u = quaternion[:3]
-    w = quaternion[3]
-    t = 2.0 * cross3(u, vector)
-    return vector - w * t + cross3(u, t)
+    qx, qy, qz, qw = (float(c) for c in quaternion)
+    return np.array(_rotated(qx, qy, qz, -qw, *vec3.xyz(vector)))
 
 
-def quaternion_rate(quaternion: np.ndarray, omega_body: np.ndarray) -> np.ndarray:
-    """q̇ = ½ q ⊗ (ω, 0) for q = (x, y, z, w) body→world and ω in body (rad/s)."""
-    u = quaternion[:3]
-    w = quaternion[3]
-    rate = np.empty(4)
-    rate[:3] = 0.5 * (w * omega_body + cross3(u, omega_body))
-    rate[3] = -0.5 * float(u @ omega_body)
-    return rate
+def _quaternion_rate(qx: float, qy: float, qz: float, qw: float, wx: float, wy: float,
+                     wz: float) -> tuple[float, float, float, float]:
+    """q̇ = ½ q ⊗ (ω, 0) for q = (x, y, z, w) body→world, ω in body (rad/s)."""
+    return (0.5 * (qw * wx + qy * wz - qz * wy),
+            0.5 * (qw * wy + qz * wx - qx * wz),
+            0.5 * (qw * wz + qx * wy - qy * wx),
+            -0.5 * (qx * wx + qy * wy + qz * wz))
 
 
-def angular_acceleration(params: RigidBodyParams, omega_body: np.ndarray,
-                         torque_body: np.ndarray) -> np.ndarray:
-    """ω̇ = J⁻¹(M - ω × Jω) in body (rad/s²)."""
-    return params.inertia_inverse @ (torque_body - cross3(omega_body, params.inertia @ omega_body))
-
-
-def _rotation_rate(qx: float, qy: float, qz: float, qw: float, wx: float, wy: float,
-                   wz: float, j: tuple, j_inv: tuple, mx: float, my: float, mz: float
-                   ) -> tuple[float, ...]:
-    """(q̇, ω̇) as 7 floats: q̇ = ½ q ⊗ (ω, 0), ω̇ = J⁻¹(M - ω × Jω). Scalar code: ~5x faster
-    than numpy on 3- and 4-vectors."""
+def _euler_rate(wx: float, wy: float, wz: float, j: tuple, j_inv: tuple, mx: float,
+                my: float, mz: float) -> vec3.Vec3:
+    """ω̇ = J⁻¹(M - ω × Jω) in body (rad/s²); ``j``, ``j_inv`` row-major 9-tuples."""
     hx = j[0] * wx + j[1] * wy + j[2] * wz
     hy = j[3] * wx + j[4] * wy + j[5] * wz
     hz = j[6] * wx + j[7] * wy + j[8] * wz
     rx = mx - (wy * hz - wz * hy)
     ry = my - (wz * hx - wx * hz)
     rz = mz - (wx * hy - wy * hx)
-    return (0.5 * (qw * wx + qy * wz - qz * wy),
-            0.5 * (qw * wy + qz * wx - qx * wz),
-            0.5 * (qw * wz + qx * wy - qy * wx),
-            -0.5 * (qx * wx + qy * wy + qz * wz),
-            j_inv[0] * rx + j_inv[1] * ry + j_inv[2] * rz,
+    return (j_inv[0] * rx + j_inv[1] * ry + j_inv[2] * rz,
             j_inv[3] * rx + j_inv[4] * ry + j_inv[5] * rz,
             j_inv[6] * rx + j_inv[7] * ry + j_inv[8] * rz)
+
+
+def quaternion_rate(quaternion: np.ndarray, omega_body: np.ndarray) -> np.ndarray:
+    """q̇ = ½ q ⊗ (ω, 0) for q = (x, y, z, w) body→world and ω in body (rad/s)."""
+    qx, qy, qz, qw = (float(c) for c in quaternion)
+    return np.array(_quaternion_rate(qx, qy, qz, qw, *vec3.xyz(omega_body)))
+
+
+def angular_acceleration(params: RigidBodyParams, omega_body: np.ndarray,
+                         torque_body: np.ndarray) -> np.ndarray:
+    """ω̇ = J⁻¹(M - ω × Jω) in body (rad/s²)."""
+    return np.array(_euler_rate(*vec3.xyz(omega_body), params.inertia_flat,
+                                params.inertia_inverse_flat, *vec3.xyz(torque_body)))
+
+
+def _rotation_rate(x: tuple[float, ...], j: tuple, j_inv: tuple, mx: float, my: float,
+                   mz: float) -> tuple[float, ...]:
+    """(q̇, ω̇) as 7 floats of x = (q, ω) (7 floats)."""
+    qx, qy, qz, qw, wx, wy, wz = x
+    return (_quaternion_rate(qx, qy, qz, qw, wx, wy, wz)
+            + _euler_rate(wx, wy, wz, j, j_inv, mx, my, mz))
+
+
+def _advanced(x: tuple[float, ...], h: float, k: tuple[float, ...]) -> tuple[float, ...]:
+    """x + h k on 7 floats (an RK4 stage's argument)."""
+    return (x[0] + h * k[0], x[1] + h * k[1], x[2] + h * k[2], x[3] + h * k[3],
+            x[4] + h * k[4], x[5] + h * k[5], x[6] + h * k[6])
 
 
 def step(state: RigidBodyState, params: RigidBodyParams, force_world: np.ndarray,
@@ -175,38 +197,43 @@ def step(state: RigidBodyState, params: RigidBodyParams, force_world: np.ndarray
     Translation: the RK4 stages reproduce p + v dt + ½ a dt², v + a dt exactly (a = F/m), so
     that closed form is used. Rotation: RK4 on (q, ω), then q is renormalised.
     """
-    acceleration = np.asarray(force_world, dtype=float) / params.mass
-    position = state.position + dt * state.velocity + (0.5 * dt * dt) * acceleration
-    velocity = state.velocity + dt * acceleration
+    mass = params.mass
+    fx, fy, fz = vec3.xyz(force_world)
+    ax, ay, az = fx / mass, fy / mass, fz / mass
+    px, py, pz = vec3.xyz(state.position)
+    vx, vy, vz = vec3.xyz(state.velocity)
+    half_dt_sq = 0.5 * dt * dt
+    position = (px + dt * vx + half_dt_sq * ax, py + dt * vy + half_dt_sq * ay,
+                pz + dt * vz + half_dt_sq * az)
+    velocity = (vx + dt * ax, vy + dt * ay, vz + dt * az)
 
     j, j_inv = params.inertia_flat, params.inertia_inverse_flat
-    mx, my, mz = (float(v) for v in torque_body)
-    x0 = tuple(float(v) for v in state.quaternion) + tuple(
-        float(v) for v in state.angular_velocity)
+    mx, my, mz = vec3.xyz(torque_body)
+    x0 = (*state.quaternion.tolist(), *state.angular_velocity.tolist())
     half = 0.5 * dt
-    k1 = _rotation_rate(*x0, j, j_inv, mx, my, mz)
-    k2 = _rotation_rate(*(x + half * k for x, k in zip(x0, k1, strict=True)), j, j_inv,
-                        mx, my, mz)
-    k3 = _rotation_rate(*(x + half * k for x, k in zip(x0, k2, strict=True)), j, j_inv,
-                        mx, my, mz)
-    k4 = _rotation_rate(*(x + dt * k for x, k in zip(x0, k3, strict=True)), j, j_inv,
-                        mx, my, mz)
+    k1 = _rotation_rate(x0, j, j_inv, mx, my, mz)
+    k2 = _rotation_rate(_advanced(x0, half, k1), j, j_inv, mx, my, mz)
+    k3 = _rotation_rate(_advanced(x0, half, k2), j, j_inv, mx, my, mz)
+    k4 = _rotation_rate(_advanced(x0, dt, k3), j, j_inv, mx, my, mz)
     sixth = dt / 6.0
-    x1 = [x + sixth * (a + 2.0 * (b + c) + d)
-          for x, a, b, c, d in zip(x0, k1, k2, k3, k4, strict=True)]
-    quaternion = np.array(x1[:4])
+    qx, qy, qz, qw, wx, wy, wz = (x + sixth * (a + 2.0 * (b + c) + d)
+                                  for x, a, b, c, d in zip(x0, k1, k2, k3, k4, strict=True))
     # x*x, not x**2: float ** raises OverflowError where * gives inf
-    quaternion /= math.sqrt(x1[0] * x1[0] + x1[1] * x1[1] + x1[2] * x1[2] + x1[3] * x1[3])
-    return RigidBodyState(position, velocity, quaternion, np.array(x1[4:]))
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    return RigidBodyState(np.array(position), np.array(velocity),
+                          np.array((qx / norm, qy / norm, qz / norm, qw / norm)),
+                          np.array((wx, wy, wz)))
 
 
 def measure(state: RigidBodyState) -> Measurement:
     """What plant/pose and plant/twist carry for this state (angular velocity R ω in world)."""
+    qx, qy, qz, qw = state.quaternion.tolist()
     return Measurement(
         position=state.position.copy(),
         quaternion=state.quaternion.copy(),
         linear_velocity=state.velocity.copy(),
-        angular_velocity=rotate(state.quaternion, state.angular_velocity),
+        angular_velocity=np.array(_rotated(qx, qy, qz, qw,
+                                           *vec3.xyz(state.angular_velocity))),
     )
 
 

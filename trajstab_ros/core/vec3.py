@@ -1,13 +1,23 @@
 """Plain-float 3-vector arithmetic: the one cross product and dot product of the core.
 
 On single 3-vectors numpy's per-call overhead dominates the arithmetic (``np.cross`` is
-~10x slower than these expressions), so the laws use these on tuples or arrays alike.
+~10x slower than these expressions, creating a (3,) array costs as much as a dozen float
+operations), so the laws compute on tuples of floats and build an array only for what
+they return.
 """
 from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
 Vec3 = tuple[float, float, float]
+
+
+def xyz(v: Sequence[float] | np.ndarray) -> Vec3:
+    """The three components of an array, tuple or list as Python floats."""
+    x, y, z = v.tolist() if isinstance(v, np.ndarray) else v
+    return (float(x), float(y), float(z))
 
 
 def dot(a: Sequence[float], b: Sequence[float]) -> float:
