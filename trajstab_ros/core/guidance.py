@@ -6,6 +6,10 @@ The three laws of the seed, exactly:
 - Q2 task space: a = J⁻¹([u_s; u_e1; u_e2] - J̇ q̇) with J's rows t̂, ∇φ1/‖∇φ1‖, ∇φ2/‖∇φ2‖.
 - Q3 passivity: v_d = J⁻¹[ṡ_des, 0, 0]ᵀ - K_φ(φ1∇φ1 + φ2∇φ2), v̇_d analytically.
 The translational controller turns any of them into a force with ``translational_force``.
+
+The laws run every control step on 3-vectors, where numpy's per-call overhead is larger than
+the arithmetic: they compute on tuples of floats (``core.vec3``) and build arrays only for
+the setpoint they return.
 """
 from __future__ import annotations
 
@@ -14,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trajstab_ros.core.paths import PlanarPath, SpaceCurve, evaluate
-from trajstab_ros.core.vec3 import Vec3, cross, dot, scaled
+from trajstab_ros.core.paths import PlanarPath, SpaceCurve, field_at
+from trajstab_ros.core.vec3 import Vec3, cross, dot, scaled, xyz
 
 # Below this gradient norm (φ units per metre) the path's normal and tangent are undefined
 # and J is not invertible. Q1 then drops u_s (and uses the plain field); Q2/Q3 divide by
@@ -107,36 +111,41 @@ def _unusable(phi1: float = 0.0, phi2: float = 0.0) -> MotionSetpoint:
     return MotionSetpoint(np.zeros(3), np.zeros(3), phi1, phi2, 0.0, True)
 
 
-def _overflow_safe_unit(vector: np.ndarray) -> np.ndarray:
+def _finite(values: tuple[float, ...]) -> bool:
+    """All finite. Hot path in one comparison: a sum is finite only if every term is (the
+    exact check runs only when it is not, which also covers large finite terms overflowing)."""
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
+
+
+def _overflow_safe_unit(vector: Vec3) -> Vec3:
     """vector/‖vector‖ for finite components whose norm overflows float64."""
-    scaled = vector / float(np.abs(vector).max())
-    return scaled / math.hypot(*scaled.tolist())
+    largest = max(map(abs, vector))
+    x, y, z = vector[0] / largest, vector[1] / largest, vector[2] / largest
+    norm = math.hypot(x, y, z)
+    return (x / norm, y / norm, z / norm)
 
 
-def _bounded_setpoint(velocity: np.ndarray, acceleration: np.ndarray, phi1: float,
-                      phi2: float, speed_error: float, singular: bool) -> MotionSetpoint:
+def _bounded_setpoint(velocity: Vec3, acceleration: Vec3, phi1: float, phi2: float,
+                      speed_error: float, singular: bool) -> MotionSetpoint:
     """The last step of every law: a non-finite result (overflow for absurd states) becomes
     the zero command, a setpoint beyond the hard bounds is scaled to them; both singular."""
-    vx, vy, vz = velocity.tolist()
-    ax, ay, az = acceleration.tolist()
-    # Hot path in scalars: a sum is finite only if every term is (the exact check runs only
-    # when the sum is not, which also covers a sum of large finite terms overflowing).
-    if not math.isfinite(vx + vy + vz + ax + ay + az + phi1 + phi2 + speed_error) and not all(
-            map(math.isfinite, (vx, vy, vz, ax, ay, az, phi1, phi2, speed_error))):
+    if not _finite((*velocity, *acceleration, phi1, phi2, speed_error)):
         return _unusable(phi1, phi2)
-    if (vx * vx + vy * vy + vz * vz <= _SPEED_LIMIT_SQ
-            and ax * ax + ay * ay + az * az <= _ACCEL_LIMIT_SQ):
-        return MotionSetpoint(velocity, acceleration, phi1, phi2, speed_error, singular)
-    if math.hypot(vx, vy, vz) > SETPOINT_SPEED_LIMIT:
-        velocity, acceleration = saturate_velocity(velocity, acceleration, SETPOINT_SPEED_LIMIT)
-    accel_norm = math.hypot(*acceleration.tolist())
+    if dot(velocity, velocity) <= _SPEED_LIMIT_SQ and dot(acceleration,
+                                                          acceleration) <= _ACCEL_LIMIT_SQ:
+        return MotionSetpoint(np.array(velocity), np.array(acceleration), phi1, phi2,
+                              speed_error, singular)
+    if math.hypot(*velocity) > SETPOINT_SPEED_LIMIT:
+        velocity, acceleration = _saturated(velocity, acceleration, SETPOINT_SPEED_LIMIT)
+    accel_norm = math.hypot(*acceleration)
     if accel_norm > SETPOINT_ACCEL_LIMIT:
-        acceleration = (acceleration * (SETPOINT_ACCEL_LIMIT / accel_norm)
+        acceleration = (scaled(SETPOINT_ACCEL_LIMIT / accel_norm, acceleration)
                         if math.isfinite(accel_norm)
-                        else _overflow_safe_unit(acceleration) * SETPOINT_ACCEL_LIMIT)
-    if not (np.isfinite(velocity).all() and np.isfinite(acceleration).all()):
+                        else scaled(SETPOINT_ACCEL_LIMIT, _overflow_safe_unit(acceleration)))
+    if not all(map(math.isfinite, (*velocity, *acceleration))):
         return _unusable(phi1, phi2)  # the scaling itself overflowed (inf·0)
-    return MotionSetpoint(velocity, acceleration, phi1, phi2, speed_error, True)
+    return MotionSetpoint(np.array(velocity), np.array(acceleration), phi1, phi2, speed_error,
+                          True)
 
 
 _SPEED_LIMIT_SQ = SETPOINT_SPEED_LIMIT * SETPOINT_SPEED_LIMIT
@@ -148,23 +157,36 @@ def _near_critical(gradient_norm: float, hessian_inf_norm: float) -> bool:
     return gradient_norm < NEAR_CRITICAL_DISTANCE * hessian_inf_norm
 
 
-def saturate_velocity(velocity: np.ndarray, velocity_rate: np.ndarray,
-                      max_speed: float) -> tuple[np.ndarray, np.ndarray]:
-    """Scale ``velocity`` to at most ``max_speed`` (0 = off) and return the consistent time
-    derivative: for ‖v‖ > max, d/dt(v max/‖v‖) = (I - v̂v̂ᵀ) v̇ max/‖v‖."""
+def _saturated(velocity: Vec3, velocity_rate: Vec3, max_speed: float) -> tuple[Vec3, Vec3]:
+    """``saturate_velocity`` on floats; returns its arguments themselves when unchanged."""
     if max_speed <= 0.0:
         return velocity, velocity_rate
-    norm = math.hypot(*velocity.tolist())
+    norm = math.hypot(*velocity)
     if norm <= max_speed or math.isnan(norm):  # (NaN, inf: left to the caller's guard)
         return velocity, velocity_rate
     if math.isinf(norm):
-        if not np.isfinite(velocity).all():
+        if not all(map(math.isfinite, velocity)):
             return velocity, velocity_rate
         unit = _overflow_safe_unit(velocity)
     else:
-        unit = velocity / norm
+        unit = (velocity[0] / norm, velocity[1] / norm, velocity[2] / norm)
     scale = max_speed / norm  # 0 if the norm overflowed: the rate term vanishes
-    return unit * max_speed, (velocity_rate - unit * float(unit @ velocity_rate)) * scale
+    along = dot(unit, velocity_rate)
+    return scaled(max_speed, unit), ((velocity_rate[0] - unit[0] * along) * scale,
+                                     (velocity_rate[1] - unit[1] * along) * scale,
+                                     (velocity_rate[2] - unit[2] * along) * scale)
+
+
+def saturate_velocity(velocity: np.ndarray, velocity_rate: np.ndarray,
+                      max_speed: float) -> tuple[np.ndarray, np.ndarray]:
+    """Scale ``velocity`` to at most ``max_speed`` (0 = off) and return the consistent time
+    derivative: for ‖v‖ > max, d/dt(v max/‖v‖) = (I - v̂v̂ᵀ) v̇ max/‖v‖. Unchanged inputs are
+    returned as they are."""
+    v, v_dot = xyz(velocity), xyz(velocity_rate)
+    limited, limited_rate = _saturated(v, v_dot, max_speed)
+    if limited is v:
+        return velocity, velocity_rate
+    return np.array(limited), np.array(limited_rate)
 
 
 # --------------------------------------------------------------------------- Q1
@@ -181,15 +203,12 @@ def field_setpoint(path: PlanarPath, position: np.ndarray, velocity: np.ndarray,
     commutes with R(θ): on the path τ·q̇ → ṡ_d cos θ and the loop settles at
     φ* = -ṡ_d sin θ / (k_e ‖∇φ‖²), the seed's behaviour for θ ≠ 0.
     """
-    # Scalar float arithmetic throughout: this runs every control step and on 2-vectors
-    # numpy's per-call overhead would dominate (measured ~4x slower).
-    x, y = float(position[0]), float(position[1])
-    x_dot, y_dot = float(velocity[0]), float(velocity[1])
-    if not all(map(math.isfinite, (x, y, x_dot, y_dot))):
+    x, y, _ = xyz(position)
+    x_dot, y_dot, _ = xyz(velocity)
+    if not _finite((x, y, x_dot, y_dot)):
         return _unusable()
-    phi, grad, hess = evaluate(path.phi, np.array([x, y]))
-    (gx, gy), ((hxx, hxy), (hyx, hyy)) = grad.tolist(), hess.tolist()
-    if not all(map(math.isfinite, (phi, gx, gy, hxx, hxy, hyx, hyy))):
+    phi, (gx, gy), ((hxx, hxy), (hyx, hyy)) = field_at(path.phi, x, y)
+    if not _finite((phi, gx, gy, hxx, hxy, hyx, hyy)):
         return _unusable(phi)
     grad_sq = gx * gx + gy * gy
     # At a critical point of φ (e.g. a circle's centre) J is not invertible, the tangent and
@@ -222,12 +241,11 @@ def field_setpoint(path: PlanarPath, position: np.ndarray, velocity: np.ndarray,
         # u_e = -k_e φ ∇φ
         a = -gains.k_e * phi
         a_dot = -gains.k_e * phi_dot
-    v_bar = np.array([usx + a * gx, usy + a * gy, 0.0])
-    v_bar_dot = np.array([usx_dot + a_dot * gx + a * gx_dot,
-                          usy_dot + a_dot * gy + a * gy_dot, 0.0])
-    v_bar, v_bar_dot = saturate_velocity(v_bar, v_bar_dot, gains.max_speed)
+    v_bar = (usx + a * gx, usy + a * gy, 0.0)
+    v_bar_dot = (usx_dot + a_dot * gx + a * gx_dot, usy_dot + a_dot * gy + a * gy_dot, 0.0)
+    v_bar, v_bar_dot = _saturated(v_bar, v_bar_dot, gains.max_speed)
     speed_error = gains.speed - (tx * x_dot + ty * y_dot)
-    return _bounded_setpoint(v_bar, v_bar_dot, float(phi), 0.0, speed_error, singular)
+    return _bounded_setpoint(v_bar, v_bar_dot, phi, 0.0, speed_error, singular)
 
 
 # --------------------------------------------------------------------------- Q2 / Q3
@@ -283,36 +301,38 @@ class CurveFrame:
         return (dot(self.tangent_rate, velocity), dot(self.normal1_rate, velocity),
                 dot(self.normal2_rate, velocity))
 
-    def solve(self, rhs: Vec3) -> np.ndarray:
+    def solve(self, rhs: Vec3) -> Vec3:
         """J⁻¹ rhs. Closed form from the rows' cross products (t̂ ⊥ both normals gives
         J⁻¹e1 = t̂); least squares (pseudo-inverse) at singular points, so bounded."""
         if self.singular:
-            return np.linalg.pinv(self.jacobian, rcond=SINE_EPS) @ np.asarray(rhs, float)
+            solution = np.linalg.pinv(self.jacobian, rcond=SINE_EPS) @ np.asarray(rhs, float)
+            return xyz(solution)
         t, n1, n2 = self.tangent, self.normal1, self.normal2
         # Columns of J⁻¹: (n1×n2)/det = t̂, (n2×t̂)/det, (t̂×n1)/det; det = t̂·(n1×n2) > 0.
         col1, col2 = cross(n2, t), cross(t, n1)
         det = dot(t, cross(n1, n2))
         b0, b1, b2 = rhs[0], rhs[1] / det, rhs[2] / det
-        return np.array([t[0] * b0 + col1[0] * b1 + col2[0] * b2,
-                         t[1] * b0 + col1[1] * b1 + col2[1] * b2,
-                         t[2] * b0 + col1[2] * b1 + col2[2] * b2])
+        return (t[0] * b0 + col1[0] * b1 + col2[0] * b2,
+                t[1] * b0 + col1[1] * b1 + col2[1] * b2,
+                t[2] * b0 + col1[2] * b1 + col2[2] * b2)
 
 
-def _field_at(phi, position: np.ndarray, velocity: Vec3):
-    value, grad, hess = evaluate(phi, position)
-    g = tuple(grad.tolist())
-    h = hess.tolist()
+def _field_at(phi, q: Vec3, velocity: Vec3) -> tuple[float, Vec3, Vec3, float]:
+    """φ, ∇φ, ∇²φ q̇ and ‖∇²φ‖∞ at q."""
+    value, g, h = field_at(phi, *q)
     hv = (dot(h[0], velocity), dot(h[1], velocity), dot(h[2], velocity))
     h_inf = max(abs(h[0][0]) + abs(h[0][1]) + abs(h[0][2]),
                 abs(h[1][0]) + abs(h[1][1]) + abs(h[1][2]),
                 abs(h[2][0]) + abs(h[2][1]) + abs(h[2][2]))
-    return float(value), g, hv, h_inf
+    return value, g, hv, h_inf
 
 
 def curve_frame(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray) -> CurveFrame | None:
     """J(q), J̇(q, q̇) and the fields of a space curve; None if a field is not finite there."""
-    q = np.asarray(position, dtype=float)
-    v: Vec3 = (float(velocity[0]), float(velocity[1]), float(velocity[2]))
+    return _curve_frame(path, xyz(position), xyz(velocity))
+
+
+def _curve_frame(path: SpaceCurve, q: Vec3, v: Vec3) -> CurveFrame | None:
     phi1, grad1, hess1_v, h1_inf = _field_at(path.phi1, q, v)
     phi2, grad2, hess2_v, h2_inf = _field_at(path.phi2, q, v)
     norm1 = math.sqrt(dot(grad1, grad1))
@@ -320,8 +340,8 @@ def curve_frame(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray) ->
     normal_cross = cross(grad1, grad2)
     norm_c = math.sqrt(dot(normal_cross, normal_cross))
     # (the norms overflow to inf for absurd states: no usable frame there either)
-    if not all(map(math.isfinite, (phi1, phi2, *grad1, *grad2, *hess1_v, *hess2_v, h1_inf,
-                                   h2_inf, norm1, norm2, norm_c))):
+    if not _finite((phi1, phi2, *grad1, *grad2, *hess1_v, *hess2_v, h1_inf, h2_inf, norm1,
+                    norm2, norm_c)):
         return None
     # ‖∇φ1×∇φ2‖ = ‖∇φ1‖‖∇φ2‖ sin(angle): compare the sine, not the raw product.
     sine_floor = SINE_EPS * max(norm1, GRADIENT_EPS) * max(norm2, GRADIENT_EPS)
@@ -343,11 +363,6 @@ def curve_frame(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray) ->
                       singular or near_singular)
 
 
-def _finite_state(position: np.ndarray, velocity: np.ndarray) -> bool:
-    return all(map(math.isfinite, (float(position[0]), float(position[1]), float(position[2]),
-                                   float(velocity[0]), float(velocity[1]), float(velocity[2]))))
-
-
 def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray,
                         gains: TaskSpaceGains) -> MotionSetpoint:
     """Q2. ``acceleration`` = J⁻¹([u_s; u_e1; u_e2] - J̇ v); ``velocity`` = ṡ_des t̂ (informative;
@@ -356,22 +371,21 @@ def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.nda
     u_s = K_s(ṡ_des - ṡ), ṡ = t̂·q̇; u_ei = -K_1ei ėi - K_2ei ei with ei = φi, ėi = ∇φi·q̇
     (not normalised, as in the seed).
     """
-    if not _finite_state(position, velocity):
+    q, v = xyz(position), xyz(velocity)
+    if not _finite((*q, *v)):
         return _unusable()
-    frame = curve_frame(path, position, velocity)
+    frame = _curve_frame(path, q, v)
     if frame is None:
         return _unusable()
-    v: Vec3 = (float(velocity[0]), float(velocity[1]), float(velocity[2]))
     speed_along = dot(frame.tangent, v)
     u_s = gains.k_s * (gains.speed - speed_along)
     u_e1 = -gains.k1_e1 * dot(frame.grad1, v) - gains.k2_e1 * frame.phi1
     u_e2 = -gains.k1_e2 * dot(frame.grad2, v) - gains.k2_e2 * frame.phi2
     rate = frame.rate_times(v)
     rhs = (u_s - rate[0], u_e1 - rate[1], u_e2 - rate[2])
-    if not all(map(math.isfinite, rhs)):  # overflow for absurd states
+    if not _finite(rhs):  # overflow for absurd states
         return _unusable(frame.phi1, frame.phi2)
-    acceleration = frame.solve(rhs)
-    return _bounded_setpoint(np.array(scaled(gains.speed, frame.tangent)), acceleration,
+    return _bounded_setpoint(scaled(gains.speed, frame.tangent), frame.solve(rhs),
                              frame.phi1, frame.phi2, gains.speed - speed_along,
                              frame.near_singular)
 
@@ -383,22 +397,22 @@ def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndar
     v_d = J⁻¹[ṡ_des, 0, 0]ᵀ - K_φ(φ1∇φ1 + φ2∇φ2) with J⁻¹e1 = t̂ (t̂ ⊥ both normals);
     v̇_d = ṡ_des dt̂/dt - K_φ((∇φ1·q̇)∇φ1 + φ1∇²φ1 q̇ + (∇φ2·q̇)∇φ2 + φ2∇²φ2 q̇), K_φ diagonal.
     """
-    if not _finite_state(position, velocity):
+    q, v = xyz(position), xyz(velocity)
+    if not _finite((*q, *v)):
         return _unusable()
-    frame = curve_frame(path, position, velocity)
+    frame = _curve_frame(path, q, v)
     if frame is None:
         return _unusable()
-    v: Vec3 = (float(velocity[0]), float(velocity[1]), float(velocity[2]))
     k_phi = gains.k_phi
     speed = gains.speed
     phi1, phi2, g1, g2 = frame.phi1, frame.phi2, frame.grad1, frame.grad2
     e1_dot, e2_dot = dot(g1, v), dot(g2, v)
     t, t_dot, h1v, h2v = frame.tangent, frame.tangent_rate, frame.hess1_v, frame.hess2_v
-    v_d = np.array([speed * t[i] - k_phi[i] * (phi1 * g1[i] + phi2 * g2[i]) for i in range(3)])
-    v_d_dot = np.array([speed * t_dot[i] - k_phi[i] * (e1_dot * g1[i] + phi1 * h1v[i]
-                                                       + e2_dot * g2[i] + phi2 * h2v[i])
-                        for i in range(3)])
-    v_d, v_d_dot = saturate_velocity(v_d, v_d_dot, gains.max_speed)
+    v_d = tuple(speed * t[i] - k_phi[i] * (phi1 * g1[i] + phi2 * g2[i]) for i in range(3))
+    v_d_dot = tuple(speed * t_dot[i] - k_phi[i] * (e1_dot * g1[i] + phi1 * h1v[i]
+                                                   + e2_dot * g2[i] + phi2 * h2v[i])
+                    for i in range(3))
+    v_d, v_d_dot = _saturated(v_d, v_d_dot, gains.max_speed)
     return _bounded_setpoint(v_d, v_d_dot, phi1, phi2, speed - dot(t, v),
                              frame.near_singular)
 
@@ -407,6 +421,8 @@ def translational_force(mass: float, k_q: float, velocity_setpoint: np.ndarray,
                         accel_setpoint: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     """F = m (a_ff - k_q (q̇ - v_d)) in N, world frame. Q1: k_q = 7; Q2: k_q = 0;
     Q3: k_q = K_v / m (F = m v̇_d - K_v (q̇ - v_d))."""
-    return mass * (np.asarray(accel_setpoint, dtype=float)
-                   - k_q * (np.asarray(velocity, dtype=float)
-                            - np.asarray(velocity_setpoint, dtype=float)))
+    ax, ay, az = xyz(accel_setpoint)
+    vx, vy, vz = xyz(velocity)
+    dx, dy, dz = xyz(velocity_setpoint)
+    return np.array((mass * (ax - k_q * (vx - dx)), mass * (ay - k_q * (vy - dy)),
+                     mass * (az - k_q * (vz - dz))))

@@ -6,6 +6,10 @@ Units: metres; φ in the unit its formula implies (for a circle, m²).
 
 The guidance laws evaluate a field every control step (1 kHz), so every field also offers
 ``evaluate(q) -> (φ, ∇φ, ∇²φ)`` in one call; use :func:`evaluate` to get it from any field.
+The built-ins and expressions compute it once, in plain floats, in ``at(x, y[, z])`` (φ, ∇φ
+as a tuple, ∇²φ as a tuple of rows): the laws call that through :func:`field_at` (numpy
+arrays cost more than the arithmetic at this size); ``value``/``gradient``/``hessian``/
+``evaluate`` wrap the same numbers in arrays.
 """
 from __future__ import annotations
 
@@ -38,6 +42,8 @@ class ScalarField(Protocol):
 
 
 FieldEvaluation = tuple[float, np.ndarray, np.ndarray]
+# (φ, ∇φ, ∇²φ) in floats: the gradient a tuple, the Hessian a tuple of row tuples.
+FieldAt = tuple[float, tuple[float, ...], tuple[tuple[float, ...], ...]]
 
 
 def evaluate(phi: ScalarField, q: np.ndarray) -> FieldEvaluation:
@@ -47,6 +53,43 @@ def evaluate(phi: ScalarField, q: np.ndarray) -> FieldEvaluation:
         return fast(q)
     return float(phi.value(q)), np.asarray(phi.gradient(q), float), np.asarray(
         phi.hessian(q), float)
+
+
+def field_at(phi: ScalarField, *q: float) -> FieldAt:
+    """(φ, ∇φ, ∇²φ) of any field at the point with coordinates ``q`` (floats), as floats."""
+    at = getattr(phi, "at", None)
+    if at is not None:
+        return at(*q)
+    value, gradient, hessian = evaluate(phi, np.array(q))
+    return (float(value), tuple(np.asarray(gradient, float).tolist()),
+            tuple(map(tuple, np.asarray(hessian, float).tolist())))
+
+
+def _coordinates(q: Sequence[float] | np.ndarray, dim: int) -> tuple[float, ...]:
+    values = q.tolist() if isinstance(q, np.ndarray) else q
+    return tuple(float(v) for v in values[:dim])
+
+
+class _FieldArrays:
+    """``value``/``gradient``/``hessian``/``evaluate`` (numpy) from a field's one ``at``."""
+
+    dim: int
+
+    def at(self, *q: float) -> FieldAt:
+        raise NotImplementedError
+
+    def evaluate(self, q: np.ndarray) -> FieldEvaluation:
+        value, gradient, hessian = self.at(*_coordinates(q, self.dim))
+        return value, np.array(gradient), np.array(hessian)
+
+    def value(self, q: np.ndarray) -> float:
+        return self.at(*_coordinates(q, self.dim))[0]
+
+    def gradient(self, q: np.ndarray) -> np.ndarray:
+        return np.array(self.at(*_coordinates(q, self.dim))[1])
+
+    def hessian(self, q: np.ndarray) -> np.ndarray:
+        return np.array(self.at(*_coordinates(q, self.dim))[2])
 
 
 # --------------------------------------------------------------------------- validation
@@ -78,8 +121,15 @@ def _vector(name: str, value: Sequence[float], length: int) -> tuple[float, ...]
 # --------------------------------------------------------------------------- built-ins
 
 
+_HESSIAN_2_ZERO = ((0.0, 0.0), (0.0, 0.0))
+_HESSIAN_2_CIRCLE = ((2.0, 0.0), (0.0, 2.0))
+_HESSIAN_3_ZERO = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+_HESSIAN_3_CYLINDER = ((2.0, 0.0, 0.0), (0.0, 2.0, 0.0), (0.0, 0.0, 0.0))
+_HESSIAN_3_SPHERE = ((2.0, 0.0, 0.0), (0.0, 2.0, 0.0), (0.0, 0.0, 2.0))
+
+
 @dataclass(frozen=True)
-class Circle:
+class Circle(_FieldArrays):
     """φ = (x-cx)² + (y-cy)² - r² (m²), dim 2."""
 
     center: tuple[float, float]
@@ -90,52 +140,33 @@ class Circle:
         object.__setattr__(self, "center", _vector("circle center", self.center, 2))
         object.__setattr__(self, "radius", _positive("circle radius", self.radius))
 
-    def value(self, q: np.ndarray) -> float:
-        dx, dy = q[0] - self.center[0], q[1] - self.center[1]
-        return float(dx * dx + dy * dy - self.radius * self.radius)
-
-    def gradient(self, q: np.ndarray) -> np.ndarray:
-        return np.array([2.0 * (q[0] - self.center[0]), 2.0 * (q[1] - self.center[1])])
-
-    def hessian(self, q: np.ndarray) -> np.ndarray:
-        return np.array([[2.0, 0.0], [0.0, 2.0]])
-
-    def evaluate(self, q: np.ndarray) -> FieldEvaluation:
-        dx, dy = float(q[0]) - self.center[0], float(q[1]) - self.center[1]
-        return (dx * dx + dy * dy - self.radius * self.radius, np.array([2.0 * dx, 2.0 * dy]),
-                np.array([[2.0, 0.0], [0.0, 2.0]]))
+    def at(self, x: float, y: float) -> FieldAt:
+        dx, dy = x - self.center[0], y - self.center[1]
+        return dx * dx + dy * dy - self.radius * self.radius, (2.0 * dx, 2.0 * dy), (
+            _HESSIAN_2_CIRCLE)
 
 
 @dataclass(frozen=True)
-class Line:
+class Line(_FieldArrays):
     """φ = -sin(a) x + cos(a) y + c (m), dim 2: the line through (0, -c/cos a) at angle a."""
 
     angle: float
     offset: float
     dim: int = field(default=2, init=False)
+    _normal: tuple[float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "angle", _finite("line angle", self.angle))
         object.__setattr__(self, "offset", _finite("line offset", self.offset))
+        object.__setattr__(self, "_normal", (-math.sin(self.angle), math.cos(self.angle)))
 
-    def _normal(self) -> np.ndarray:
-        return np.array([-math.sin(self.angle), math.cos(self.angle)])
-
-    def value(self, q: np.ndarray) -> float:
-        return float(-math.sin(self.angle) * q[0] + math.cos(self.angle) * q[1] + self.offset)
-
-    def gradient(self, q: np.ndarray) -> np.ndarray:
-        return self._normal()
-
-    def hessian(self, q: np.ndarray) -> np.ndarray:
-        return np.zeros((2, 2))
-
-    def evaluate(self, q: np.ndarray) -> FieldEvaluation:
-        return self.value(q), self._normal(), np.zeros((2, 2))
+    def at(self, x: float, y: float) -> FieldAt:
+        nx, ny = self._normal
+        return nx * x + ny * y + self.offset, self._normal, _HESSIAN_2_ZERO
 
 
 @dataclass(frozen=True)
-class Ellipse:
+class Ellipse(_FieldArrays):
     """φ = (x'/a)² + (y'/b)² - 1 (dimensionless), dim 2, with (x', y') the offset from
     ``center`` in the ellipse's frame, rotated by ``rotation`` (rad) from the world x axis."""
 
@@ -143,7 +174,9 @@ class Ellipse:
     semi_axes: tuple[float, float]
     rotation: float = 0.0
     dim: int = field(default=2, init=False)
-    _shape_matrix: np.ndarray = field(init=False, repr=False, compare=False)
+    # A of φ = dᵀ A d - 1, row-major (a00, a01, a10, a11)
+    _shape_matrix: tuple[float, float, float, float] = field(init=False, repr=False,
+                                                             compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", _vector("ellipse center", self.center, 2))
@@ -156,29 +189,18 @@ class Ellipse:
         rot = np.array([[c, -s], [s, c]])
         # φ = dᵀ A d - 1 with A = R diag(1/a², 1/b²) Rᵀ.
         shape = rot @ np.diag([1.0 / axes[0] ** 2, 1.0 / axes[1] ** 2]) @ rot.T
-        object.__setattr__(self, "_shape_matrix", shape)
+        object.__setattr__(self, "_shape_matrix", tuple(shape.ravel().tolist()))
 
-    def _offset(self, q: np.ndarray) -> np.ndarray:
-        return np.array([q[0] - self.center[0], q[1] - self.center[1]], dtype=float)
-
-    def value(self, q: np.ndarray) -> float:
-        d = self._offset(q)
-        return float(d @ self._shape_matrix @ d - 1.0)
-
-    def gradient(self, q: np.ndarray) -> np.ndarray:
-        return 2.0 * self._shape_matrix @ self._offset(q)
-
-    def hessian(self, q: np.ndarray) -> np.ndarray:
-        return 2.0 * self._shape_matrix
-
-    def evaluate(self, q: np.ndarray) -> FieldEvaluation:
-        d = self._offset(q)
-        ad = self._shape_matrix @ d
-        return float(d @ ad - 1.0), 2.0 * ad, 2.0 * self._shape_matrix
+    def at(self, x: float, y: float) -> FieldAt:
+        a00, a01, a10, a11 = self._shape_matrix
+        dx, dy = x - self.center[0], y - self.center[1]
+        adx, ady = a00 * dx + a01 * dy, a10 * dx + a11 * dy  # A d
+        return (dx * adx + dy * ady - 1.0, (2.0 * adx, 2.0 * ady),
+                ((2.0 * a00, 2.0 * a01), (2.0 * a10, 2.0 * a11)))
 
 
 @dataclass(frozen=True)
-class Cylinder:
+class Cylinder(_FieldArrays):
     """φ = (x-cx)² + (y-cy)² - r² (m²), dim 3: a circular cylinder with axis ∥ z."""
 
     center: tuple[float, float]
@@ -189,24 +211,14 @@ class Cylinder:
         object.__setattr__(self, "center", _vector("cylinder center", self.center, 2))
         object.__setattr__(self, "radius", _positive("cylinder radius", self.radius))
 
-    def value(self, q: np.ndarray) -> float:
-        dx, dy = q[0] - self.center[0], q[1] - self.center[1]
-        return float(dx * dx + dy * dy - self.radius * self.radius)
-
-    def gradient(self, q: np.ndarray) -> np.ndarray:
-        return np.array([2.0 * (q[0] - self.center[0]), 2.0 * (q[1] - self.center[1]), 0.0])
-
-    def hessian(self, q: np.ndarray) -> np.ndarray:
-        return np.diag([2.0, 2.0, 0.0])
-
-    def evaluate(self, q: np.ndarray) -> FieldEvaluation:
-        dx, dy = float(q[0]) - self.center[0], float(q[1]) - self.center[1]
-        return (dx * dx + dy * dy - self.radius * self.radius,
-                np.array([2.0 * dx, 2.0 * dy, 0.0]), np.diag([2.0, 2.0, 0.0]))
+    def at(self, x: float, y: float, z: float) -> FieldAt:
+        dx, dy = x - self.center[0], y - self.center[1]
+        return (dx * dx + dy * dy - self.radius * self.radius, (2.0 * dx, 2.0 * dy, 0.0),
+                _HESSIAN_3_CYLINDER)
 
 
 @dataclass(frozen=True)
-class Plane:
+class Plane(_FieldArrays):
     """φ = a x + b y + c z + d, dim 3. The normal is NOT normalised (the seed's
     Plane((0, 1, 1), -10) is z + y - 10, gradient (0, 1, 1))."""
 
@@ -221,22 +233,13 @@ class Plane:
         object.__setattr__(self, "normal", normal)
         object.__setattr__(self, "offset", _finite("plane offset", self.offset))
 
-    def value(self, q: np.ndarray) -> float:
+    def at(self, x: float, y: float, z: float) -> FieldAt:
         a, b, c = self.normal
-        return float(a * q[0] + b * q[1] + c * q[2] + self.offset)
-
-    def gradient(self, q: np.ndarray) -> np.ndarray:
-        return np.array(self.normal)
-
-    def hessian(self, q: np.ndarray) -> np.ndarray:
-        return np.zeros((3, 3))
-
-    def evaluate(self, q: np.ndarray) -> FieldEvaluation:
-        return self.value(q), np.array(self.normal), np.zeros((3, 3))
+        return a * x + b * y + c * z + self.offset, self.normal, _HESSIAN_3_ZERO
 
 
 @dataclass(frozen=True)
-class Sphere:
+class Sphere(_FieldArrays):
     """φ = |q - c|² - r² (m²), dim 3."""
 
     center: tuple[float, float, float]
@@ -247,21 +250,10 @@ class Sphere:
         object.__setattr__(self, "center", _vector("sphere center", self.center, 3))
         object.__setattr__(self, "radius", _positive("sphere radius", self.radius))
 
-    def value(self, q: np.ndarray) -> float:
-        return self.evaluate(q)[0]
-
-    def gradient(self, q: np.ndarray) -> np.ndarray:
-        return self.evaluate(q)[1]
-
-    def hessian(self, q: np.ndarray) -> np.ndarray:
-        return 2.0 * np.eye(3)
-
-    def evaluate(self, q: np.ndarray) -> FieldEvaluation:
-        dx = float(q[0]) - self.center[0]
-        dy = float(q[1]) - self.center[1]
-        dz = float(q[2]) - self.center[2]
+    def at(self, x: float, y: float, z: float) -> FieldAt:
+        dx, dy, dz = x - self.center[0], y - self.center[1], z - self.center[2]
         return (dx * dx + dy * dy + dz * dz - self.radius * self.radius,
-                np.array([2.0 * dx, 2.0 * dy, 2.0 * dz]), 2.0 * np.eye(3))
+                (2.0 * dx, 2.0 * dy, 2.0 * dz), _HESSIAN_3_SPHERE)
 
 
 # --------------------------------------------------------------------------- expressions
@@ -394,7 +386,7 @@ def _compile_expression(text: str, dim: int) -> tuple[Callable[..., Any], str]:
 
 
 @dataclass(frozen=True)
-class Expression:
+class Expression(_FieldArrays):
     """φ given as text in x, y (dim 2) or x, y, z (dim 3), e.g. ``"(x-10)**2 + (y-10)**2 - 36"``.
 
     Allowed: numbers, + - * / ** (^ also means power), the smooth functions sin cos tan asin
@@ -410,7 +402,7 @@ class Expression:
     dim: int
     name: str = "expression"
     _function: Callable[..., Any] = field(init=False, repr=False, compare=False)
-    _nan: FieldEvaluation = field(init=False, repr=False, compare=False)
+    _nan: FieldAt = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.dim not in (2, 3):
@@ -423,8 +415,8 @@ class Expression:
             raise PathError(f"{self.name}: {exc}") from None
         object.__setattr__(self, "_function", function)
         nan = math.nan
-        object.__setattr__(self, "_nan", (nan, np.full(self.dim, nan),
-                                          np.full((self.dim, self.dim), nan)))
+        object.__setattr__(self, "_nan", (nan, (nan,) * self.dim,
+                                          ((nan,) * self.dim,) * self.dim))
         probe = np.array(_PROBE[: self.dim])
         value, gradient, hessian = self.evaluate(probe)
         if not (math.isfinite(value) and np.isfinite(gradient).all()
@@ -432,21 +424,13 @@ class Expression:
             raise PathError(f"{self.name}: expression {self.text!r} or its derivatives are not "
                             f"finite at the probe point {tuple(probe.tolist())}")
 
-    def evaluate(self, q: np.ndarray) -> FieldEvaluation:
+    def at(self, *q: float) -> FieldAt:
         try:
-            value, gradient, hessian = self._function(*(float(v) for v in q[: self.dim]))
+            value, gradient, hessian = self._function(*q)
+            return (float(value), tuple(map(float, gradient)),
+                    tuple(tuple(map(float, row)) for row in hessian))
         except (ValueError, ZeroDivisionError, OverflowError, TypeError):
-            return self._nan[0], self._nan[1].copy(), self._nan[2].copy()
-        return float(value), np.array(gradient, dtype=float), np.array(hessian, dtype=float)
-
-    def value(self, q: np.ndarray) -> float:
-        return self.evaluate(q)[0]
-
-    def gradient(self, q: np.ndarray) -> np.ndarray:
-        return self.evaluate(q)[1]
-
-    def hessian(self, q: np.ndarray) -> np.ndarray:
-        return self.evaluate(q)[2]
+            return self._nan  # outside the domain (complex results included)
 
 
 def expression_problem(text: str, dim: int) -> str | None:
