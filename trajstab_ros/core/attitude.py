@@ -5,6 +5,11 @@ velocity ``omega_body`` is in the body frame (Euler's equations J ω̇ + ω×Jω
 Ṙ = R S(ω_b)), topics carry it in world. The seed's vee is A^∨ = [A23, A31, A12] (the
 negative of the usual vee). The helpers are hand-written (no scipy) because the attitude
 controller and the plant call them every step.
+
+Hot path in floats: rotation matrices as row-major 9-tuples ``Rows`` (r00, r01, ..., r22),
+vectors as 3-tuples (``core.vec3``); numpy's per-call cost on 3x3 matrices and 3-vectors is
+larger than the arithmetic. The array functions wrap the same float kernels, and each law
+builds arrays only for the command it returns.
 """
 from __future__ import annotations
 
@@ -14,7 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trajstab_ros.core.plant import cross3
+from trajstab_ros.core.vec3 import Vec3, cross, dot, xyz
+
+# A rotation matrix (or the inertia) row-major as 9 floats.
+Rows = tuple[float, float, float, float, float, float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -68,6 +76,11 @@ def vee_seed(matrix: np.ndarray) -> np.ndarray:
     return np.array([matrix[1, 2], matrix[2, 0], matrix[0, 1]])
 
 
+def rows(matrix: np.ndarray) -> Rows:
+    """A (3, 3) array as a row-major 9-tuple of floats."""
+    return tuple(np.asarray(matrix, dtype=float).ravel().tolist())
+
+
 def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     """exp(S(n)) by Rodrigues: the rotation by ‖n‖ rad about n/‖n‖."""
     n = np.asarray(rotvec, dtype=float)
@@ -83,39 +96,53 @@ def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * skew + b * (skew @ skew)
 
 
-def matrix_to_rotvec(rotation: np.ndarray) -> np.ndarray:
-    """log of a rotation matrix as an Euler vector n (‖n‖ in [0, π]); robust near 0 and π."""
-    r = np.asarray(rotation, dtype=float)
-    axis_sin = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    sin_theta = math.sqrt(float(axis_sin @ axis_sin))
-    cos_theta = 0.5 * (r[0, 0] + r[1, 1] + r[2, 2] - 1.0)
+def _log(r: Rows) -> Vec3:
+    """log of a rotation matrix (rows) as an Euler vector n (‖n‖ in [0, π]); robust near 0
+    and π."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    # sin θ times the axis
+    ax, ay, az = 0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)
+    sin_theta = math.sqrt(ax * ax + ay * ay + az * az)
+    cos_theta = 0.5 * (r00 + r11 + r22 - 1.0)
     theta = math.atan2(sin_theta, cos_theta)
     if theta < _SMALL_ANGLE:
-        return axis_sin * (1.0 + theta * theta / 6.0)
+        k = 1.0 + theta * theta / 6.0
+        return (ax * k, ay * k, az * k)
     if math.pi - theta > _NEAR_PI:
-        return axis_sin * (theta / sin_theta)
+        k = theta / sin_theta
+        return (ax * k, ay * k, az * k)
     # Near π: (R + Rᵀ)/2 - cos θ I = (1 - cos θ) a aᵀ; take the best-conditioned column.
-    outer = 0.5 * (r + r.T) - cos_theta * np.eye(3)
-    k = int(np.argmax(np.diag(outer)))
-    axis = outer[:, k] / math.sqrt(max(outer[k, k], 1e-300))
+    m = np.array(r).reshape(3, 3)
+    outer = 0.5 * (m + m.T) - cos_theta * np.eye(3)
+    col = int(np.argmax(np.diag(outer)))
+    axis = outer[:, col] / math.sqrt(max(outer[col, col], 1e-300))
     axis /= math.sqrt(float(axis @ axis))
-    if float(axis @ axis_sin) < 0.0:
+    if dot(axis.tolist(), (ax, ay, az)) < 0.0:
         axis = -axis
-    return axis * theta
+    return xyz(axis * theta)
+
+
+def matrix_to_rotvec(rotation: np.ndarray) -> np.ndarray:
+    """log of a rotation matrix as an Euler vector n (‖n‖ in [0, π]); robust near 0 and π."""
+    return np.array(_log(rows(rotation)))
+
+
+def quat_rows(x: float, y: float, z: float, w: float) -> Rows:
+    """Rotation matrix (rows) of a quaternion (x, y, z, w); normalises it. ValueError if
+    zero or not finite."""
+    norm_sq = x * x + y * y + z * z + w * w
+    if not (math.isfinite(norm_sq) and norm_sq > 1e-12):
+        raise ValueError(f"quaternion {(x, y, z, w)} is zero or not finite")
+    s = 2.0 / norm_sq
+    return (1.0 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w),
+            s * (x * y + z * w), 1.0 - s * (x * x + z * z), s * (y * z - x * w),
+            s * (x * z - y * w), s * (y * z + x * w), 1.0 - s * (x * x + y * y))
 
 
 def quat_to_matrix(quat_xyzw: np.ndarray) -> np.ndarray:
     """Rotation matrix of a quaternion (x, y, z, w); normalises it. ValueError if zero."""
     x, y, z, w = (float(c) for c in quat_xyzw)
-    norm_sq = x * x + y * y + z * z + w * w
-    if not (math.isfinite(norm_sq) and norm_sq > 1e-12):
-        raise ValueError(f"quaternion {tuple(quat_xyzw)} is zero or not finite")
-    s = 2.0 / norm_sq
-    return np.array([
-        [1.0 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
-        [s * (x * y + z * w), 1.0 - s * (x * x + z * z), s * (y * z - x * w)],
-        [s * (x * z - y * w), s * (y * z + x * w), 1.0 - s * (x * x + y * y)],
-    ])
+    return np.array(quat_rows(x, y, z, w)).reshape(3, 3)
 
 
 def matrix_to_quat(rotation: np.ndarray) -> np.ndarray:
@@ -179,13 +206,26 @@ def quat_to_rotvec(quat_xyzw: np.ndarray) -> np.ndarray:
     return vec * (theta / sin_half)
 
 
+def _relative(a: Rows, b: Rows) -> Rows:
+    """aᵀ b of two rotation matrices (rows): the rotation from a to b, in a's frame."""
+    return (a[0] * b[0] + a[3] * b[3] + a[6] * b[6], a[0] * b[1] + a[3] * b[4] + a[6] * b[7],
+            a[0] * b[2] + a[3] * b[5] + a[6] * b[8], a[1] * b[0] + a[4] * b[3] + a[7] * b[6],
+            a[1] * b[1] + a[4] * b[4] + a[7] * b[7], a[1] * b[2] + a[4] * b[5] + a[7] * b[8],
+            a[2] * b[0] + a[5] * b[3] + a[8] * b[6], a[2] * b[1] + a[5] * b[4] + a[8] * b[7],
+            a[2] * b[2] + a[5] * b[5] + a[8] * b[8])
+
+
+def _angle(m: Rows) -> float:
+    """The rotation angle (rad, in [0, π]) of a rotation matrix (rows)."""
+    x, y, z = m[7] - m[5], m[2] - m[6], m[3] - m[1]  # 2 sin θ times the axis
+    s = 0.5 * math.sqrt(x * x + y * y + z * z)
+    c = 0.5 * (m[0] + m[4] + m[8] - 1.0)
+    return math.atan2(s, c)
+
+
 def geodesic_angle(rotation_a: np.ndarray, rotation_b: np.ndarray) -> float:
     """The angle (rad, in [0, π]) of the rotation taking ``rotation_a`` to ``rotation_b``."""
-    m = np.asarray(rotation_a, dtype=float).T @ np.asarray(rotation_b, dtype=float)
-    s = 0.5 * math.sqrt((m[2, 1] - m[1, 2]) ** 2 + (m[0, 2] - m[2, 0]) ** 2
-                        + (m[1, 0] - m[0, 1]) ** 2)
-    c = 0.5 * (m[0, 0] + m[1, 1] + m[2, 2] - 1.0)
-    return math.atan2(s, c)
+    return _angle(_relative(rows(rotation_a), rows(rotation_b)))
 
 
 def right_jacobian_inverse(rotvec: np.ndarray) -> np.ndarray:
@@ -206,11 +246,13 @@ def _jr_inverse_coefficient(theta_sq: float) -> float:
     return 1.0 / (t * t) - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t))
 
 
-def _right_jacobian_inverse_times(rotvec: np.ndarray, vector: np.ndarray) -> np.ndarray:
+def _right_jacobian_inverse_times(n: Vec3, v: Vec3) -> Vec3:
     """J_r⁻¹(n) v = v + n×v/2 + c n×(n×v) without forming the matrix (hot path)."""
-    n_cross_v = cross3(rotvec, vector)
-    coefficient = _jr_inverse_coefficient(float(rotvec @ rotvec))
-    return vector + 0.5 * n_cross_v + coefficient * cross3(rotvec, n_cross_v)
+    n_cross_v = cross(n, v)
+    c = _jr_inverse_coefficient(dot(n, n))
+    n_n_v = cross(n, n_cross_v)
+    return (v[0] + 0.5 * n_cross_v[0] + c * n_n_v[0], v[1] + 0.5 * n_cross_v[1] + c * n_n_v[1],
+            v[2] + 0.5 * n_cross_v[2] + c * n_n_v[2])
 
 
 def inertia_matrix(inertia: np.ndarray) -> np.ndarray:
@@ -229,11 +271,33 @@ def _zero_command() -> AttitudeCommand:
     return AttitudeCommand(np.zeros(3), 0.0, np.zeros(3), True)
 
 
-def _finite_command(command: AttitudeCommand) -> AttitudeCommand:
-    """The command, or the zero (singular) command if anything in it overflowed (ω×Jω for
-    absurd rates): a non-finite torque never leaves a law."""
-    values = (*command.torque.tolist(), command.angle_error, *command.error.tolist())
-    return command if all(map(math.isfinite, values)) else _zero_command()
+def _command(torque: Vec3, angle: float, error: Vec3, singular: bool) -> AttitudeCommand:
+    """The command as arrays, or the zero (singular) command if anything in it overflowed
+    (ω×Jω for absurd rates): a non-finite torque never leaves a law."""
+    values = (*torque, angle, *error)
+    if not (math.isfinite(sum(values)) or all(map(math.isfinite, values))):
+        return _zero_command()
+    return AttitudeCommand(np.array(torque), angle, np.array(error), singular)
+
+
+def _finite_rows(*parts: tuple[float, ...]) -> bool:
+    values = [v for part in parts for v in part]
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
+
+
+def _times(m: Rows, v: Vec3) -> Vec3:
+    """m v for a 3x3 matrix (rows) m."""
+    x, y, z = v
+    return (m[0] * x + m[1] * y + m[2] * z, m[3] * x + m[4] * y + m[5] * z,
+            m[6] * x + m[7] * y + m[8] * z)
+
+
+def body_rate(rotation: Rows, omega_world: Vec3) -> Vec3:
+    """ω_b = Rᵀ ω_w (rad/s) for the body→world rotation (rows)."""
+    x, y, z = omega_world
+    r = rotation
+    return (r[0] * x + r[3] * y + r[6] * z, r[1] * x + r[4] * y + r[7] * z,
+            r[2] * x + r[5] * y + r[8] * z)
 
 
 # Q3: ω_d = k_w (1 - nᵀn_c)(n_c × n) vanishes where n ∥ n_c or n ≈ 0 (the identity attitude)
@@ -243,6 +307,12 @@ _Q3_NO_RATE = 1e-3
 
 
 # --------------------------------------------------------------------------- laws
+
+
+def _q2_error(relative: Rows) -> Vec3:
+    """e_r = ½(R_δ - R_δᵀ)^∨ (seed vee [A23, A31, A12]) of R_δ = ``relative`` (rows)."""
+    m = relative
+    return (0.5 * (m[5] - m[7]), 0.5 * (m[6] - m[2]), 0.5 * (m[1] - m[3]))
 
 
 def q2_rotation_error(rotation: np.ndarray, target_rotation: np.ndarray) -> np.ndarray:
@@ -256,8 +326,25 @@ def q2_rotation_error(rotation: np.ndarray, target_rotation: np.ndarray) -> np.n
     unstable along its own axis: the loop then settles on another attitude
     (test_attitude.py proves both).
     """
-    error_rotation = rotation.T @ target_rotation
-    return 0.5 * vee_seed(error_rotation - error_rotation.T)
+    return np.array(_q2_error(_relative(rows(rotation), rows(target_rotation))))
+
+
+def q2_command(inertia: Rows, rotation: Rows, omega: Vec3, target: Rows,
+               gains: Q2AttitudeGains) -> AttitudeCommand:
+    """:func:`q2_torque` on floats: J, R, R_des as rows, ω_b (rad/s, body)."""
+    if not _finite_rows(rotation, target, omega):
+        return _zero_command()
+    relative = _relative(rotation, target)  # R_δ = Rᵀ R_des
+    e_r = _q2_error(relative)
+    w_cross_jw = cross(omega, _times(inertia, omega))
+    k_w, k_r = gains.k_omega, gains.k_r
+    # M = ω×Jω - K_w ω - k_r e_r
+    torque = (w_cross_jw[0] - k_w * omega[0] - k_r * e_r[0],
+              w_cross_jw[1] - k_w * omega[1] - k_r * e_r[1],
+              w_cross_jw[2] - k_w * omega[2] - k_r * e_r[2])
+    angle = _angle(relative)
+    # At π from the target e_r = -sin(π)·axis = 0: no restoring torque (unstable equilibrium).
+    return _command(torque, angle, e_r, math.pi - angle < _NEAR_PI)
 
 
 def q2_torque(inertia: np.ndarray, rotation: np.ndarray, omega_body: np.ndarray,
@@ -265,18 +352,24 @@ def q2_torque(inertia: np.ndarray, rotation: np.ndarray, omega_body: np.ndarray,
     """Seed Q2 law M = ω×Jω - K_w ω - k_r e_r (body frame, N·m) with the reading under which
     it converges to the target (see :func:`q2_rotation_error`); e_ω = ω as the seed (no
     desired angular velocity)."""
-    inertia = inertia_matrix(inertia)
-    rotation = np.asarray(rotation, dtype=float)
-    target = np.asarray(target_rotation, dtype=float)
-    omega = np.asarray(omega_body, dtype=float)
-    if not (np.isfinite(rotation).all() and np.isfinite(target).all()
-            and np.isfinite(omega).all()):
-        return _zero_command()
-    error = q2_rotation_error(rotation, target)
-    torque = cross3(omega, inertia @ omega) - gains.k_omega * omega - gains.k_r * error
-    angle = geodesic_angle(rotation, target)
-    # At π from the target e_r = -sin(π)·axis = 0: no restoring torque (unstable equilibrium).
-    return _finite_command(AttitudeCommand(torque, angle, error, math.pi - angle < _NEAR_PI))
+    return q2_command(rows(inertia_matrix(inertia)), rows(rotation), xyz(omega_body),
+                      rows(target_rotation), gains)
+
+
+def _q3_rate(n: Vec3, n_c: Vec3, k_w: float, omega: Vec3) -> tuple[Vec3, Vec3]:
+    """:func:`q3_desired_rate` on floats."""
+    gap = 1.0 - dot(n, n_c)
+    s_n = cross(n, n_c)  # the seed's S(n_c) n
+    k = -k_w * gap
+    omega_d = (k * s_n[0], k * s_n[1], k * s_n[2])
+    n_dot = _right_jacobian_inverse_times(n, omega)
+    # ∂ω_d/∂n ṅ = -k_w (gap S(n_c) ṅ - (S(n_c) n)(n_cᵀ ṅ))
+    s_n_dot = cross(n_dot, n_c)
+    along = dot(n_c, n_dot)
+    omega_d_dot = (-k_w * (gap * s_n_dot[0] - s_n[0] * along),
+                   -k_w * (gap * s_n_dot[1] - s_n[1] * along),
+                   -k_w * (gap * s_n_dot[2] - s_n[2] * along))
+    return omega_d, omega_d_dot
 
 
 def q3_desired_rate(rotvec: np.ndarray, target_rotvec: np.ndarray, k_w: float,
@@ -290,48 +383,44 @@ def q3_desired_rate(rotvec: np.ndarray, target_rotvec: np.ndarray, k_w: float,
     d(nᵀn_c)/dt = ½ k_w (1 - nᵀn_c) ‖n × n_c‖² ≥ 0: n turns towards n_c. With the other sign
     (S = hat) the same expression turns n away from n_c (test_attitude.py shows both).
     """
-    n = rotvec
-    n_c = target_rotvec
-    gap = 1.0 - float(n @ n_c)
-    s_n = cross3(n, n_c)  # the seed's S(n_c) n
-    omega_d = (-k_w * gap) * s_n
-    n_dot = _right_jacobian_inverse_times(n, omega_body)
-    # ∂ω_d/∂n ṅ = -k_w (gap S(n_c) ṅ - (S(n_c) n)(n_cᵀ ṅ))
-    omega_d_dot = -k_w * (gap * cross3(n_dot, n_c) - s_n * float(n_c @ n_dot))
-    return omega_d, omega_d_dot
+    omega_d, omega_d_dot = _q3_rate(xyz(rotvec), xyz(target_rotvec), k_w, xyz(omega_body))
+    return np.array(omega_d), np.array(omega_d_dot)
 
 
 @functools.lru_cache(maxsize=64)
-def _target_matrix(x: float, y: float, z: float) -> np.ndarray:
-    """exp(S(n_c)), cached: the target changes rarely, the law runs every step."""
-    matrix = rotvec_to_matrix(np.array([x, y, z]))
-    matrix.flags.writeable = False
-    return matrix
+def _target_rows(x: float, y: float, z: float) -> Rows:
+    """exp(S(n_c)) as rows, cached: the target changes rarely, the law runs every step."""
+    return rows(rotvec_to_matrix(np.array([x, y, z])))
+
+
+def q3_command(inertia: Rows, rotation: Rows, omega: Vec3, n_c: Vec3,
+               gains: Q3AttitudeGains) -> AttitudeCommand:
+    """:func:`q3_torque` on floats: J, R as rows, ω_b (rad/s, body), n_c (rad)."""
+    if not _finite_rows(rotation, omega, n_c):
+        return _zero_command()
+    n = _log(rotation)
+    # The log map (and so n and ṅ) jumps at π: flag it.
+    singular = math.pi - math.sqrt(dot(n, n)) < _NEAR_PI
+    gap = 1.0 - dot(n, n_c)
+    n_cross_target = cross(n, n_c)
+    offset = (n[0] - n_c[0], n[1] - n_c[1], n[2] - n_c[2])
+    if (math.sqrt(dot(n_cross_target, n_cross_target)) < _Q3_NO_RATE
+            and abs(gap) > _Q3_NO_RATE and math.sqrt(dot(offset, offset)) > _Q3_NO_RATE):
+        singular = True
+    omega_d, omega_d_dot = _q3_rate(n, n_c, gains.k_w, omega)
+    w_cross_jw = cross(omega, _times(inertia, omega))
+    j_omega_d_dot = _times(inertia, omega_d_dot)
+    k = gains.k_omega
+    # M = ω×Jω + J ω̇_d - K_ω (ω - ω_d)
+    torque = (w_cross_jw[0] + j_omega_d_dot[0] - k * (omega[0] - omega_d[0]),
+              w_cross_jw[1] + j_omega_d_dot[1] - k * (omega[1] - omega_d[1]),
+              w_cross_jw[2] + j_omega_d_dot[2] - k * (omega[2] - omega_d[2]))
+    angle = _angle(_relative(rotation, _target_rows(*n_c)))
+    return _command(torque, angle, (gap, 0.0, 0.0), singular)
 
 
 def q3_torque(inertia: np.ndarray, rotation: np.ndarray, omega_body: np.ndarray,
               target_rotvec: np.ndarray, gains: Q3AttitudeGains) -> AttitudeCommand:
     """Seed Q3 passivity law, ω̇_d analytic: M = ω×Jω + J ω̇_d - K_ω (ω - ω_d) (body, N·m)."""
-    inertia = inertia_matrix(inertia)
-    rotation = np.asarray(rotation, dtype=float)
-    omega = np.asarray(omega_body, dtype=float)
-    n_c = np.asarray(target_rotvec, dtype=float)
-    if not (np.isfinite(rotation).all() and np.isfinite(omega).all()
-            and np.isfinite(n_c).all()):
-        return _zero_command()
-    n = matrix_to_rotvec(rotation)
-    # The log map (and so n and ṅ) jumps at π: flag it.
-    singular = math.pi - math.sqrt(float(n @ n)) < _NEAR_PI
-    gap = 1.0 - float(n @ n_c)
-    n_cross_target = cross3(n, n_c)
-    offset = n - n_c
-    if (math.sqrt(float(n_cross_target @ n_cross_target)) < _Q3_NO_RATE
-            and abs(gap) > _Q3_NO_RATE and math.sqrt(float(offset @ offset)) > _Q3_NO_RATE):
-        singular = True
-    omega_d, omega_d_dot = q3_desired_rate(n, n_c, gains.k_w, omega)
-    torque = (cross3(omega, inertia @ omega) + inertia @ omega_d_dot
-              - gains.k_omega * (omega - omega_d))
-    angle = geodesic_angle(rotation, _target_matrix(float(n_c[0]), float(n_c[1]),
-                                                     float(n_c[2])))
-    return _finite_command(AttitudeCommand(torque, angle, np.array([gap, 0.0, 0.0]),
-                                           singular))
+    return q3_command(rows(inertia_matrix(inertia)), rows(rotation), xyz(omega_body),
+                      xyz(target_rotvec), gains)

@@ -14,6 +14,7 @@ import functools
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
+from dataclasses import field as derived
 from typing import Any
 
 import numpy as np
@@ -37,6 +38,7 @@ from trajstab_ros.core.schema import (
     ParameterError,
 )
 from trajstab_ros.core.validation import Envelope
+from trajstab_ros.core.vec3 import xyz
 
 
 class ConfigError(ValueError):
@@ -126,6 +128,16 @@ class AttitudeConfig:
     target_rotvec: np.ndarray
     target_rotation: np.ndarray
     diagnostics_period: float = 1.0
+    # The same as floats for the laws (computed once; not constructor arguments):
+    # inertia and target_rotation row-major, target_rotvec as a 3-tuple.
+    inertia_rows: attitude.Rows = derived(init=False, repr=False)
+    target_rows: attitude.Rows = derived(init=False, repr=False)
+    target_vector: tuple[float, float, float] = derived(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "inertia_rows", attitude.rows(self.inertia))
+        object.__setattr__(self, "target_rows", attitude.rows(self.target_rotation))
+        object.__setattr__(self, "target_vector", xyz(self.target_rotvec))
 
 
 @dataclass(frozen=True, eq=False)

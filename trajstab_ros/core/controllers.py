@@ -18,6 +18,7 @@ from trajstab_ros.core.config import AttitudeConfig, TrajectoryConfig, Translati
 from trajstab_ros.core.guidance import MotionSetpoint
 from trajstab_ros.core.plant import Measurement
 from trajstab_ros.core.schedule import Schedule, Segment
+from trajstab_ros.core.vec3 import xyz
 
 
 class TrajectoryLogic:
@@ -89,11 +90,12 @@ def attitude_command(cfg: AttitudeConfig, measurement: Measurement,
     """Torque (N·m, body) of the configured law towards ``target_rotation`` (3x3, body→world;
     None = the configured default). The measured angular velocity (world) is rotated into
     the body frame here: ω_b = Rᵀ ω_w."""
-    rotation = attitude.quat_to_matrix(measurement.quaternion)
-    omega_body = rotation.T @ measurement.angular_velocity
+    x, y, z, w = measurement.quaternion.tolist()
+    rotation = attitude.quat_rows(x, y, z, w)
+    omega_body = attitude.body_rate(rotation, xyz(measurement.angular_velocity))
     if cfg.law == "q2":
-        target = cfg.target_rotation if target_rotation is None else target_rotation
-        return attitude.q2_torque(cfg.inertia, rotation, omega_body, target, cfg.q2)
-    target_rotvec = (cfg.target_rotvec if target_rotation is None
-                     else attitude.matrix_to_rotvec(target_rotation))
-    return attitude.q3_torque(cfg.inertia, rotation, omega_body, target_rotvec, cfg.q3)
+        target = cfg.target_rows if target_rotation is None else attitude.rows(target_rotation)
+        return attitude.q2_command(cfg.inertia_rows, rotation, omega_body, target, cfg.q2)
+    target_rotvec = (cfg.target_vector if target_rotation is None
+                     else xyz(attitude.matrix_to_rotvec(target_rotation)))
+    return attitude.q3_command(cfg.inertia_rows, rotation, omega_body, target_rotvec, cfg.q3)

@@ -114,11 +114,6 @@ def join_ns(sec: int, nanosec: int) -> int:
 # below are thin wrappers of the same float kernels, so each equation exists once.
 
 
-def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b of 3-vectors as an array (``vec3.cross``; ~10x faster than np.cross)."""
-    return np.array(vec3.cross(a, b))
-
-
 def _rotated(qx: float, qy: float, qz: float, qw: float, vx: float, vy: float, vz: float
              ) -> vec3.Vec3:
     """v + w t + u × t with t = 2 u × v, u = (qx, qy, qz), w = qw: R(q) v for a unit q
