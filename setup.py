@@ -19,7 +19,7 @@ CONSOLE_SCRIPTS = [
     "attitude_controller = trajstab_ros.nodes.runner:attitude_controller",
     "recorder = trajstab_ros.nodes.runner:recorder",
     "player = trajstab_ros.nodes.runner:player",
-    "trajstab = trajstab_ros.cli:main",
+    "trajstab = trajstab_ros.app.cli:main",
 ]
 
 setup(
@@ -41,6 +41,7 @@ setup(
         "zstandard>=0.22",  # MCAP chunk compression (also required by mcap)
         "lz4>=4.3",
         "matplotlib>=3.8",
+        "rich>=13",  # progress line and text tables of trajstab and the bench
     ],
     extras_require={
         # A real ROS 2 Jazzy install brings rclpy and the messages from its own packages;

@@ -2,33 +2,32 @@
 
 Every test that starts rclpy gets its own Context on its own ROS domain, with discovery
 limited to this host (set before rclpy initialises), and an in-process executor. Both are
-torn down even when the test fails.
+torn down even when the test fails. Domains, the environment of child processes and the
+node-process helper are the package's own (``trajstab_ros.app.processes``, which
+``trajstab run`` and the bench use too).
 """
 from __future__ import annotations
 
-import itertools
 import os
-import subprocess
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 import pytest
 
+from trajstab_ros.app import processes as _processes
+
 # DDS hygiene: must be in the environment before rclpy (and Fast DDS) initialise, and is
 # inherited by every subprocess a test starts.
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+_processes.keep_discovery_local()
 
 # Domains 101..200 are ours (TRAJSTAB_TEST_DOMAINS=FIRST:COUNT moves them, e.g. for two
 # suites run at once on one machine); each test (and each subprocess group) takes the next.
-_DOMAIN_BASE, _DOMAIN_COUNT = (int(v) for v in os.environ.get(
-    "TRAJSTAB_TEST_DOMAINS", "101:100").split(":"))
-_domains = itertools.count((os.getpid() * 7) % _DOMAIN_COUNT)
+_DOMAINS = _processes.DomainRange.parse(os.environ.get("TRAJSTAB_TEST_DOMAINS", "101:100"))
 
 
 def next_domain_id() -> int:
     """A ROS domain id not used by any earlier test of this session."""
-    return _DOMAIN_BASE + next(_domains) % _DOMAIN_COUNT
+    return _DOMAINS.next()
 
 
 @pytest.fixture
@@ -37,13 +36,8 @@ def domain_id() -> int:
     return next_domain_id()
 
 
-def subprocess_environment(domain_id: int) -> dict[str, str]:
-    """Environment for child processes that start rclpy: own domain, localhost discovery."""
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(domain_id)
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
+#: Environment for child processes that start rclpy: own domain, localhost discovery.
+subprocess_environment = _processes.node_environment
 
 
 @pytest.fixture
@@ -113,44 +107,8 @@ def spinner(ros_context) -> Iterator[Spinner]:
         spin.close()
 
 
-def executable(name: str) -> str:
-    """The console script installed next to the test interpreter (the venv's bin)."""
-    import shutil
-    import sys
-
-    path = Path(sys.executable).parent / name
-    found = str(path) if path.exists() else shutil.which(name)
-    if found is None:
-        pytest.skip(f"console script {name} is not installed")
-    return found
-
-
-class NodeProcess:
-    """A node executable with stdout/stderr in files (no pipe can fill up and block it)."""
-
-    def __init__(self, name: str, args: list[str], env: dict, directory: Path,
-                 tag: str = "") -> None:
-        self.name = name
-        self.stderr_path = directory / f"{name}{tag}.stderr"
-        with open(directory / f"{name}{tag}.stdout", "w") as stdout, \
-                open(self.stderr_path, "w") as stderr:
-            self.popen = subprocess.Popen([executable(name), *args], env=env, stdout=stdout,
-                                          stderr=stderr)
-
-    def wait(self, timeout: float) -> int:
-        return self.popen.wait(timeout=timeout)
-
-    @property
-    def stderr(self) -> str:
-        return self.stderr_path.read_text()
-
-    def running(self) -> bool:
-        return self.popen.poll() is None
-
-    def kill(self) -> None:
-        if self.running():
-            self.popen.kill()
-            self.popen.wait()
+#: A node executable with stdout/stderr in files (no pipe can fill up and block it).
+NodeProcess = _processes.NodeProcess
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""analysis.py: the metric definitions on series with known answers (no ROS)."""
+"""app/analysis.py: the metric definitions on series with known answers (no ROS)."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,12 +6,12 @@ import pytest
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
-from trajstab_ros.analysis import (
+from trajstab_ros.app.analysis import (
     Series,
     Tolerances,
     analyse,
-    first_order_distance,
     format_table,
+    linearized_distance,
     quaternion_angle,
     settling_index,
 )
@@ -48,7 +48,7 @@ def test_quaternion_angle_matches_scipy_and_is_accurate_near_zero():
                                                                                    rel=1e-6)
 
 
-def test_first_order_distance_planar_and_space():
+def test_linearized_distance_planar_and_space():
     # Planar circle radius 6: points 1e-3 m off the curve, d = |φ|/|∇φ| ≈ offset.
     rng = np.random.default_rng(4)
     angle = rng.uniform(0, 2 * np.pi, 50)
@@ -56,7 +56,7 @@ def test_first_order_distance_planar_and_space():
     x, y = (6 + offset) * np.cos(angle), (6 + offset) * np.sin(angle)
     phi = (x**2 + y**2 - 36)[:, None]
     grad = np.stack([2 * x, 2 * y], axis=1)[:, None, :]
-    np.testing.assert_allclose(first_order_distance(phi, grad), np.abs(offset), atol=1e-7)
+    np.testing.assert_allclose(linearized_distance(phi, grad), np.abs(offset), atol=1e-7)
 
     # The seed's space curve: compare with the exact distance from a numeric minimisation.
     def exact(q):
@@ -77,10 +77,10 @@ def test_first_order_distance_planar_and_space():
         q = base + rng.normal(size=3) * 1e-3
         phi = np.array([[q[0] ** 2 + q[1] ** 2 - 400, q[1] + q[2] - 10]])
         grads = np.array([[[2 * q[0], 2 * q[1], 0.0], [0.0, 1.0, 1.0]]])
-        assert first_order_distance(phi, grads)[0] == pytest.approx(exact(q), rel=1e-3)
+        assert linearized_distance(phi, grads)[0] == pytest.approx(exact(q), rel=1e-3)
 
     # A vanishing gradient (circle centre) gives inf, not NaN.
-    assert first_order_distance(np.array([[-36.0]]), np.zeros((1, 1, 2)))[0] == np.inf
+    assert linearized_distance(np.array([[-36.0]]), np.zeros((1, 1, 2)))[0] == np.inf
 
 
 def test_analyse_per_segment_metrics():

@@ -2,7 +2,7 @@
 
 Every number the CLI reports is recomputed here from the bag with independent readers
 (mcap_ros2 for ``run``'s summary, rosbags for ``report --json``) and the metric definitions
-written out again (not through analysis.py). Runs are short (a fraction of a second
+written out again (not through app/analysis.py). Runs are short (a fraction of a second
 simulated); the Q1 run shortens the segment schedule so both switches happen. Exit codes and
 one-line errors are checked in subprocesses of the installed console script.
 """
@@ -21,10 +21,11 @@ import pytest
 from conftest import next_domain_id
 from scipy.spatial.transform import Rotation
 
-from trajstab_ros import cli
+from trajstab_ros.app import cli
+from trajstab_ros.app.overrides import apply_override, load_scenario
 
 TRAJSTAB = Path(sys.executable).with_name("trajstab")
-PNG_SIZE = (800, 600)  # plotting.FIGURE_PIXELS, asserted from the PNG header
+PNG_SIZE = (800, 600)  # app.plot.FIGURE_PIXELS, asserted from the PNG header
 SETTLE_DISTANCE = 0.01  # m, analysis.Tolerances defaults
 SETTLE_ATTITUDE = 1e-3  # rad
 
@@ -338,15 +339,15 @@ def test_plot_draws_the_figures_from_a_bag(runs, tmp_path, capsys):
 # ---------------------------------------------------------------- parameters and hooks
 
 def test_overrides_reach_every_node_that_declares_them():
-    _, parameters = cli.load_scenario("q2")
-    assert cli.apply_override(parameters, "mass:=3.5") == ["plant", "translational_controller"]
+    _, parameters = load_scenario("q2")
+    assert apply_override(parameters, "mass:=3.5") == ["plant", "translational_controller"]
     assert parameters["plant"]["mass"] == parameters["translational_controller"]["mass"] == 3.5
-    assert cli.apply_override(parameters, "attitude_controller.k_r:=1e-3") == \
+    assert apply_override(parameters, "attitude_controller.k_r:=1e-3") == \
         ["attitude_controller"]
     assert parameters["attitude_controller"]["k_r"] == 1e-3
-    cli.apply_override(parameters, "curve.surface1.radius:=25")
+    apply_override(parameters, "curve.surface1.radius:=25")
     assert parameters["trajectory_manager"]["curve.surface1.radius"] == 25
-    cli.apply_override(parameters, "plant.initial_position:=[1, 2, 3]")
+    apply_override(parameters, "plant.initial_position:=[1, 2, 3]")
     assert parameters["plant"]["initial_position"] == [1, 2, 3]
 
 

@@ -35,6 +35,7 @@ ROSDEP_KEYS = {
     "sympy": "python3-sympy",
     "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib",
+    "rich": "python3-rich",
 }
 # Imports with no rosdep key: installed with pip on a ROS machine (README says so);
 # zstandard and lz4 (MCAP chunk compression) come with `pip install mcap`.

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from trajstab_ros import docs
+from trajstab_ros.app import docs
 from trajstab_ros.core.config import loop_config_from_parameters
 from trajstab_ros.core.reference import run_discrete
 from trajstab_ros.core.scenarios import load_params_file
@@ -20,7 +20,7 @@ EXAMPLE = ROOT / "examples" / "custom_paths.yaml"
 @pytest.mark.parametrize("node", NODE_NAMES)
 def test_readme_parameter_table_equals_the_schema(node: str) -> None:
     assert docs.parameter_table(node) in README, (
-        f"README's table for {node} is stale: paste `python -m trajstab_ros.docs`")
+        f"README's table for {node} is stale: paste `python -m trajstab_ros.app.docs`")
 
 
 def test_readme_names_every_contract_topic() -> None:

@@ -21,7 +21,7 @@ from geometry_msgs.msg import (
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
-from trajstab_ros import cli
+from trajstab_ros.app import cli
 from trajstab_ros.bag import BagReader
 from trajstab_ros.contract import qos
 from trajstab_ros.core import scenarios, schema

@@ -1,5 +1,8 @@
 """The seed's figures from a run's time series (matplotlib, Agg backend, no display needed).
 
+``make_figures(run_bag, out, title)`` draws every figure of a bag read by ``app.runbag``;
+the ``plot_*`` functions draw one each from an ``analysis.Series``.
+
 Every figure is ``FIGURE_SIZE`` inches at ``DPI`` dots per inch, i.e. ``FIGURE_PIXELS``
 (800 × 600 px), saved without tight bounding boxes so the size never changes:
 
@@ -13,10 +16,10 @@ Every figure is ``FIGURE_SIZE`` inches at ``DPI`` dots per inch, i.e. ``FIGURE_P
 """
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -25,21 +28,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from trajstab_ros.analysis import Series, Tolerances  # noqa: E402
+from trajstab_ros.app.analysis import ReferenceCurve, Series, Tolerances  # noqa: E402
+from trajstab_ros.app.errors import CliError  # noqa: E402
+
+if TYPE_CHECKING:
+    from trajstab_ros.app.runbag import RunBag
 
 FIGURE_SIZE = (8.0, 6.0)  # inches
 DPI = 100
 FIGURE_PIXELS = (int(FIGURE_SIZE[0] * DPI), int(FIGURE_SIZE[1] * DPI))  # width, height
 MAX_3D_POINTS = 4000  # 3D lines are drawn point by point; more adds time, not detail
 LOG_FLOOR = 1e-16  # exact zeros shown at this level on log axes
-
-
-@dataclass(frozen=True)
-class ReferenceCurve:
-    """A reference path to draw: ``points`` (M, 3) m, world, a polyline."""
-
-    name: str
-    points: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -52,32 +51,92 @@ class SurfaceMesh:
     z: np.ndarray
 
 
+# ---------------------------------------------------------------- surfaces
+# A space curve is drawn on its two surfaces (core.paths.SURFACE_SHAPES): each shape has a
+# legend label and, unless it is an expression, a mesh.
+
+def _number(x: float) -> str:
+    return f"{x:g}"
+
+
+def _round_label(spec: Mapping[str, Any]) -> str:
+    """'x² + y² = 400', '(x - 1)² + y² + (z + 2)² = 9' for a cylinder (axis ∥ z) or a sphere."""
+    axes = "xy" if spec["shape"] == "cylinder" else "xyz"
+    terms = [f"{axis}²" if c == 0 else f"({axis} {'-' if c > 0 else '+'} {_number(abs(c))})²"
+             for axis, c in zip(axes, list(spec.get("center", ())), strict=False)]
+    return f"{' + '.join(terms)} = {_number(float(spec['radius']) ** 2)}"
+
+
+def _plane_label(spec: Mapping[str, Any]) -> str:
+    """'y + z = 10' for normal [0, 1, 1] and offset -10."""
+    terms = []
+    for axis, c in zip("xyz", spec["normal"], strict=True):
+        if c == 0:
+            continue
+        coefficient = "" if abs(c) == 1 else _number(abs(c))
+        terms.append(("-" if c < 0 else "+", f"{coefficient}{axis}"))
+    text = ("-" if terms[0][0] == "-" else "") + terms[0][1]
+    text += "".join(f" {sign} {term}" for sign, term in terms[1:])
+    return f"{text} = {_number(-float(spec.get('offset', 0.0)))}"
+
+
+def _cylinder_mesh(name: str, spec: Mapping[str, Any], lo: np.ndarray, hi: np.ndarray
+                   ) -> SurfaceMesh | None:
+    cx, cy = (float(v) for v in spec.get("center", (0.0, 0.0)))
+    radius = float(spec["radius"])
+    angle, z = np.meshgrid(np.linspace(0, 2 * np.pi, 61), np.linspace(lo[2], hi[2], 2))
+    return SurfaceMesh(name, cx + radius * np.cos(angle), cy + radius * np.sin(angle), z)
+
+
+def _plane_mesh(name: str, spec: Mapping[str, Any], lo: np.ndarray, hi: np.ndarray
+                ) -> SurfaceMesh | None:
+    a, b, c = (float(v) for v in spec["normal"])
+    d = float(spec.get("offset", 0.0))
+    if abs(c) < 1e-9:  # parallel to z: not a function z(x, y)
+        return None
+    x, y = np.meshgrid(np.linspace(lo[0], hi[0], 2), np.linspace(lo[1], hi[1], 2))
+    return SurfaceMesh(name, x, y, -(a * x + b * y + d) / c)
+
+
+def _sphere_mesh(name: str, spec: Mapping[str, Any], lo: np.ndarray, hi: np.ndarray
+                 ) -> SurfaceMesh | None:
+    cx, cy, cz = (float(v) for v in spec.get("center", (0.0, 0.0, 0.0)))
+    radius = float(spec["radius"])
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 41), np.linspace(0, np.pi, 21))
+    return SurfaceMesh(name, cx + radius * np.cos(u) * np.sin(v),
+                       cy + radius * np.sin(u) * np.sin(v), cz + radius * np.cos(v))
+
+
+#: Legend label of each surface shape (keys: core.paths.SURFACE_SHAPES, a test keeps them).
+SURFACE_LABELS: dict[str, Callable[[Mapping[str, Any]], str]] = {
+    "cylinder": _round_label,
+    "plane": _plane_label,
+    "sphere": _round_label,
+    "expression": lambda spec: f"{spec.get('expression')} = 0",
+}
+#: Mesh of each surface shape that can be drawn (an expression is not: no closed form).
+SURFACE_MESHES: dict[str, Callable[..., SurfaceMesh | None]] = {
+    "cylinder": _cylinder_mesh,
+    "plane": _plane_mesh,
+    "sphere": _sphere_mesh,
+}
+
+
+def surface_label(spec: Mapping[str, Any]) -> str:
+    """A legend label for a surface spec, e.g. 'x² + y² = 400', 'y + z = 10'."""
+    label = SURFACE_LABELS.get(str(spec.get("shape")))
+    return label(spec) if label is not None else str(spec.get("shape"))
+
+
 def surface_mesh(name: str, spec: Mapping[str, Any], extent: np.ndarray) -> SurfaceMesh | None:
     """A mesh for a built-in surface ``spec`` (shape cylinder, plane or sphere and its keys, as
     in the trajectory manager's parameters) covering the box ``extent`` = [[min], [max]] (m).
 
     None for shapes it cannot draw (expressions), or a plane parallel to the z axis."""
-    shape = str(spec.get("shape", ""))
-    lo, hi = np.asarray(extent[0], float), np.asarray(extent[1], float)
-    if shape == "cylinder":
-        cx, cy = (float(v) for v in spec.get("center", (0.0, 0.0)))
-        radius = float(spec["radius"])
-        angle, z = np.meshgrid(np.linspace(0, 2 * np.pi, 61), np.linspace(lo[2], hi[2], 2))
-        return SurfaceMesh(name, cx + radius * np.cos(angle), cy + radius * np.sin(angle), z)
-    if shape == "plane":
-        a, b, c = (float(v) for v in spec["normal"])
-        d = float(spec.get("offset", 0.0))
-        if abs(c) < 1e-9:
-            return None
-        x, y = np.meshgrid(np.linspace(lo[0], hi[0], 2), np.linspace(lo[1], hi[1], 2))
-        return SurfaceMesh(name, x, y, -(a * x + b * y + d) / c)
-    if shape == "sphere":
-        cx, cy, cz = (float(v) for v in spec.get("center", (0.0, 0.0, 0.0)))
-        radius = float(spec["radius"])
-        u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 41), np.linspace(0, np.pi, 21))
-        return SurfaceMesh(name, cx + radius * np.cos(u) * np.sin(v),
-                           cy + radius * np.sin(u) * np.sin(v), cz + radius * np.cos(v))
-    return None
+    mesh = SURFACE_MESHES.get(str(spec.get("shape", "")))
+    if mesh is None:
+        return None
+    return mesh(name, spec, np.asarray(extent[0], float), np.asarray(extent[1], float))
 
 
 def display_name(name: str) -> str:
@@ -276,3 +335,35 @@ def plot_all(series: Series, out_dir: Path, curves: Sequence[ReferenceCurve] = (
     if attitude is not None:
         written.append(attitude)
     return written
+
+
+# ---------------------------------------------------------------- a run's figures
+
+def _surfaces(run_bag: RunBag) -> list[SurfaceMesh]:
+    """The meshes of the run's space-curve surfaces, around the trajectory and curves."""
+    from trajstab_ros.app.runbag import surface_specs
+
+    specs = surface_specs(run_bag.parameters)
+    if not specs:
+        return []
+    points = [run_bag.series.position] + [c.points for c in run_bag.curves]
+    points = np.vstack([p for p in points if len(p)])
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    pad = 0.15 * max(float(np.max(hi - lo)), 1.0)
+    extent = np.array([lo - pad, hi + pad])
+    meshes = [surface_mesh(surface_label(spec), spec, extent) for _, spec in specs]
+    return [mesh for mesh in meshes if mesh is not None]
+
+
+def make_figures(run_bag: RunBag, out: Path, title: str) -> list[Path]:
+    """Every figure of ``run_bag`` into ``out`` (created); CliError if it cannot be written."""
+    from trajstab_ros.core.schema import TRAJECTORY_MANAGER
+
+    values = (run_bag.parameters or {}).get(TRAJECTORY_MANAGER, {})
+    speed = values.get("speed", 2.0 if values else None)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        return plot_all(run_bag.series, out, run_bag.curves, _surfaces(run_bag),
+                        speed_setpoint=speed, title=title)
+    except OSError as error:
+        raise CliError(f"cannot write figures to {out}: {error.strerror}") from None

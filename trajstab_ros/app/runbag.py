@@ -24,7 +24,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from trajstab_ros.analysis import Series, first_order_distance
+from trajstab_ros.app.analysis import ReferenceCurve, Series, linearized_distance
 from trajstab_ros.bag import BagReader, BagWriter
 from trajstab_ros.contract import codec, qos, topics
 from trajstab_ros.contract.topics import Topic
@@ -116,14 +116,6 @@ def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[s
 # ---------------------------------------------------------------- reading
 
 @dataclass(frozen=True)
-class ReferencePolyline:
-    """A reference path from trajectory/markers: segment name and points (M, 3), m."""
-
-    name: str
-    points: np.ndarray
-
-
-@dataclass(frozen=True)
 class RunBag:
     """What a bag says about a run.
 
@@ -134,7 +126,7 @@ class RunBag:
 
     path: Path
     series: Series
-    curves: tuple[ReferencePolyline, ...]
+    curves: tuple[ReferenceCurve, ...]
     info: dict[str, Any] | None
     namespace: str
     message_counts: dict[str, int]
@@ -231,12 +223,12 @@ def read_run_bag(path: str | Path) -> RunBag:
         sp_t, sp_v = _stamped_arrays(ATTITUDE_SETPOINT, raw[ATTITUDE_SETPOINT])
         target = sp_v[np.maximum(np.searchsorted(sp_t, stamps, side="right") - 1, 0)]
 
-    curves: tuple[ReferencePolyline, ...] = ()
+    curves: tuple[ReferenceCurve, ...] = ()
     if raw[MARKERS]:
         latest = deserialize_message(raw[MARKERS][int(np.argmax(log_times[MARKERS]))],
                                      MarkerArray)
         curves = tuple(
-            ReferencePolyline(marker.text or f"path {marker.id}",
+            ReferenceCurve(marker.text or f"path {marker.id}",
                               np.array([[p.x, p.y, p.z] for p in marker.points]))
             for marker in latest.markers
             if marker.action == Marker.ADD and marker.type == Marker.LINE_STRIP
@@ -308,8 +300,9 @@ def surface_specs(parameters: Mapping[str, Mapping[str, Any]] | None
 
 
 def path_distances(bag: RunBag) -> np.ndarray | None:
-    """First-order distance (m) of every sample to its segment's path, when the bag's
-    parameters define the paths of all its segments; else None."""
+    """Distance (m) of every sample to its segment's path linearised there
+    (``analysis.linearized_distance``), when the bag's parameters define the paths of all
+    its segments; else None."""
     paths = segment_paths(bag.parameters)
     series = bag.series
     if not paths or any(name not in paths for name in series.segment_names):
@@ -324,11 +317,11 @@ def path_distances(bag: RunBag) -> np.ndarray | None:
 
 
 def _segment_distance(path, positions: np.ndarray) -> np.ndarray:
-    """First-order distance (m) of ``positions`` (n, 3) to one path."""
+    """Linearised distance (m) of ``positions`` (n, 3) to one path."""
     if isinstance(path, PlanarPath):
         phi = np.array([[path.phi.value(q[:2])] for q in positions])
         grads = np.array([[path.phi.gradient(q[:2])] for q in positions])
     else:
         phi = np.array([[path.phi1.value(q), path.phi2.value(q)] for q in positions])
         grads = np.array([[path.phi1.gradient(q), path.phi2.gradient(q)] for q in positions])
-    return first_order_distance(phi, grads)
+    return linearized_distance(phi, grads)

@@ -2,13 +2,14 @@
 
 Input is a ``Series``: one row per plant step t_k, as the topics carry it (plant/pose,
 plant/twist, trajectory/error with x = φ1, y = φ2, z = ṡ_des − ṡ, the active segment from
-trajectory/segment, the attitude target from attitude/setpoint). Every metric is defined
-below and in ``Tolerances``; ``format_table`` prints the definitions with the numbers.
+trajectory/segment, the attitude target from attitude/setpoint), read from a bag by
+``app.runbag``. Every metric is defined below and in ``Tolerances``; ``format_table`` prints
+the definitions with the numbers.
 
 Definitions (per segment, over the samples whose stamp lies in that segment):
 - path error e = ‖(φ1, φ2)‖ (planar paths: |φ|), the seed's e, in the unit of φ;
-- distance d ≈ √(φᵀ (G Gᵀ)⁻¹ φ), G = [∇φ1; ∇φ2] (planar: |φ|/‖∇φ‖), the first-order
-  distance to the path in m, when the path is known;
+- distance d ≈ √(φᵀ (G Gᵀ)⁻¹ φ), G = [∇φ1; ∇φ2] (planar: |φ|/‖∇φ‖), the distance in m
+  to the path linearised at the sample (``linearized_distance``), when the path is known;
 - settling time: the first time (from the segment start) after which the settling signal
   (d when known, else e) stays below its tolerance until the segment ends; ``None`` = never;
 - "after settling" means from the settling time to the segment end, or the whole segment
@@ -24,6 +25,8 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from trajstab_ros.app.console import text_table
 
 
 @dataclass(frozen=True)
@@ -47,7 +50,7 @@ class Series:
     ``error`` (N, 3): φ1, φ2, ṡ_des − ṡ as on trajectory/error; ``segment`` (N,) int
     indices into ``segment_names``; ``quaternion`` (N, 4) x, y, z, w body→world or None;
     ``target_quaternion`` (N, 4) the attitude target in force at each step, or None;
-    ``distance`` (N,) m, first-order distance to the active path, or None;
+    ``distance`` (N,) m, distance to the active path linearised there, or None;
     ``angular_velocity`` (N, 3) rad/s, world, as on plant/twist, or None.
     """
 
@@ -86,6 +89,15 @@ class Series:
         if self.quaternion is None or self.target_quaternion is None:
             return None
         return quaternion_angle(self.quaternion, self.target_quaternion)
+
+
+@dataclass(frozen=True)
+class ReferenceCurve:
+    """A reference path as a polyline: its segment's ``name`` and ``points`` (M, 3), m,
+    world (from trajectory/markers; drawn dashed in the figures)."""
+
+    name: str
+    points: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -148,12 +160,16 @@ def quaternion_angle(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
     return 2.0 * np.arctan2(np.linalg.norm(v, axis=1), np.abs(w))
 
 
-def first_order_distance(phi: np.ndarray, gradients: np.ndarray) -> np.ndarray:
-    """Distance (m) to the zero set to first order, per sample.
+def linearized_distance(phi: np.ndarray, gradients: np.ndarray) -> np.ndarray:
+    """Distance (m) to the path linearised at each sample: the length of the smallest step
+    that zeroes every φ to first order.
 
     ``phi`` (N, k) field values and ``gradients`` (N, k, dim) their gradients, k = 1 for a
-    planar path (|φ|/‖∇φ‖) and 2 for a space curve (√(φᵀ (G Gᵀ)⁻¹ φ)). Where G Gᵀ is
-    singular the distance is inf (the first-order estimate does not exist there)."""
+    planar path (|φ|/‖∇φ‖) and 2 for a space curve (√(φᵀ (G Gᵀ)⁻¹ φ): the distance to the
+    line where the two tangent planes meet). Where G Gᵀ is singular the distance is inf
+    (the linearised path does not exist there). Not ``core.schedule.path_distance``, which
+    takes the larger of the two surfaces' own distances (a lower bound of this one) to
+    decide an event switch."""
     phi = np.asarray(phi, dtype=float)
     gradients = np.asarray(gradients, dtype=float)
     gram = np.einsum("nid,njd->nij", gradients, gradients)
@@ -247,7 +263,8 @@ def _fmt(value: float | None, spec: str = ".3g", never: str = "—") -> str:
 
 
 def format_table(report: Report) -> str:
-    """The report as a fixed-width text table, followed by the definitions used."""
+    """The report as a text table (one row per segment), followed by the definitions
+    used."""
     has_distance = report.settle_on == "distance"
     has_attitude = any(s.attitude_error_final is not None for s in report.segments)
     columns: list[tuple[str, Sequence[str]]] = [
@@ -272,12 +289,8 @@ def format_table(report: Report) -> str:
             (f"att.<{report.tolerances.attitude:g} at [s]",
              [_fmt(s.attitude_settling_time, ".3f", "never") for s in report.segments]),
         ]
-    widths = [max(len(title), *(len(cell) for cell in cells)) for title, cells in columns]
-    lines = ["  ".join(title.ljust(w) for (title, _), w in zip(columns, widths, strict=True))]
-    lines.append("  ".join("-" * w for w in widths))
-    for row in range(len(report.segments)):
-        lines.append("  ".join(cells[row].ljust(w)
-                               for (_, cells), w in zip(columns, widths, strict=True)))
+    rows = zip(*(cells for _, cells in columns), strict=True)
+    lines = [text_table([title for title, _ in columns], rows)]
     tol = report.tolerances
     if has_distance:
         settle = f"distance to the path d < {tol.distance:g} m"
