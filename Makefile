@@ -25,7 +25,7 @@ run: venv
 	$(BIN)/trajstab run $(SCENARIO) --out $(OUT)
 
 lint: venv
-	$(BIN)/ruff check trajstab_ros test bench
+	$(BIN)/ruff check trajstab_ros test
 
 test: lint
 	$(BIN)/python -m pytest

@@ -62,7 +62,7 @@ setup(
             "colcon-python-setup-py>=0.2.9",
             "mcap-ros2-support>=0.5",
             "rosbags>=0.10",
-            "py-spy>=0.3.14",  # bench/profile_step.py
+            "py-spy>=0.3.14",  # python -m trajstab_ros.bench.profile_step
         ],
     },
     zip_safe=True,

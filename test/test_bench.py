@@ -6,7 +6,6 @@ categories are stable (pure function on synthetic py-spy stacks).
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -16,15 +15,15 @@ from pathlib import Path
 import pytest
 from conftest import next_domain_id
 
-from trajstab_ros import bench
-
-REPO = Path(__file__).resolve().parents[1]
+from trajstab_ros.app.processes import domain_after
+from trajstab_ros.bench import harness, metrics, profile_step
+from trajstab_ros.bench.cli import main as bench_main
 
 
 def _trajstab() -> list[str]:
     """The ``trajstab`` console script beside this interpreter (what ``make bench`` runs)."""
     script = Path(sys.executable).parent / "trajstab"
-    return [str(script)] if script.exists() else [sys.executable, "-m", "trajstab_ros.cli"]
+    return [str(script)] if script.exists() else [sys.executable, "-m", "trajstab_ros.app.cli"]
 
 
 @pytest.mark.timeout(180)
@@ -39,7 +38,7 @@ def test_quick_benchmark_writes_every_field(tmp_path, subprocess_env, domain_id)
     assert result.returncode == 0, result.stderr[-3000:]
 
     document = json.loads(out.read_text())
-    for name in bench.METRIC_NAMES:
+    for name in metrics.METRIC_NAMES:
         assert name in document, f"{name} missing from the JSON"
         value = document[name]
         assert isinstance(value, float) and math.isfinite(value), (name, value)
@@ -48,13 +47,13 @@ def test_quick_benchmark_writes_every_field(tmp_path, subprocess_env, domain_id)
         else:
             assert value > 0.0, (name, value)
         assert name in result.stdout  # the table has a row for it
-    assert set(document["executors"]) == set(bench.EXECUTORS)
+    assert set(document["executors"]) == set(metrics.EXECUTORS)
     for executor, figures in document["executors"].items():
-        assert set(figures) == set(bench.PER_EXECUTOR), executor
+        assert set(figures) == set(metrics.PER_EXECUTOR), executor
         assert all(math.isfinite(v) and v > 0 for v in figures.values()), executor
     # The top-level in-process figures are the EventsExecutor's.
     assert document["lockstep_inprocess_steps_per_s"] == \
-        document["executors"][bench.EVENTS]["lockstep_inprocess_steps_per_s"]
+        document["executors"][metrics.EVENTS]["lockstep_inprocess_steps_per_s"]
     assert document["settings"]["quick"] is True and document["settings"]["repeats"] == 1
     assert all(len(series) == 1 for series in document["samples"].values())
 
@@ -75,7 +74,7 @@ def test_bad_arguments_are_refused(args, reason, tmp_path) -> None:
 def test_unwritable_output_is_a_clear_error(tmp_path) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("")
-    code = bench.main(["--cases", "bag", "--quick", "--out", str(blocker / "bench.json")])
+    code = bench_main(["--cases", "bag", "--quick", "--out", str(blocker / "bench.json")])
     assert code == 1
 
 
@@ -84,35 +83,27 @@ def test_a_domain_in_use_is_refused(ros_context, domain_id) -> None:
 
     node = Node("someone_else", context=ros_context)
     try:
-        with pytest.raises(bench.BenchError, match="in use by /someone_else"):
-            bench.check_domain_free(domain_id)
+        with pytest.raises(harness.BenchError, match="in use by /someone_else"):
+            harness.check_domain_free(domain_id)
     finally:
         node.destroy_node()
 
 
 def test_domains_wrap_within_the_valid_range() -> None:
-    assert bench.domain_after(77, 1) == 78
-    assert bench.domain_after(232, 1) == 1  # 0 is everyone's default: never picked
-    assert bench.domain_after(231, 2) == 1
-
-
-def _profiler():
-    spec = importlib.util.spec_from_file_location("profile_step",
-                                                  REPO / "bench" / "profile_step.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    assert domain_after(77, 1) == 78
+    assert domain_after(232, 1) == 1  # 0 is everyone's default: never picked
+    assert domain_after(231, 2) == 1
 
 
 def test_profiler_categories() -> None:
-    profile = _profiler()
-    spin = "spin_lockstep (trajstab_ros/bench.py:428)"
+    profile = profile_step
+    spin = "spin_lockstep (trajstab_ros/nodes/graph.py:184)"
     callback = "TrajectoryManagerNode._answer (trajstab_ros/nodes/trajectory_manager.py:101)"
     cases = {
         profile.CORE: [spin, callback, "step (trajstab_ros/core/plant.py:150)",
                        "ufunc_generic_fastcall (numpy/_core/_multiarray_umath.so)"],
         profile.CONVERSIONS: [spin, callback,
-                              "require_finite (trajstab_ros/nodes/conversions.py:87)",
+                              "require_finite (trajstab_ros/contract/codec.py:306)",
                               "all (numpy/_core/fromnumeric.py:2634)"],
         profile.DDS: [spin, "Publisher.publish (rclpy/publisher.py:70)", "0x1 (rclpy/_rclpy_"
                       "pybind11.so)", "rcl_publish (librcl.so)",

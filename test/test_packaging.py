@@ -112,6 +112,22 @@ def test_install_requires_cover_non_ros_imports() -> None:
             assert pypi_name.get(module, module) in base, f"{module} not in install_requires"
 
 
+def test_the_distribution_holds_only_the_package(tmp_path) -> None:
+    """What pip installs is what setup.py's ``packages`` finds: a stray top-level package
+    (the repository's old ``bench/`` with an ``__init__.py``) would land in every user's
+    site-packages as ``import bench``. The egg-info of this checkout lists the top-level
+    names and every installed module."""
+    result = subprocess.run(
+        [sys.executable, "setup.py", "-q", "egg_info", "--egg-base", str(tmp_path)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    (info,) = tmp_path.glob("*.egg-info")
+    assert (info / "top_level.txt").read_text().split() == [PACKAGE]
+    packages = {str(Path(path).parent) for path in (info / "SOURCES.txt").read_text().split()
+                if path.endswith("__init__.py")}
+    assert packages and all(p.split("/")[0] == PACKAGE for p in packages), sorted(packages)
+
+
 @pytest.mark.parametrize("name", console_scripts())
 def test_console_script_is_on_venv_path(name: str) -> None:
     scripts = Path(sysconfig.get_path("scripts"))

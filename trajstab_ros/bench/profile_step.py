@@ -1,8 +1,8 @@
 """Where the in-process lockstep step spends its time: py-spy on the four real nodes.
 
-    .venv/bin/python bench/profile_step.py [--steps 20000] [--seconds 8] [--executor ...]
+    python -m trajstab_ros.bench.profile_step [--steps 20000] [--seconds 8] [--executor ...]
 
-A child process runs ``trajstab_ros.bench.bench_inprocess`` (Q2, 1 kHz, one executor);
+A child process runs ``trajstab_ros.bench.cases.bench_inprocess`` (Q2, 1 kHz, one executor);
 once t_0 is out, ``py-spy record --native`` attaches to it for ``--seconds`` and every
 sample is put in one category (below). Printed: the categories' shares of the step and
 the functions with the most self time. py-spy is in the ``test`` extra; attaching needs
@@ -16,7 +16,7 @@ Categories, from the sample's innermost frame:
 - message objects: the generated Python message classes (construction, setters), split
   into those the nodes build to publish and those rclpy builds for a received message;
 - rclpy Python: rclpy's Python layer (publish wrapper, executor in Python);
-- conversions: trajstab_ros/nodes/conversions.py (message fields <-> numpy, checks);
+- conversions: trajstab_ros/contract/codec.py (CDR bytes <-> numpy, checks);
 - node callbacks: the rest of trajstab_ros/nodes (pairing, diagnostics, bookkeeping);
 - core math: trajstab_ros/core (laws, plant step), numpy calls made from it included;
 - recorder and bag writer (with ``--record``: a Recorder on every contract topic);
@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import os
 import shutil
 import signal
 import subprocess
@@ -35,8 +34,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from trajstab_ros.app.processes import DomainError, node_environment, pick_domain
+
 CORE = "core math (trajstab_ros/core, numpy included)"
-CONVERSIONS = "msg <-> numpy conversions (nodes/conversions.py)"
+CONVERSIONS = "CDR <-> numpy conversions (contract/codec.py)"
 CALLBACKS = "node callbacks (pairing, diagnostics, bookkeeping)"
 MESSAGES = "message objects built by the nodes (generated Python classes)"
 MESSAGES_TAKE = "message objects built on take (deserialization to Python)"
@@ -47,6 +48,8 @@ CDR = "CDR (de)serialization"
 DDS = "DDS / rmw / rcl (write, deliver, take, wake-ups)"
 RECORDING = "recorder and bag writer (nodes/recorder.py, bag/, mcap)"
 OTHER = "other"
+# Where the executor is spun from: the one lockstep loop and the benchmark's cases.
+SPIN_LOOPS = ("trajstab_ros/nodes/graph.py", "trajstab_ros/bench/")
 
 
 def _python_owner(frame: str) -> str | None:
@@ -59,16 +62,16 @@ def _python_owner(frame: str) -> str | None:
         return RECORDING
     if "trajstab_ros/core/" in path:
         return CORE
-    if "trajstab_ros/nodes/conversions.py" in path:
+    if "trajstab_ros/contract/codec.py" in path:
         return CONVERSIONS
+    if any(part in path for part in SPIN_LOOPS):
+        return EXECUTOR  # the spin call: below it is the executor
     if "trajstab_ros/nodes/" in path:
         return CALLBACKS
     if "/msg/_" in path:
         return MESSAGES
     if "rclpy/" in path:
         return RCLPY_PY
-    if "trajstab_ros/bench.py" in path:
-        return EXECUTOR  # the benchmark's spin call: below it is the executor
     return None  # numpy's Python wrappers, importlib, ...: the caller owns it
 
 
@@ -149,11 +152,11 @@ def report(samples: list[tuple[list[str], int]], top: int = 15) -> str:
 
 def _child(args: argparse.Namespace) -> int:
     """Run the in-process lockstep graph; print STARTED when t_0 is out."""
-    import trajstab_ros.bench as bench
+    from trajstab_ros.bench.cases import bench_inprocess
 
     with tempfile.TemporaryDirectory() as directory:
         bag = Path(directory) / "bag" if args.record else None
-        steps_per_s = bench.bench_inprocess(
+        steps_per_s = bench_inprocess(
             args.executor, args.steps, args.domain_id, bag_directory=bag,
             on_start=lambda: print("STARTED", flush=True))
     print(f"RESULT {steps_per_s:.1f}", flush=True)
@@ -167,8 +170,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate", type=int, default=250, help="py-spy samples per second")
     parser.add_argument("--executor", default="EventsExecutor",
                         choices=("EventsExecutor", "SingleThreadedExecutor"))
-    parser.add_argument("--domain-id", type=int,
-                        default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0) or 219)
+    parser.add_argument("--domain-id", type=int, default=None,
+                        help="ROS domain of the profiled graph (default $ROS_DOMAIN_ID or "
+                             "one of 201..230)")
     parser.add_argument("--record", action="store_true",
                         help="with a Recorder on every contract topic (recording overhead)")
     parser.add_argument("--raw", type=Path, default=None,
@@ -182,19 +186,25 @@ def main(argv: list[str] | None = None) -> int:
     if args.analyse is not None:
         print(report(read_raw(args.analyse)))
         return 0
+    if args.domain_id is None:
+        from trajstab_ros.bench.harness import BENCH_DOMAINS
+
+        try:
+            args.domain_id = pick_domain(BENCH_DOMAINS)
+        except DomainError as error:
+            print(f"profile_step: {error}", file=sys.stderr)
+            return 2
 
     py_spy = shutil.which("py-spy") or str(Path(sys.executable).parent / "py-spy")
     if not Path(py_spy).exists():
         print("profile_step: py-spy not found (pip install py-spy, or the test extra)",
               file=sys.stderr)
         return 2
-    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-           "ROS_DOMAIN_ID": str(args.domain_id)}
     child = subprocess.Popen(
-        [sys.executable, __file__, "--child", "--steps", str(args.steps), "--executor",
-         args.executor, "--domain-id", str(args.domain_id),
-         *(["--record"] if args.record else [])],
-        stdout=subprocess.PIPE, text=True, env=env)
+        [sys.executable, "-m", "trajstab_ros.bench.profile_step", "--child",
+         "--steps", str(args.steps), "--executor", args.executor,
+         "--domain-id", str(args.domain_id), *(["--record"] if args.record else [])],
+        stdout=subprocess.PIPE, text=True, env=node_environment(args.domain_id))
     raw = args.raw or Path(tempfile.mkstemp(prefix="profile_step_", suffix=".txt")[1])
     try:
         for line in child.stdout:

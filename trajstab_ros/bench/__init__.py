@@ -1,0 +1,44 @@
+"""``trajstab bench``: how fast the ROS graph runs, against the middleware floor and the
+monolithic loop, and what recording costs (issue 7). Q2 preset, 1 kHz, unless stated.
+
+Modules: ``metrics`` (the figures, sizes, samples), ``harness`` (Context, executor and
+domain per case, the lockstep rate), ``floor`` (the bare-node graph), ``cases`` (the
+in-process cases and bag writing), ``multiprocess`` (the cases with node processes),
+``run`` (rounds, the JSON document), ``table`` (the printed table), ``cli`` (options,
+``main``), ``profile_step`` (where a step's time goes, py-spy).
+
+Cases (JSON field names):
+- ``monolithic_steps_per_s``: ``core.reference.run_discrete``, no ROS.
+- ``floor_steps_per_s``: the same topic graph (same message types, QoS, fan-out, lockstep
+  pairing by stamp) with bare nodes that compute nothing: the cost of the middleware alone.
+- ``lockstep_inprocess_steps_per_s``: the four real nodes in one process, one executor.
+- ``lockstep_multiprocess_steps_per_s``: the four console scripts as four processes
+  (``--params-file config/q2.yaml`` plus ``-p`` overrides); timed from the plant/pose
+  stamps received here (the plant waits for this listener too, so none is missed).
+- ``recording_overhead``: wall time of the in-process run with a Recorder on every
+  contract topic divided by the same run without (same round, same steps).
+- ``realtime_latency_p99_ms``, ``realtime_missed_deadline_ratio``: the plant in realtime
+  mode at 500 Hz (dt = 2 ms, so simulated time = wall time), the three controllers as
+  processes; the plant runs in this process so the measurement window excludes start-up.
+  Latency: from publishing the state t_k to the arrival at the plant of the force for t_k;
+  missed: share of ticks stepped with a force not computed for the previous state.
+- ``bag_write_msgs_per_s``: ``BagWriter.write`` of the chain's serialized messages.
+- ``floor_over_inprocess``, ``monolithic_over_inprocess``: ratios, taken per round (both
+  runs close in time on a shared machine) and reported as the median over rounds.
+The in-process cases run under each executor tried (EventsExecutor, which the node
+executables use and which the top-level fields report, and SingleThreadedExecutor);
+results are under ``executors``.
+
+Each case runs ``--repeats`` times, round-robin (round r runs every case once), so slow
+phases of a shared machine hit all cases alike. Printed: a table of medians; written: JSON
+(``--out``, default ``runs/bench.json``). ``--quick``: every case briefly (smoke test).
+
+DDS hygiene (``app.processes``): ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST is set before
+rclpy initialises; the domain is ``--domain-id``, else $ROS_DOMAIN_ID, else one of
+201..230; the multi-process cases use the next two domains (one each).
+"""
+from __future__ import annotations
+
+from trajstab_ros.bench.cli import main
+
+__all__ = ["main"]

@@ -1,0 +1,186 @@
+"""The middleware floor: the lockstep graph with nothing computed.
+
+Bare nodes with the real nodes' topics, types, QoS and fan-out (all from the contract:
+``contract.topics`` and ``contract.ports``) answer every state stamp with prebuilt messages,
+inputs joined by stamp as the real nodes pair them. What they cost is the middleware alone.
+
+Two wires: typed (``raw=False``: rclpy builds a Python message per delivery and converts
+each published one, the cost of a typed node design) and raw (informational: CDR bytes in
+and out through ``contract.codec``, as the real nodes exchange them).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from builtin_interfaces.msg import Time
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.task import Future
+
+from trajstab_ros.contract import codec, ports, topics
+from trajstab_ros.contract.topics import Topic
+
+FRAME = "world"
+
+
+class _Wire:
+    """How the floor's messages travel. A stamp is a builtin_interfaces/Time (typed) or the
+    stamp in integer ns (raw); ``key`` makes either a dict key."""
+
+    def __init__(self, raw: bool) -> None:
+        self.raw = raw
+
+    def stamp_of(self, message: Any) -> Any:
+        return codec.decode_stamp(message) if self.raw else message.header.stamp
+
+    def stamp(self, t_ns: int) -> Any:
+        if self.raw:
+            return t_ns
+        sec, nanosec = divmod(t_ns, codec.NS_PER_S)
+        return Time(sec=sec, nanosec=nanosec)
+
+    def key(self, stamp: Any) -> Any:
+        return stamp if self.raw else (stamp.sec, stamp.nanosec)
+
+
+class _StampJoin:
+    """Counts arrivals per stamp key; ``arrived`` is true once all ``inputs`` are in."""
+
+    def __init__(self, inputs: int) -> None:
+        self._inputs = inputs
+        self._counts: dict[Any, int] = {}
+
+    def arrived(self, key: Any) -> bool:
+        count = self._counts.get(key, 0) + 1
+        if count == self._inputs:
+            self._counts.pop(key, None)
+            return True
+        self._counts[key] = count
+        return False
+
+
+class _Outgoing:
+    """One prebuilt message of ``topic`` (zero values), sent with a given stamp.
+
+    Typed: the stamp goes into the message object (``header.stamp``, or rosgraph_msgs/Clock's
+    ``clock``) and the object is published. Raw: the codec encodes the message with the
+    stamp and the bytes are published."""
+
+    def __init__(self, node: Node, topic: Topic, wire: _Wire) -> None:
+        self._publisher = ports.publisher(node, topic)
+        self._topic = topic
+        self._raw = wire.raw
+        self._msg = ports.message_class(topic.type)()
+        self._clock = topic.type == codec.CLOCK_TYPE
+        if not self._clock:
+            self._msg.header.frame_id = FRAME
+            self._zeros = (0.0,) * codec.doubles_of(topic)
+
+    @property
+    def subscriptions(self) -> int:
+        return self._publisher.get_subscription_count()
+
+    def send(self, stamp: Any) -> None:
+        if self._raw:
+            self._publisher.publish(codec.encode_clock(stamp) if self._clock else
+                                    codec.encode(self._topic, stamp, FRAME, self._zeros))
+        elif self._clock:
+            self._msg.clock = stamp
+            self._publisher.publish(self._msg)
+        else:
+            self._msg.header.stamp = stamp
+            self._publisher.publish(self._msg)
+
+
+class _FloorNode(Node):
+    """Answers each stamp once all ``inputs`` arrived: ``outputs`` sent with that stamp."""
+
+    def __init__(self, name: str, context, wire: _Wire, inputs: tuple[Topic, ...],
+                 outputs: tuple[Topic, ...]) -> None:
+        super().__init__(name, context=context)
+        self._wire = wire
+        self._join = _StampJoin(len(inputs))
+        self._outputs = [_Outgoing(self, topic, wire) for topic in outputs]
+        for topic in inputs:
+            ports.subscription(self, topic, self._on_input, raw=wire.raw)
+
+    def _on_input(self, message: Any) -> None:
+        stamp = self._wire.stamp_of(message)
+        if self._join.arrived(self._wire.key(stamp)):
+            for output in self._outputs:
+                output.send(stamp)
+
+
+class FloorPlant(Node):
+    """Publishes pose, twist, /clock for t_k; steps when force and torque for t_k are in,
+    until ``steps`` steps. Starts, as the real plant, once the controllers' publishers and
+    two listeners of each state topic are matched."""
+
+    def __init__(self, context, wire: _Wire, steps: int, dt_ns: int) -> None:
+        super().__init__("plant", context=context)
+        self.steps = 0
+        self.started = False
+        self.done = Future()
+        self._wire, self._last, self._dt_ns = wire, steps, dt_ns
+        self._join = _StampJoin(2)
+        self._pose, self._twist, self._clock = (
+            _Outgoing(self, topic, wire)
+            for topic in (topics.PLANT_POSE, topics.PLANT_TWIST, topics.CLOCK_TOPIC))
+        for topic in (topics.FORCE, topics.TORQUE):
+            ports.subscription(self, topic, self._on_command, raw=wire.raw)
+        # The real plant's start gate and watchdog period.
+        self._timer = self.create_timer(0.01, self._on_watchdog,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    @property
+    def step_count(self) -> int:
+        return self.steps
+
+    def _on_watchdog(self) -> None:
+        if self.started:
+            return
+        if (ports.count_publishers(self, topics.FORCE) >= 1
+                and ports.count_publishers(self, topics.TORQUE) >= 1
+                and self._pose.subscriptions >= 2 and self._twist.subscriptions >= 2):
+            self.started = True
+            self._publish()
+
+    def _on_command(self, message: Any) -> None:
+        if not self._join.arrived(self._wire.key(self._wire.stamp_of(message))):
+            return
+        if self.steps >= self._last:
+            self._timer.cancel()
+            self.done.set_result(0)
+            return
+        self.steps += 1
+        self._publish()
+
+    def _publish(self) -> None:
+        stamp = self._wire.stamp(self.steps * self._dt_ns)
+        self._pose.send(stamp)
+        self._twist.send(stamp)
+        self._clock.send(stamp)
+
+
+def floor_nodes(context, steps: int, dt_ns: int, raw: bool = False
+                ) -> tuple[FloorPlant, list[Node]]:
+    """(floor plant, all floor nodes) on ``context``; the plant runs ``steps`` steps."""
+    wire = _Wire(raw)
+    state = (topics.PLANT_POSE, topics.PLANT_TWIST)
+    attitude = _FloorNode("attitude_controller", context, wire, state, (topics.TORQUE,))
+    # The attitude controller also listens to its setpoint (nobody publishes it here).
+    ports.subscription(attitude, topics.ATTITUDE_SETPOINT, lambda _message: None,
+                       raw=wire.raw)
+    translational = _FloorNode(
+        "translational_controller", context, wire,
+        (topics.PLANT_TWIST, topics.VELOCITY_SETPOINT, topics.ACCEL_SETPOINT), (topics.FORCE,))
+    trajectory = _FloorNode(
+        "trajectory_manager", context, wire, state,
+        (topics.VELOCITY_SETPOINT, topics.ACCEL_SETPOINT, topics.PATH_ERROR))
+    # Latched once, as the real trajectory manager does.
+    ports.publisher(trajectory, topics.SEGMENT).publish(
+        ports.message_class(topics.SEGMENT.type)(data="curve"))
+    ports.publisher(trajectory, topics.MARKERS).publish(
+        ports.message_class(topics.MARKERS.type)())
+    plant = FloorPlant(context, wire, steps, dt_ns)
+    return plant, [attitude, translational, trajectory, plant]
