@@ -1,4 +1,6 @@
-"""The README stays true: its parameter tables, topics and example file match the code."""
+"""The docs stay true: the README's parameter tables, topics and example file match the
+code, docs/ARCHITECTURE.md's topic and QoS tables match the contract, and both point only
+to files in the repository."""
 from __future__ import annotations
 
 import re
@@ -14,6 +16,7 @@ from trajstab_ros.core.schema import NODE_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
+ARCHITECTURE = (ROOT / "docs" / "ARCHITECTURE.md").read_text()
 EXAMPLE = ROOT / "examples" / "custom_paths.yaml"
 
 
@@ -43,3 +46,28 @@ def test_readme_shows_the_example_params_file_and_it_runs() -> None:
 def test_readme_figures_exist() -> None:
     for image in re.findall(r"\]\((docs/figures/[^)]+\.png)\)", README):
         assert (ROOT / image).stat().st_size > 10_000, image
+
+
+def test_readme_topic_table_equals_the_contract() -> None:
+    assert docs.topic_table() in README, (
+        "README's topic table is stale: paste `python -m trajstab_ros.app.docs --topics`")
+
+
+def test_architecture_tables_equal_the_contract() -> None:
+    assert docs.topic_table() in ARCHITECTURE, (
+        "docs/ARCHITECTURE.md's topic table is stale: paste "
+        "`python -m trajstab_ros.app.docs --topics`")
+    assert docs.qos_table() in ARCHITECTURE, (
+        "docs/ARCHITECTURE.md's QoS table is stale: paste `python -m trajstab_ros.app.docs --qos`")
+
+
+@pytest.mark.parametrize("document", ["README.md", "docs/ARCHITECTURE.md"])
+def test_the_docs_point_only_into_the_repository(document: str) -> None:
+    path = ROOT / document
+    text = path.read_text()
+    for target in re.findall(r"\]\(([^)#\s]+)", text):  # markdown links
+        if "://" in target:
+            continue
+        resolved = (path.parent / target).resolve()
+        assert resolved.is_relative_to(ROOT) and resolved.exists(), f"{document}: {target}"
+    assert "../shared" not in text, f"{document} points outside the repository"
