@@ -6,13 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from preset_runs import preset_loop, q1_run, sample_at
 
-from trajstab_ros.core import attitude, config, controllers, plant, reference, scenarios
+from trajstab_ros.core import attitude, config, controllers, plant, reference
 
 
 def _loop(name: str, overrides: dict | None = None) -> config.LoopConfig:
-    scenario = scenarios.get_scenario(name).with_parameters(overrides or {})
-    return config.loop_config_from_parameters(scenario.parameters)
+    return preset_loop(name, overrides)
 
 
 def test_run_discrete_is_exactly_the_per_node_computation():
@@ -38,25 +38,49 @@ def test_run_discrete_is_exactly_the_per_node_computation():
     assert len(run) == 201 and run.t[-1] == 0.2
 
 
+def _rates(loop: config.LoopConfig, run: reference.Run) -> dict[str, float]:
+    """Peak rates of the continuous run: ‖v‖ (m/s), ‖a‖ = ‖F‖/m (m/s²), ‖ω‖ (rad/s) and the
+    body angular acceleration ‖J⁻¹(M − ω×Jω)‖ (rad/s²)."""
+    body = loop.plant.params
+    omega_body = np.array([attitude.quat_to_matrix(q).T @ w
+                           for q, w in zip(run.quaternion, run.angular_velocity, strict=True)])
+    angular_acceleration = [plant.angular_acceleration(body, w, m)
+                            for w, m in zip(omega_body, run.torque, strict=True)]
+    return {
+        "position": float(np.linalg.norm(run.velocity, axis=1).max()),
+        "velocity": float(np.linalg.norm(run.force, axis=1).max()) / body.mass,
+        "attitude": float(np.linalg.norm(run.angular_velocity, axis=1).max()),
+        "angular_velocity": float(np.linalg.norm(angular_acceleration, axis=1).max()),
+    }
+
+
 # Discrete (1 kHz, ZOH) vs continuous time from the preset's initial state over 2 s (the
-# transients). The sampled loop is first order in dt (see the next test); bounds are ~2x what
-# was measured: position (m), velocity (m/s), attitude (rad).
-@pytest.mark.parametrize("name, max_position, max_velocity, max_attitude", [
-    ("q1", 3e-3, 0.5, 0.0),  # measured 1.33e-3, 0.264 (stiff approach to phi1)
-    ("q1_fast", 7e-3, 0.8, 0.0),  # measured 3.68e-3, 0.409
-    ("q2", 3e-2, 0.3, 2e-3),  # measured 1.47e-2, 0.159, 7.8e-4 (21 m/s peak)
-    ("q3", 3e-4, 3e-4, 1e-3),  # measured 1.08e-4, 7.9e-5, 3.5e-4
-])
-def test_discrete_loop_agrees_with_continuous_time(name, max_position, max_velocity,
-                                                    max_attitude):
+# transients). Derived bound: over [t_k, t_k + dt] the plant applies the command computed at
+# t_k, on average dt/2 old, so to first order the sampled loop is the continuous loop with
+# its command delayed by dt/2 and its trajectory trails the continuous one by ≈ dt/2:
+# Δx ≈ (dt/2)·ẋ for each of position, velocity, attitude and angular velocity. How the
+# loop's feedback carries that lag depends on its modes (the stiff fields ring at
+# λ·dt up to 1.44), so the bound allows one full step of lag, dt·max‖ẋ‖ over the run:
+# twice the first-order estimate. A law that differs between the two loops gives O(1)
+# differences and fails (an extra step of delay in the discrete loop is what the test above
+# excludes: it recomputes every step). Measured
+# (fraction of the bound): position 0.50 / 0.41 / 0.70 / 0.19, velocity ≤ 0.23,
+# attitude 0.50 / 0.53 for q1 / q1_fast / q2 / q3. q1 and q1_fast have no attitude loop
+# (identity throughout, nothing to compare); their first switch is at 60 s, so the segment
+# schedule is compared in the switch tests below.
+@pytest.mark.parametrize("name", ["q1", "q1_fast", "q2", "q3"])
+def test_discrete_loop_trails_continuous_time_by_at_most_one_step(name: str) -> None:
     loop = _loop(name)
     discrete = reference.run_discrete(loop, 2.0)
     continuous = reference.run_continuous(loop, 2.0)
     difference = reference.state_difference(discrete, continuous)
-    assert difference["position"] < max_position, difference
-    assert difference["velocity"] < max_velocity, difference
-    assert difference["attitude"] <= max_attitude, difference
-    np.testing.assert_array_equal(discrete.segment, continuous.segment)
+    rates = _rates(loop, continuous)
+    for quantity in ("position", "velocity") + (
+            ("attitude", "angular_velocity") if loop.attitude is not None else ()):
+        bound = loop.plant.dt * rates[quantity]
+        assert difference[quantity] <= bound, (quantity, difference, bound)
+    # ... and the lag is real: at least a tenth of the first-order estimate.
+    assert difference["position"] > 0.1 * 0.5 * loop.plant.dt * rates["position"]
 
 
 @pytest.mark.parametrize("name", ["q1", "q2"])
@@ -209,24 +233,163 @@ def test_commands_above_the_limit_are_replaced_per_the_plant_policy(policy):
 def test_q1_preset_passes_both_switches_at_1khz_without_a_jump():
     """The q1 initial state is chosen so that the 80 s switch finds the robot on φ3 (see
     scenarios.py); from most other starts the sampled loop jumps at ~10⁴ m/s or diverges."""
-    run = reference.run_discrete(_loop("q1"), 81.0)
+    run = q1_run()
     assert run.t[_first_sample_on(run, 1)] == 60.0 and run.t[_first_sample_on(run, 2)] == 80.0
     assert np.linalg.norm(run.velocity, axis=1).max() < 10.0  # measured 8.5 m/s (at 60.1 s)
     on_phi3 = run.slice(run.segment == 2)
     assert np.abs(on_phi3.phi1).max() < 0.5  # m²; i.e. within 0.02 m of φ3 throughout
 
 
-@pytest.mark.parametrize("name, overrides", [
-    # on φ3 (pole k_e‖∇φ3‖² = 1440/s), just outside it
-    ("q1", {"trajectory_manager": {"segments": ["phi3"]},
-            "plant": {"initial_position": [16.1, 10.0, 0.0]}}),
-    # Q3 (pole K_φ‖∇φ1‖² = 1600/s), 5 mm outside the cylinder
-    ("q3", {"plant": {"initial_position": [20.005, 0.0, 10.0]}}),
-])
-def test_the_preset_rate_is_needed_500_hz_diverges_1_khz_converges(name, overrides):
-    slow = _loop(name, {**overrides, "plant": {**overrides["plant"], "dt": 0.002}})
+# --------------------------------------------------------------------------- stiff fields
+#
+# Near a path the field's normal component is −λ·n for a normal offset n from the steady
+# state: λ = k_e‖∇φ‖² in Q1 (‖∇φ3‖ = 2r = 12 on φ3: 1440 s⁻¹), K_φ‖∇φ1‖² in Q3 (‖∇φ1‖ = 40
+# on the cylinder: 1600 s⁻¹; at y = 0 ∇φ1 ⊥ ∇φ2, so φ1 is a mode of its own there). The
+# command a = v̄̇ − k_q(q̇ − v̄) then has the normal component a_n = −λ ṅ − k_q(ṅ + λ n):
+# continuous time n̈ + (λ + k_q) ṅ + k_q λ n = 0, roots −λ and −k_q. The plant holds a_n over
+# the step and integrates translation exactly, so the sampled loop is the map
+#     n⁺ = n + dt·ṅ + ½dt²·a_n,   ṅ⁺ = ṅ + dt·a_n,
+# whose fast root is ≈ 1 − λ·dt: stable only for λ·dt ≲ 2.
+
+
+def _zoh_normal_map(lam: float, k_q: float, dt: float) -> np.ndarray:
+    """The sampled loop's normal dynamics (n, ṅ) -> (n⁺, ṅ⁺), derived above."""
+    a_n = np.array([-k_q * lam, -(lam + k_q)])  # a_n = a_n · (n, ṅ)
+    return np.array([[1.0, dt], [0.0, 1.0]]) + np.outer([0.5 * dt * dt, dt], a_n)
+
+
+def _q1_phi3_offset() -> float:
+    """φ3's steady offset, the root near 0 of 4 k_e φ (r² + φ) = −ṡ_d sin θ (ṡ_d = 2)."""
+    c = 2.0 * math.sin(math.pi / 4) / (4.0 * 10.0)
+    return (-36.0 + math.sqrt(36.0 ** 2 - 4.0 * c)) / 2.0
+
+
+def _stiff_case(name: str, step: float) -> tuple[dict, np.ndarray, float, float]:
+    """(overrides, start position, φ at steady state, λ) for an outward ``step`` (m) off the
+    preset's stiff path, from a state on it: q1 on φ3 at 82 s of the preset run (2 s after
+    its switch: settled), q3 at its own start on the curve. λ is the linearisation of
+    φ̇ = −ṡ_d sin θ − 4k_e(r² + φ)φ (q1) and of φ̇1 = −4K_φ(x² + y²)φ1 (q3, at y = 0)."""
+    if name == "q1":
+        run = q1_run()
+        k = sample_at(run, 82.0)
+        centre = np.array([10.0, 10.0, 0.0])
+        outward = (run.position[k] - centre) / np.linalg.norm(run.position[k] - centre)
+        steady = _q1_phi3_offset()
+        return ({"trajectory_manager": {"segments": ["phi3"]}},
+                run.position[k] + step * outward, steady, 4.0 * 10.0 * (36.0 + 2.0 * steady))
+    return {}, np.array([20.0 + step, 0.0, 10.0]), 0.0, 4.0 * 1.0 * 20.0 ** 2
+
+
+def _started(name: str, dt: float, step: float
+             ) -> tuple[config.LoopConfig, np.ndarray, float, float]:
+    """The stiff case's loop at dt from its start with q̇ = the field there (q̇ − v̄ = 0);
+    also the start, φ* and λ."""
+    overrides, start, steady, lam = _stiff_case(name, step)
+    loop = _loop(name, overrides)
+    path = loop.trajectory.segments[0].path
+    at_rest = plant.Measurement(start, np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3))
+    field = controllers.law_setpoint(loop.trajectory, path, at_rest).velocity  # v̄(q) only
+    started = _loop(name, {**overrides, "plant": {
+        "initial_position": start.tolist(), "initial_velocity": field.tolist(), "dt": dt}})
+    return started, start, steady, lam
+
+
+@pytest.mark.parametrize("name", ["q1", "q3"])
+def test_the_stiff_field_decays_at_the_derived_normal_rate(name: str) -> None:
+    """In continuous time q̇ − v̄ stays 0 (it decays at k_q from 0), so φ follows the field's
+    own flow and φ − φ* decays at λ: 1440 s⁻¹ on φ3 of Q1, 1600 s⁻¹ in Q3. Fitted over 5 ms
+    (a factor e^(−7)); the linearisation is off by |φ − φ*|/r² ≤ 3.3e-4 (1 mm: Δφ = 0.012 on
+    φ3, 0.04 in Q3) and the solver (rtol 1e-10) adds nothing visible, hence 1e-3."""
+    loop, _, steady, lam = _started(name, 0.001, 1e-3)
+    assert lam == pytest.approx({"q1": 1440.0, "q3": 1600.0}[name], rel=1e-4)
+    run = reference.run_continuous(loop, 0.005, t_eval=np.linspace(0.0, 0.005, 11))
+    slope = np.polyfit(run.t, np.log(np.abs(run.phi1 - steady)), 1)[0]
+    assert -slope == pytest.approx(lam, rel=1e-3)
+
+
+@pytest.mark.parametrize("name", ["q1", "q3"])
+@pytest.mark.parametrize("dt", [0.001, 0.002])
+def test_the_sampled_field_follows_the_zoh_model_stable_at_1khz_unstable_at_500hz(
+        name: str, dt: float) -> None:
+    """The discrete loop's φ − φ* step by step against the map derived above, after a 10 µm
+    step: its fast root is −0.445 (q1) / −0.600 (q3) at 1 kHz (λ·dt = 1.44 / 1.6 < 2),
+    −1.90 / −2.20 at 500 Hz (λ·dt = 2.88 / 3.2 > 2), where the loop diverges. Compared
+    while |φ − φ*| ≤ 10·Δφ0 (at 500 Hz: 4 or 5 steps). The map linearises
+    ‖∇φ‖² = 4(r² + φ), off by |φ − φ*|/r² ≤ 3.3e-5 there; the 1e-3 tolerance (of the
+    largest |φ − φ*| compared) is ≥ 5× the worst seen (1.8e-4, q1 at 500 Hz, whose map
+    amplifies errors ~4× per step) and a λ off by 0.3 % already exceeds it (1 %: ≥ 1.1e-2)."""
+    sampled, start, steady, lam = _started(name, dt, 1e-5)
+    k_q = sampled.translational.k_q
+    fast = min(np.linalg.eigvals(_zoh_normal_map(lam, k_q, dt)).real)
+    expected_fast = {("q1", 0.001): -0.445, ("q3", 0.001): -0.600,
+                     ("q1", 0.002): -1.900, ("q3", 0.002): -2.201}[name, dt]
+    assert fast == pytest.approx(expected_fast, abs=1e-3)
+    assert (lam * dt < 2.0) == (abs(fast) < 1.0) == (dt == 0.001)
+
+    steps = 40
+    try:
+        run = reference.run_discrete(sampled, steps * dt)
+        assert dt == 0.001, "500 Hz should have left the envelope"
+    except reference.LoopDiverged as diverged:
+        assert dt == 0.002, f"1 kHz diverged: {diverged}"
+        run = diverged.run
+    deviation = run.phi1 - steady
+    # The model in φ units (φ − φ* ≈ ‖∇φ‖·n): from (φ − φ*, ∇φ·q̇) of the first sample.
+    path = sampled.trajectory.segments[0].path
+    gradient = (path.phi.gradient(start[:2]) if name == "q1" else path.phi1.gradient(start))
+    rate = float(gradient @ run.velocity[0][:len(gradient)])
+    x = np.array([deviation[0], rate])
+    model = []
+    for _ in range(len(run)):
+        model.append(x[0])
+        x = _zoh_normal_map(lam, k_q, dt) @ x
+    model = np.array(model)
+    linear = np.abs(model) <= 10.0 * abs(deviation[0])
+    linear &= np.cumprod(linear).astype(bool)  # up to the first sample beyond
+    assert linear.sum() >= 4
+    np.testing.assert_allclose(deviation[linear], model[linear], rtol=0,
+                               atol=1e-3 * np.abs(model[linear]).max())
+    if dt == 0.001:
+        assert abs(deviation[-1]) < abs(deviation[0])  # and it keeps converging
+
+
+def test_the_presets_diverge_at_500_hz_on_their_own_stiff_segments():
+    """Unmodified presets at dt = 2 ms: q3 from its own start (on the curve, at rest), q1
+    through its own 80 s switch onto φ3, started from the preset's 1 kHz state at 79.9 s
+    with the remaining 0.1 s on the line (the schedule shifted, the gains the preset's).
+    At 1 ms the same restart reproduces the preset run exactly and settles on φ3."""
+    with pytest.raises(reference.LoopDiverged) as q3:
+        reference.run_discrete(_loop("q3", {"plant": {"dt": 0.002}}), 1.0)
+    assert q3.value.t < 0.2  # fast root −2.2: rounding grows to the envelope in ~50 steps
+
+    run = q1_run()
+    k = sample_at(run, 79.9)
+    restart = {"trajectory_manager": {"segments": ["phi2", "phi3"], "phi2.duration": 0.1},
+               "plant": {"initial_position": run.position[k].tolist(),
+                         "initial_velocity": run.velocity[k].tolist()}}
+    with pytest.raises(reference.LoopDiverged) as q1:
+        reference.run_discrete(_loop("q1", {**restart, "plant": {
+            **restart["plant"], "dt": 0.002}}), 1.0)
+    assert 0.1 < q1.value.t < 0.3  # after the switch onto φ3, not before
+    same = reference.run_discrete(_loop("q1", restart), 1.0)
+    np.testing.assert_array_equal(same.position, run.position[k:k + 1001])
+    # 1 kHz: the switch leaves φ3 − φ* = 0.26 with the robot at line speed, i.e. mostly on
+    # the slow root (−k_q = −7/s): 3 s later 0.26·e^(−21) ≈ 2e-10 of it is left.
+    assert abs(run.phi1[-1] - _q1_phi3_offset()) < 1e-9
+
+
+def test_the_normalized_field_is_stable_at_100_hz_where_the_seeds_diverges():
+    """normalized: u_e = −k_e (φ/‖∇φ‖) ∇φ/‖∇φ‖ makes the normal mode k_e = 10 s⁻¹ whatever the
+    path (λ·dt = 0.1 at 100 Hz); the seed's field on φ3 has λ·dt = 14.4. From the q1 run's
+    state at the 80 s switch, on φ3 only, at dt = 10 ms."""
+    run = q1_run()
+    k = sample_at(run, 80.0)
+    start = {"initial_position": run.position[k].tolist(),
+             "initial_velocity": run.velocity[k].tolist(), "dt": 0.01}
+    overrides = {"trajectory_manager": {"segments": ["phi3"]}, "plant": start}
     with pytest.raises(reference.LoopDiverged):
-        reference.run_discrete(slow, 1.0)
-    run = reference.run_discrete(_loop(name, overrides), 3.0)
-    assert abs(run.phi1[-1]) < abs(run.phi1[0])
-    assert np.linalg.norm(run.velocity, axis=1).max() < 2.0  # no ringing (measured 1.03)
+        reference.run_discrete(_loop("q1", overrides), 3.0)
+    normalized = reference.run_discrete(_loop("q1", {
+        **overrides, "trajectory_manager": {"segments": ["phi3"], "normalized": True}}), 3.0)
+    # steady offset of the normalized field: φ̇ = −ṡ_d sin θ − k_e φ = 0
+    assert normalized.phi1[-1] == pytest.approx(-2.0 * math.sin(math.pi / 4) / 10.0, rel=1e-3)
