@@ -144,6 +144,59 @@ def test_q1_passes_both_switches_and_settles_on_each_path(spinner) -> None:
     assert abs(phi[-1]) < 0.01
 
 
+def _phi3(position: np.ndarray) -> np.ndarray:
+    """The seed's φ3 = (x − 10)² + (y − 10)² − 36 at each row."""
+    return (position[:, 0] - 10.0) ** 2 + (position[:, 1] - 10.0) ** 2 - 36.0
+
+
+def test_q1_seed_law_passes_both_switches_in_the_graph(spinner) -> None:
+    """The q1 preset as the seed has it (ṡ_d = 2, k_e = 10, k_q = 7, θ = π/4, no speed
+    limit), from its own start, with the schedule shortened: 1 s on φ1 (it settles in
+    0.59 s), then the line until the robot, moving along it at 1.414 m/s, crosses φ3 (as the
+    preset does at 80 s), then 1 s on φ3. φ1 and the line do not meet (4.96 m between the
+    line and φ1's centre, radius 2.5), so the first switch is ≥ 2.46 m from the line, whose
+    linear field (rate k_e = 10/s) takes that at 1 kHz; the second finds the robot on φ3,
+    where the cubic field is stiff (1440/s) and only a robot already on φ3 stays stable."""
+    on_phi1 = 1.0
+    # Plan the line's duration with the core loop: the first sample inside φ3 on the line.
+    plan = run_discrete(loop_config_from_parameters(scenario_parameters(
+        "q1", on_phi1 + 12.0, trajectory_manager={"phi1.duration": on_phi1,
+                                                   "phi2.duration": 30.0})))
+    inside = np.flatnonzero((plan.segment == 1) & (_phi3(plan.position) < 0.0))
+    assert inside.size, "the robot never reached φ3 along the line"
+    on_line = round(float(plan.t[inside[0]]) - on_phi1, 3)
+    parameters = scenario_parameters("q1", on_phi1 + on_line + 1.0, trajectory_manager={
+        "phi1.duration": on_phi1, "phi2.duration": on_line})
+    tm, tc = parameters["trajectory_manager"], parameters["translational_controller"]
+    assert (tm["speed"], tm["k_e"], tm["theta"], tc["k_q"]) == (2.0, 10.0, math.pi / 4, 7.0)
+    assert tm["max_speed"] == 0.0 and not tm["normalized"]
+
+    graph = start_graph(spinner, parameters)
+    result = run_lockstep(graph, spinner.executor, timeout=240.0)
+    ref = run_discrete(loop_config_from_parameters(parameters))
+    assert_exact_message_flow(result.data, len(ref), torque=False)
+    assert_matches_reference(result.data, ref, torque=False)
+    assert result.data.segments == ["phi1", "phi2", "phi3"]
+    t = result.data.pose_stamps / 1e9
+    switches = [on_phi1, on_phi1 + on_line]
+    np.testing.assert_array_equal(ref.segment, np.searchsorted(switches, t, side="right"))
+
+    phi = result.data.error[:, 0]
+    first, second = (int(np.searchsorted(t, s - 1e-9)) for s in switches)
+    # Settled on φ1 at its end (d = |φ|/‖∇φ1‖ < 1 cm, ‖∇φ1‖ ≈ 5), on the line at its steady
+    # offset −ṡ_d sin θ/k_e (‖∇φ2‖ = 1; rate 10/s for 11 s: e^(−110)), and the second switch
+    # finds the robot within 1 mm of φ3 (|φ3| < 2·6·0.001).
+    assert abs(phi[first - 1]) < 0.01 * 5.0
+    assert phi[second - 1] == pytest.approx(-2.0 * math.sin(math.pi / 4) / 10.0, rel=1e-9)
+    assert abs(phi[second]) < 0.012
+    # On φ3 the error approaches the offset, the root of 4k_e φ(36 + φ) = −ṡ_d sin θ; q̇ − v̄
+    # decays at k_q = 7/s from the switch, so after 1 s it is within e^(−7) ≈ 1e-3 of the
+    # way there (1e-4 of φ3 ≈ 8 µm).
+    offset = (-36.0 + math.sqrt(36.0 ** 2 - 4.0 * 2.0 * math.sin(math.pi / 4) / 40.0)) / 2.0
+    assert abs(phi[-1] - offset) < 1e-4
+    assert np.linalg.norm(result.data.velocity, axis=1).max() < 10.0  # no jump (8.0 m/s)
+
+
 # --------------------------------------------------------------------------- realtime
 
 
