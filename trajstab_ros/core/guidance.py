@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -81,8 +82,7 @@ class PassivityGains:
     max_speed: float = 0.0
 
 
-@dataclass(frozen=True)
-class MotionSetpoint:
+class MotionSetpoint(NamedTuple):
     """What the trajectory manager publishes for one state (all world frame).
 
     ``velocity`` v_d (m/s) and ``acceleration`` feed-forward (m/s²), shape (3,);
@@ -261,8 +261,7 @@ def _unit_rate(unit: Vec3, rate: Vec3, norm: float) -> Vec3:
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 
-@dataclass(frozen=True)
-class CurveFrame:
+class CurveFrame(NamedTuple):
     """The seed's task-space Jacobian of a space curve at one state (world frame).
 
     ``jacobian`` rows: t̂ = (∇φ1×∇φ2)/‖∇φ1×∇φ2‖, ∇φ1/‖∇φ1‖, ∇φ2/‖∇φ2‖; ``jacobian_rate`` J̇
@@ -420,7 +419,13 @@ def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndar
 def translational_force(mass: float, k_q: float, velocity_setpoint: np.ndarray,
                         accel_setpoint: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     """F = m (a_ff - k_q (q̇ - v_d)) in N, world frame. Q1: k_q = 7; Q2: k_q = 0;
-    Q3: k_q = K_v / m (F = m v̇_d - K_v (q̇ - v_d))."""
+    Q3: k_q = K_v / m (F = m v̇_d - K_v (q̇ - v_d)).
+
+    Q3 departs from the seed's text, which writes F = u_pf + u_f with u_pf = v̇_d, no mass:
+    for m q̈ = F that leaves q̇ - v_d forced by (1 - 1/m) v̇_d and the body off the path (the
+    passivity form for a body of mass m is m v̇_d, as the seed's own u_pm = ω×Jω + J ω̇_d
+    carries J). The literal form is this function with mass 1 and k_q = K_v
+    (test_claims.py compares both)."""
     ax, ay, az = xyz(accel_setpoint)
     vx, vy, vz = xyz(velocity)
     dx, dy, dz = xyz(velocity_setpoint)
