@@ -36,10 +36,24 @@ TORQUE = "torque"
 _COMMAND_LIMITS = {FORCE: ("N", "max_force"), TORQUE: ("N*m", "max_torque")}
 
 
-def _norm(array: np.ndarray) -> float:
+def _norm(values: Sequence[float] | np.ndarray) -> float:
     # math.hypot: no overflow for large finite components (1e200 stays finite); NaN/inf
     # propagate (hypot(inf, nan) is inf: still rejected).
-    return math.hypot(*array.tolist())
+    return math.hypot(*(values.tolist() if isinstance(values, np.ndarray) else values))
+
+
+_FLOAT64 = np.dtype(float)
+
+
+def _accepted_norm(values: Sequence[float] | np.ndarray, limit: float) -> bool:
+    """The hot path of a command check: True if ``values`` is a (3,) float64 array whose
+    norm is finite and ≤ ``limit`` (a finite norm means every value is finite). False means
+    'look closer' (the full check names the problem), never 'rejected'."""
+    if not (isinstance(values, np.ndarray) and values.dtype is _FLOAT64
+            and values.shape == (3,)):
+        return False
+    norm = math.hypot(*values.tolist())
+    return norm <= limit and norm != math.inf
 
 
 def _as_vector(values: Sequence[float] | np.ndarray, what: str, size: int
@@ -70,6 +84,8 @@ def command_problem(kind: str, command: Sequence[float] | np.ndarray, limit: flo
                     ) -> str | None:
     """None if the ``kind`` ('force', N, world | 'torque', N·m, body) command is 3 finite
     values with norm ≤ ``limit``; else the reason, naming the limit parameter."""
+    if _accepted_norm(command, limit):
+        return None
     unit, parameter = _COMMAND_LIMITS[kind]
     array, problem = _as_vector(command, kind, 3)
     if problem:
@@ -114,6 +130,8 @@ def decide_command(kind: str, command: Sequence[float] | np.ndarray, last_valid:
     """The command to integrate: ``command`` if it passes ``command_problem``, otherwise
     ``last_valid`` (policy 'hold') or zero (policy 'zero')."""
     _check_policy(policy)
+    if _accepted_norm(command, limit):
+        return CommandDecision(command.copy())
     problem = command_problem(kind, command, limit)
     if problem is None:
         return CommandDecision(np.array(command, dtype=float))
@@ -234,22 +252,31 @@ def divergence_message(t: float, divergence: Divergence) -> str:
             "or a speed limit may help")
 
 
+def _all_finite(values: list[float]) -> bool:
+    # a sum is finite only if every term is; the exact test only when it is not
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
+
+
 def check_envelope(state: RigidBodyState | Measurement, envelope: Envelope
                    ) -> Divergence | None:
     """None while ``state`` (the plant's state or a measurement) is inside ``envelope``;
     else the first quantity outside (position, speed, angular rate, then a non-finite
     quaternion)."""
     velocity = state.velocity if isinstance(state, RigidBodyState) else state.linear_velocity
-    for quantity, vector, limit, unit, parameter in (
-            ("position", state.position, envelope.position, "m", "envelope_position"),
-            ("speed", velocity, envelope.speed, "m/s", "envelope_speed"),
-            ("angular_rate", state.angular_velocity, envelope.angular_rate, "rad/s",
-             "envelope_angular_rate")):
-        norm = _norm(np.asarray(vector, dtype=float))
-        if not norm <= limit:
-            return Divergence(quantity, norm, limit, unit, parameter)
-    quaternion = np.asarray(state.quaternion, dtype=float)
-    if not np.isfinite(quaternion).all():
+    # Three norms and comparisons on the hot path; a Divergence only when one fails.
+    position = _norm(state.position)
+    if not position <= envelope.position:
+        return Divergence("position", position, envelope.position, "m", "envelope_position")
+    speed = _norm(velocity)
+    if not speed <= envelope.speed:
+        return Divergence("speed", speed, envelope.speed, "m/s", "envelope_speed")
+    rate = _norm(state.angular_velocity)
+    if not rate <= envelope.angular_rate:
+        return Divergence("angular_rate", rate, envelope.angular_rate, "rad/s",
+                          "envelope_angular_rate")
+    quaternion = state.quaternion
+    if not _all_finite(quaternion.tolist() if isinstance(quaternion, np.ndarray)
+                       else [float(v) for v in quaternion]):
         return Divergence("quaternion", math.nan, 1.0, "", "")
     return None
 
