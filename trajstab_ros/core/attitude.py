@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -42,8 +43,7 @@ class Q3AttitudeGains:
     k_omega: float = 10.0
 
 
-@dataclass(frozen=True)
-class AttitudeCommand:
+class AttitudeCommand(NamedTuple):
     """Torque (body, N·m), the attitude error angle to the target (rad, geodesic), the law's
     own error signal (Q2: e_r, Q3: [1 - nᵀn_c, 0, 0]) and ``singular``."""
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -57,10 +58,12 @@ class RigidBodyParams:
                            tuple(self.inertia_inverse.ravel().tolist()))
 
 
-@dataclass(frozen=True)
-class RigidBodyState:
+class RigidBodyState(NamedTuple):
     """position (m, world), velocity (m/s, world), quaternion (x, y, z, w, body→world, unit),
-    angular_velocity (rad/s, body)."""
+    angular_velocity (rad/s, body).
+
+    Value objects made every step (this, Measurement and the laws' results) are NamedTuples:
+    immutable like a frozen dataclass, and 3-4x cheaper to build (~0.3 µs vs ~1 µs)."""
 
     position: np.ndarray
     velocity: np.ndarray
@@ -68,8 +71,7 @@ class RigidBodyState:
     angular_velocity: np.ndarray
 
 
-@dataclass(frozen=True)
-class Measurement:
+class Measurement(NamedTuple):
     """The state as the topics carry it: position, quaternion (body→world), linear and
     angular velocity both in world. Controllers take this, so the reference loop and the
     ROS graph see the same numbers."""

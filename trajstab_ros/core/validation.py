@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -106,8 +107,7 @@ def torque_problem(torque: Sequence[float] | np.ndarray, max_torque: float) -> s
     return command_problem(TORQUE, torque, max_torque)
 
 
-@dataclass(frozen=True)
-class CommandDecision:
+class CommandDecision(NamedTuple):
     """What the plant integrates after being offered a command: ``applied`` (N or N·m) and
     ``problem`` (None if the offered command was accepted and is ``applied``)."""
 
