@@ -43,13 +43,20 @@ def steady_state(speed: float, path: str) -> tuple[float, float]:
 
 
 def test_the_derived_q1_steady_states_are_the_readmes_numbers() -> None:
-    """The arithmetic behind the README: offsets −0.0057 / −0.1414 / −0.00098 at ṡ_d = 2,
-    −0.354 on the line at ṡ_d = 5; speeds 0.283 / 1.414 / 0.118 m/s; speed error 0.586."""
-    offsets, speeds = zip(*(steady_state(2.0, p) for p in ("phi1", "phi2", "phi3")),
-                          strict=True)
-    np.testing.assert_allclose(offsets, [-0.0057, -0.1414, -0.00098], rtol=0.01)
-    np.testing.assert_allclose(speeds, [0.283, 1.414, 0.118], atol=5e-4)
-    assert steady_state(5.0, "phi2")[0] == pytest.approx(-0.354, abs=5e-4)
+    """The arithmetic behind the README's offsets, distances d = |φ*|/‖∇φ‖ and speeds (to
+    its digits), and the speed error ṡ_d(1 − cos θ) = 0.586."""
+    readme = {  # ṡ_d: (φ*, d, ‖q̇‖) on φ1, φ2, φ3
+        2.0: ([-0.00566, -0.1414, -0.00098], [0.00113, 0.1414, 8.2e-5], [0.2830, 1.414, 0.1179]),
+        5.0: ([-0.0142, -0.354, -0.00246], [0.00284, 0.354, 2.05e-4], [0.708, 3.54, 0.295]),
+    }
+    for speed, (offsets, distances, speeds) in readme.items():
+        derived = [steady_state(speed, path) for path in ("phi1", "phi2", "phi3")]
+        gradient_norms = [2.0 * math.sqrt(2.5 ** 2 + derived[0][0]), 1.0,
+                          2.0 * math.sqrt(6.0 ** 2 + derived[2][0])]
+        for (offset, v), norm, *stated in zip(derived, gradient_norms, offsets, distances,
+                                              speeds, strict=True):
+            for value, text in zip((offset, abs(offset) / norm, v), stated, strict=True):
+                assert value == pytest.approx(text, rel=0.005), (speed, value, text)
     assert 2.0 * (1.0 - COS45) == pytest.approx(0.586, abs=5e-4)
 
 
@@ -84,8 +91,8 @@ Q1_FAST_STARTS = [("phi1", [-4.281, -6.268]), ("phi2", [-4.281, -6.268]), ("phi3
 
 @pytest.mark.parametrize("path, start", Q1_FAST_STARTS, ids=[s[0] for s in Q1_FAST_STARTS])
 def test_q1_fast_settles_at_the_derived_offset_and_speed(path: str, start: list[float]) -> None:
-    """The tracking table's q1_fast steady states: φ* = −0.0141 / −0.354 / −0.00246 and
-    ‖q̇‖ = 0.707 / 3.54 / 0.295 m/s (tolerance as for q1: ṡ_d = 5 turns 2.5x faster)."""
+    """The tracking table's q1_fast steady states: φ* = −0.0142 / −0.354 / −0.00246 and
+    ‖q̇‖ = 0.708 / 3.54 / 0.295 m/s (tolerance as for q1: ṡ_d = 5 turns 2.5x faster)."""
     loop = preset_loop("q1_fast", {"trajectory_manager": {"segments": [path]},
                                    "plant": {"initial_position": [*start, 0.0]}})
     end = window(reference.run_discrete(loop, 3.0), 2.5, 3.0)
@@ -235,13 +242,13 @@ def test_q3_preset_attitude_follows_the_reduced_loop() -> None:
 
 def test_q3_attitude_levels_off_at_one_minus_the_norm_of_n() -> None:
     """The README's numbers from the reduced loop: ‖n‖ → 0.989, so the angle tends to
-    1 − ‖n‖ = 0.011 rad (within 0.01–0.015), and at 160 s (the preset's end) it is 0.015."""
+    1 − ‖n‖ = 0.0109 rad, and at 160 s (the preset's end) it is 0.0153, still above."""
     model = q3_attitude_model()
     norm = np.linalg.norm(model(160.0))
     assert norm == pytest.approx(0.989, abs=5e-4)
     assert np.linalg.norm(model(20.0)) == pytest.approx(norm, abs=1e-10)  # constant
-    assert 0.01 < 1.0 - norm < 0.015
-    assert model_angle(160.0) == pytest.approx(0.015, abs=5e-4)
+    assert 1.0 - norm == pytest.approx(0.0109, abs=5e-5)
+    assert model_angle(160.0) == pytest.approx(0.0153, abs=5e-5)
     assert model_angle(160.0) > 1.0 - norm  # still approaching the plateau from above
     assert model_angle(160.0) - (1.0 - norm) < 0.5 * (model_angle(60.0) - (1.0 - norm))
 
@@ -306,7 +313,7 @@ def test_q3_mean_speed_over_the_lap_is_the_derived_one() -> None:
     1 m/s give the 160 s mean within 1e-3 of the derived one."""
     kappa = K_V / Q3_MASS
     derived = 1.0 - (1.0 - math.exp(-160.0 * kappa)) / (160.0 * kappa)
-    assert derived == pytest.approx(0.986, abs=5e-4)
+    assert derived == pytest.approx(0.9856, abs=5e-5)
     _, run = q3_translation(literal=False)
     speed = np.linalg.norm(run.velocity, axis=1)
     assert abs(speed[-1] - 1.0) < math.exp(-FORCE_RUN * kappa)
