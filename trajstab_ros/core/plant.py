@@ -187,6 +187,18 @@ def _advanced(x: tuple[float, ...], h: float, k: tuple[float, ...]) -> tuple[flo
             x[4] + h * k[4], x[5] + h * k[5], x[6] + h * k[6])
 
 
+def _rk4_sum(x: tuple[float, ...], k1: tuple[float, ...], k2: tuple[float, ...],
+             k3: tuple[float, ...], k4: tuple[float, ...], h: float) -> tuple[float, ...]:
+    """x + h (k1 + 2 (k2 + k3) + k4) on 7 floats (h = dt/6)."""
+    return (x[0] + h * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+            x[1] + h * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+            x[2] + h * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+            x[3] + h * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+            x[4] + h * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+            x[5] + h * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+            x[6] + h * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]))
+
+
 def step(state: RigidBodyState, params: RigidBodyParams, force_world: np.ndarray,
          torque_body: np.ndarray, dt: float) -> RigidBodyState:
     """Advance by dt (s) under constant force (N, world) and torque (N·m, body): one RK4 step.
@@ -212,9 +224,7 @@ def step(state: RigidBodyState, params: RigidBodyParams, force_world: np.ndarray
     k2 = _rotation_rate(_advanced(x0, half, k1), j, j_inv, mx, my, mz)
     k3 = _rotation_rate(_advanced(x0, half, k2), j, j_inv, mx, my, mz)
     k4 = _rotation_rate(_advanced(x0, dt, k3), j, j_inv, mx, my, mz)
-    sixth = dt / 6.0
-    qx, qy, qz, qw, wx, wy, wz = (x + sixth * (a + 2.0 * (b + c) + d)
-                                  for x, a, b, c, d in zip(x0, k1, k2, k3, k4, strict=True))
+    qx, qy, qz, qw, wx, wy, wz = _rk4_sum(x0, k1, k2, k3, k4, dt / 6.0)
     # x*x, not x**2: float ** raises OverflowError where * gives inf
     norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     return RigidBodyState(np.array(position), np.array(velocity),
