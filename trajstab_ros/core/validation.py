@@ -46,6 +46,16 @@ def _norm(values: Sequence[float] | np.ndarray) -> float:
 _FLOAT64 = np.dtype(float)
 
 
+def _finite_values(values: Sequence[float] | np.ndarray, size: int) -> list[float] | None:
+    """The hot path of a vector check: the values of a (size,) float64 array when all are
+    finite (one sum: it is finite only if every term is), else None = 'look closer'."""
+    if isinstance(values, np.ndarray) and values.dtype is _FLOAT64 and values.shape == (size,):
+        listed = values.tolist()
+        if math.isfinite(sum(listed)):
+            return listed
+    return None
+
+
 def _accepted_norm(values: Sequence[float] | np.ndarray, limit: float) -> bool:
     """The hot path of a command check: True if ``values`` is a (3,) float64 array whose
     norm is finite and ≤ ``limit`` (a finite norm means every value is finite). False means
@@ -75,6 +85,8 @@ def _as_vector(values: Sequence[float] | np.ndarray, what: str, size: int
 def vector_problem(values: Sequence[float] | np.ndarray, what: str, size: int = 3
                    ) -> str | None:
     """None if ``values`` are ``size`` finite numbers, else why not (naming ``what``)."""
+    if _finite_values(values, size) is not None:
+        return None
     return _as_vector(values, what, size)[1]
 
 
@@ -181,6 +193,9 @@ class CommandGate:
 def quaternion_problem(quaternion: Sequence[float] | np.ndarray, what: str = "orientation",
                        tolerance: float = QUATERNION_NORM_TOLERANCE) -> str | None:
     """None if ``quaternion`` (x, y, z, w) is finite with | ‖q‖ - 1 | ≤ ``tolerance``."""
+    listed = _finite_values(quaternion, 4)
+    if listed is not None and abs(math.hypot(*listed) - 1.0) <= tolerance:
+        return None
     array, problem = _as_vector(quaternion, what, 4)
     if problem:
         return problem
