@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from conftest import NodeProcess, next_domain_id, subprocess_environment
 from geometry_msgs.msg import PoseStamped
 from rclpy.serialization import serialize_message
@@ -133,3 +134,34 @@ def check_contiguous_chain(bag: Path) -> None:
     for topic, values in stamps.items():
         expected = np.arange(len(values), dtype=np.int64) * 1_000_000
         np.testing.assert_array_equal(np.sort(values), expected, topic)
+
+
+# A line each executable logs once its node is up (rclpy initialised, node built).
+UP_LINE = {"trajectory_manager": "segments", "recorder": "recording"}
+
+
+@pytest.mark.parametrize("name", sorted(UP_LINE))
+def test_signals_repeated_while_stopping_still_exit_0(name: str, tmp_path, processes,
+                                                      subprocess_env) -> None:
+    """A second Ctrl-C, or launch's SIGINT after the terminal's, reaches a process that is
+    already stopping, possibly while the interpreter tears rclpy down (where Python has put
+    SIG_DFL back): signals every 2 ms from the first until the exit still give exit 0."""
+    arguments = (["-o", str(tmp_path / "bag")] if name == "recorder"
+                 else ["--ros-args", "--params-file", str(CONFIG)])
+    process = NodeProcess(name, arguments, subprocess_env, tmp_path)
+    processes.append(process)
+    deadline = time.monotonic() + 60.0
+    while UP_LINE[name] not in process.stderr and process.running():
+        assert time.monotonic() < deadline, process.stderr
+        time.sleep(0.01)  # polling the log file, not a synchronisation
+    sent = 0
+    while process.running() and time.monotonic() < deadline:
+        try:
+            process.popen.send_signal(signal.SIGINT)
+            sent += 1
+        except ProcessLookupError:
+            break
+        time.sleep(0.002)
+    assert process.wait(timeout=30.0) == 0, (sent, process.stderr)
+    assert "Traceback" not in process.stderr
+    assert sent >= 2, sent

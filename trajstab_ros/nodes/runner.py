@@ -4,6 +4,8 @@ Console scripts enter through the functions at the bottom of this module (``plan
 ``recorder``, ...): they install the SIGINT/SIGTERM handlers as their first statement, before
 rclpy, numpy or the node's module are imported, so a signal at any moment after the
 interpreter started the script ends the process cleanly with exit code 0 and no traceback.
+Once the executable's ``main()`` has returned, further SIGINT/SIGTERM are ignored (see
+``StopSignals.ignore_from_now``): a second Ctrl-C cannot turn a clean stop into -SIGINT.
 
 Why not rclpy's own handlers: they shut the Context down from a signal thread while the
 executor may be inside a callback that uses it (the plant's 10 ms watchdog queries the
@@ -66,6 +68,16 @@ class StopSignals:
         # callback inside the C++ spin): an attribute store, no raise, no lock.
         if self.requested is None:
             self.requested = signum
+
+    def ignore_from_now(self) -> None:
+        """SIGINT and SIGTERM are ignored from here on: the process is only exiting.
+
+        Python's finalization resets a signal that Python code handled to SIG_DFL, so a
+        second signal during the interpreter's tear-down (a second Ctrl-C, or launch's own
+        SIGINT after the terminal's) would kill a cleanly stopped process with -SIGINT; an
+        ignored one stays ignored. SIGKILL still ends a process that hangs there."""
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, signal.SIG_IGN)
 
     def __bool__(self) -> bool:
         return self.requested is not None
@@ -203,7 +215,10 @@ def _entry(module: str) -> Callable[[], int]:
 
     def main() -> int:
         STOP.install()
-        return int(importlib.import_module(module).main() or 0)
+        try:
+            return int(importlib.import_module(module).main() or 0)
+        finally:
+            STOP.ignore_from_now()
 
     main.__doc__ = f"Entry point: ``{module}.main()`` with the stop handlers installed first."
     return main
