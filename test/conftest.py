@@ -6,12 +6,18 @@ torn down even when the test fails.
 """
 from __future__ import annotations
 
+import importlib.util
 import itertools
 import os
+import shutil
+import signal
 import subprocess
+import sys
+import sysconfig
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import NoReturn
 
 import pytest
 
@@ -159,3 +165,171 @@ def processes() -> Iterator[list[NodeProcess]]:
     yield started
     for process in started:
         process.kill()
+
+
+def header_stamps(bag: Path, topics: Iterable[str]) -> dict[str, list[int]]:
+    """Header stamps (ns) of ``topics`` in ``bag``, in bag order, read with ``rosbags`` (an
+    independent reader that opens the directory through its metadata.yaml)."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    wanted = set(topics)
+    stamps: dict[str, list[int]] = {topic: [] for topic in wanted}
+    with Reader(bag) as reader:
+        for connection, _, data in reader.messages():
+            if connection.topic in wanted:
+                header = typestore.deserialize_cdr(data, connection.msgtype).header
+                stamps[connection.topic].append(
+                    header.stamp.sec * 1_000_000_000 + header.stamp.nanosec)
+    return stamps
+
+
+# ---------------------------------------------------------------- colcon and the ROS 2 tools
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = "trajstab_ros"
+
+
+def skip_or_fail(reason: str) -> NoReturn:
+    """Skip the test, except under CI (CI=true), where a check that cannot run fails."""
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(f"{reason} (CI=true: this must not be skipped)", pytrace=False)
+    pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")
+def colcon_workspace(tmp_path_factory) -> tuple[Path, dict[str, str]]:
+    """`colcon build` of a copy of the package; returns the workspace and its environment
+    (what a user gets from `source install/setup.sh`). Built once per session."""
+    ws = tmp_path_factory.mktemp("ws")
+    src = ws / "src" / PACKAGE
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
+        ".venv", ".git", "build", "install", "log", "runs", "*.egg-info", "__pycache__",
+        ".pytest_cache", ".ruff_cache", ".hypothesis"))
+    colcon = Path(sysconfig.get_path("scripts")) / "colcon"
+    result = subprocess.run(
+        [str(colcon), "build", "--base-paths", "src"], cwd=ws, capture_output=True, text=True,
+        timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    dump = subprocess.run(
+        ["sh", "-c", ". install/setup.sh && env -0"], cwd=ws, capture_output=True, timeout=60)
+    assert dump.returncode == 0, dump.stderr
+    env = dict(item.split("=", 1) for item in dump.stdout.decode().split("\0") if "=" in item)
+    return ws, env
+
+
+# The ROS 2 Jazzy CLI and launch: test tooling, never a dependency of the package.
+ROS_TOOL_MODULES = ("ros2cli", "ros2run", "ros2launch", "ros2param", "ros2topic", "launch",
+                    "launch_ros")
+ROS_TOOLS_HOW = ("make ros-tools (= .venv/bin/pip install osrf-pycommon lark, then "
+                 ".venv/bin/pip install --no-deps ../shared/ros-tools/*.whl), or source a "
+                 "ROS 2 Jazzy install")
+
+
+def _importable(module: str) -> bool:
+    spec = importlib.util.find_spec(module)
+    # The repository's own launch/ folder is only a namespace package, not `launch`.
+    return spec is not None and spec.origin not in (None, "namespace")
+
+
+@pytest.fixture(scope="session")
+def ros2_executable() -> str:
+    """The `ros2` command; skips (fails under CI) when the ROS 2 tools are not installed."""
+    missing = [module for module in ROS_TOOL_MODULES if not _importable(module)]
+    path = Path(sys.executable).parent / "ros2"
+    found = str(path) if path.exists() else shutil.which("ros2")
+    if missing or found is None:
+        skip_or_fail(f"the ROS 2 CLI/launch are not installed (missing: "
+                     f"{', '.join(missing) or 'the ros2 command'}); install them with "
+                     f"{ROS_TOOLS_HOW}")
+    return found
+
+
+class Ros2Process:
+    """A long-running `ros2 ...` (launch, topic hz) in a session of its own, so that a
+    Ctrl-C can be delivered to its whole process group as a terminal does; output in a
+    file (no pipe can fill up and block it)."""
+
+    def __init__(self, command: list[str], env: dict[str, str], output: Path,
+                 cwd: Path) -> None:
+        self.output_path = output
+        with open(output, "w") as stream:
+            self.popen = subprocess.Popen(command, env=env, cwd=cwd, stdin=subprocess.DEVNULL,
+                                          stdout=stream, stderr=subprocess.STDOUT,
+                                          start_new_session=True)
+
+    @property
+    def output(self) -> str:
+        return self.output_path.read_text()
+
+    def running(self) -> bool:
+        return self.popen.poll() is None
+
+    def wait(self, timeout: float) -> int:
+        return self.popen.wait(timeout=timeout)
+
+    def wait_for(self, condition: Callable[[], bool], timeout: float, what: str) -> None:
+        """Poll ``condition`` until true; fail naming ``what`` if the process ended first or
+        ``timeout`` (a safety net) passed."""
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert self.running(), f"ended before {what}:\n{self.output}"
+            assert time.monotonic() < deadline, f"no {what} within {timeout:g} s:\n{self.output}"
+            time.sleep(0.02)  # polling period, not a synchronisation
+
+    def interrupt(self, whole_group: bool = True) -> None:
+        """SIGINT to the process group (Ctrl-C in a terminal) or to the process alone."""
+        if whole_group:
+            os.killpg(self.popen.pid, signal.SIGINT)
+        else:
+            self.popen.send_signal(signal.SIGINT)
+
+    def kill(self) -> None:
+        """SIGKILL to the whole group (the command and what it started), if still there."""
+        try:
+            os.killpg(self.popen.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self.popen.wait()
+
+
+class Ros2:
+    """`ros2` with the colcon workspace sourced, on one ROS domain, localhost discovery;
+    logs and files in ``directory``. ``start`` tracks what it starts; ``close`` kills it."""
+
+    def __init__(self, executable: str, workspace_env: dict[str, str], domain: int,
+                 directory: Path) -> None:
+        self.executable = executable
+        self.directory = directory
+        self.env = {**workspace_env, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+                    "ROS_DOMAIN_ID": str(domain), "PYTHONUNBUFFERED": "1",
+                    "ROS_LOG_DIR": str(directory / "ros_log")}
+        self.started: list[Ros2Process] = []
+
+    def run(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+        """Run ``ros2 *args`` to completion; stdout and stderr captured as text."""
+        return subprocess.run([self.executable, *args], env=self.env, cwd=self.directory,
+                              stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                              timeout=timeout)
+
+    def start(self, *args: str, name: str) -> Ros2Process:
+        process = Ros2Process([self.executable, *args], self.env,
+                              self.directory / f"{name}.out", self.directory)
+        self.started.append(process)
+        return process
+
+    def close(self) -> None:
+        for process in self.started:
+            process.kill()
+
+
+@pytest.fixture
+def ros2(ros2_executable, colcon_workspace, domain_id, tmp_path) -> Iterator[Ros2]:
+    """`ros2` on the test's own domain with the package built into a colcon workspace;
+    whatever it started is killed afterwards."""
+    tool = Ros2(ros2_executable, colcon_workspace[1], domain_id, tmp_path)
+    try:
+        yield tool
+    finally:
+        tool.close()

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import NodeProcess, next_domain_id, subprocess_environment
+from conftest import NodeProcess, header_stamps, next_domain_id, subprocess_environment
 from geometry_msgs.msg import PoseStamped
 from rclpy.serialization import serialize_message
 
@@ -120,18 +120,7 @@ def test_signals_at_every_phase_end_every_executable_cleanly(tmp_path, processes
 
 def check_contiguous_chain(bag: Path) -> None:
     """rosbags opens the bag; each chain topic holds stamps 0, 1 ms, 2 ms, ... once each."""
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
-
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    stamps: dict[str, list[int]] = {}
-    with Reader(bag) as reader:
-        for connection, _, data in reader.messages():
-            if connection.topic in CHAIN:
-                header = typestore.deserialize_cdr(data, connection.msgtype).header
-                stamps.setdefault(connection.topic, []).append(
-                    header.stamp.sec * 1_000_000_000 + header.stamp.nanosec)
-    for topic, values in stamps.items():
+    for topic, values in header_stamps(bag, CHAIN).items():
         expected = np.arange(len(values), dtype=np.int64) * 1_000_000
         np.testing.assert_array_equal(np.sort(values), expected, topic)
 
