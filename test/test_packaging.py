@@ -1,13 +1,14 @@
 """Packaging: the package installs with colcon and resolves like `ros2 run` does.
 
 The list of executables comes from the package's own metadata (its console-script entry
-points), so an executable added in setup.py is tested here without editing this file.
+points), so an executable added in setup.py is tested here without editing this file. The
+colcon workspace is conftest's ``colcon_workspace`` (built once, shared with the tests that
+drive it with the ROS 2 tools).
 """
 from __future__ import annotations
 
 import ast
 import os
-import shutil
 import subprocess
 import sys
 import sysconfig
@@ -117,34 +118,16 @@ def test_console_script_is_on_venv_path(name: str) -> None:
     assert (scripts / name).exists(), f"pip did not install the console script {name}"
 
 
-@pytest.fixture(scope="module")
-def colcon_workspace(tmp_path_factory) -> tuple[Path, dict[str, str]]:
-    """`colcon build` of a copy of the package; returns the workspace and its environment."""
-    ws = tmp_path_factory.mktemp("ws")
-    src = ws / "src" / PACKAGE
-    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
-        ".venv", ".git", "build", "install", "log", "runs", "*.egg-info", "__pycache__",
-        ".pytest_cache", ".ruff_cache", ".hypothesis"))
-    colcon = Path(sysconfig.get_path("scripts")) / "colcon"
-    result = subprocess.run(
-        [str(colcon), "build", "--base-paths", "src"], cwd=ws, capture_output=True, text=True,
-        timeout=300)
-    assert result.returncode == 0, result.stdout + result.stderr
-    # The environment a user gets from `source install/setup.sh`.
-    dump = subprocess.run(
-        ["sh", "-c", ". install/setup.sh && env -0"], cwd=ws, capture_output=True, timeout=60)
-    assert dump.returncode == 0, dump.stderr
-    env = dict(item.split("=", 1) for item in dump.stdout.decode().split("\0") if "=" in item)
-    return ws, env
-
-
-def test_colcon_installs_config_and_marker(colcon_workspace) -> None:
+def test_colcon_installs_config_launch_files_and_marker(colcon_workspace) -> None:
     ws, _ = colcon_workspace
     share = ws / "install" / PACKAGE / "share"
     assert (share / "ament_index" / "resource_index" / "packages" / PACKAGE).exists()
     assert (share / PACKAGE / "package.xml").exists()
     configs = {p.name for p in (share / PACKAGE / "config").glob("*.yaml")}
     assert configs == {p.name for p in (ROOT / "config").glob("*.yaml")}
+    launch_files = {p.name for p in (share / PACKAGE / "launch").glob("*.launch.py")}
+    assert launch_files == {p.name for p in (ROOT / "launch").glob("*.launch.py")}
+    assert "sim.launch.py" in launch_files
 
 
 RESOLVE = """

@@ -1,0 +1,176 @@
+"""What ``launch/sim.launch.py`` starts, decided from its arguments without launch or rclpy.
+
+The launch file only turns a ``SimPlan`` into launch_ros ``Node`` actions; every decision
+(which params file, which nodes, which parameters on top of the files, how many plant/pose
+subscribers the plant waits for) is made here, so it is unit-tested without the ROS tools.
+A bad argument raises ``LaunchArgumentError`` with one line saying what is wrong.
+"""
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from trajstab_ros.core import parameters as schema
+
+PRESETS = ("q1", "q1_fast", "q2", "q3")  # config/<name>.yaml in the package's share
+NODES = schema.NODE_NAMES  # plant, trajectory_manager, translational_controller, attitude_...
+
+# An `overrides` item starts where a `[node.]name:=` begins, so a value may hold spaces
+# (a list such as `[18.0, 0.0, 0.0]`).
+_OVERRIDE_START = re.compile(r"\s+(?=[A-Za-z_][\w.]*:=)")
+
+
+class LaunchArgumentError(ValueError):
+    """A launch argument that cannot be used; ``str()`` is the one line to show."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One process: ``parameters`` are params-file paths and dicts, later ones win (as
+    launch_ros passes them, one ``--params-file`` each); ``arguments`` its own options."""
+
+    executable: str
+    parameters: list[str | dict[str, Any]] = field(default_factory=list)
+    arguments: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class SimPlan:
+    """The processes of a run, plant first."""
+
+    scenario_file: Path
+    nodes: list[NodeSpec]
+
+    def node(self, executable: str) -> NodeSpec | None:
+        return next((n for n in self.nodes if n.executable == executable), None)
+
+
+def resolve_scenario(scenario: str, config_dir: Path) -> Path:
+    """A preset name (``config_dir/<name>.yaml``) or the path of a params file."""
+    scenario = scenario.strip()
+    if scenario in PRESETS:
+        return config_dir / f"{scenario}.yaml"
+    path = Path(scenario).expanduser()
+    if path.is_file():
+        return path.resolve()
+    raise LaunchArgumentError(
+        f"scenario '{scenario}': expected one of {', '.join(PRESETS)} or a params file "
+        "(no such file)")
+
+
+def parse_overrides(text: str) -> dict[str, dict[str, Any]]:
+    """``overrides``: items ``node.name:=value`` separated by spaces -> {node: {name: value}}.
+
+    Values are read as ``-p name:=value`` reads them (yaml: 20, 2.5, true, [1.0, 2.0]);
+    ``name`` may be dotted (``trajectory_manager.curve.surface1.radius:=25.0``)."""
+    from trajstab_ros.cli import parse_value
+
+    result: dict[str, dict[str, Any]] = {}
+    for item in _OVERRIDE_START.split(text.strip()) if text.strip() else []:
+        name, sep, raw = item.partition(":=")
+        node, _, parameter = name.partition(".")
+        if not sep or not parameter:
+            raise LaunchArgumentError(
+                f"overrides: '{item}': expected node.name:=value (node: {', '.join(NODES)})")
+        if node not in NODES:
+            raise LaunchArgumentError(
+                f"overrides: '{item}': unknown node '{node}' (nodes: {', '.join(NODES)})")
+        result.setdefault(node, {})[parameter] = parse_value(raw)
+    return result
+
+
+def parse_duration(text: str) -> float | None:
+    """``duration``: simulated seconds (> 0, or 0 = forever); empty = the scenario's."""
+    if not text.strip():
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value >= 0.0:  # also NaN
+        raise LaunchArgumentError(f"duration '{text}': expected simulated seconds >= 0")
+    return value
+
+
+def parse_bool(name: str, text: str) -> bool:
+    """A launch boolean as launch's conditions read it (true/false, 1/0, case-insensitive)."""
+    value = text.strip().lower()
+    if value in ("true", "1"):
+        return True
+    if value in ("false", "0"):
+        return False
+    raise LaunchArgumentError(f"{name} '{text}': expected true or false")
+
+
+def _merged(files: list[Path], overrides: Mapping[str, Mapping[str, Any]]
+            ) -> dict[str, dict[str, Any]]:
+    """The parameters each node ends up with from ``files`` then ``overrides``."""
+    from trajstab_ros.core.scenarios import ScenarioError, load_params_file
+
+    merged: dict[str, dict[str, Any]] = {}
+    for path in files:
+        try:
+            for node, values in load_params_file(path).items():
+                merged.setdefault(node, {}).update(values)
+        except ScenarioError as error:
+            raise LaunchArgumentError(str(error)) from None
+    for node, values in overrides.items():
+        merged.setdefault(node, {}).update(values)
+    return merged
+
+
+def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: str = "",
+             duration: str = "", record: bool = True, bag: str = "",
+             use_sim_time: bool = False) -> SimPlan:
+    """The processes of ``sim.launch.py`` for these arguments (see its descriptions).
+
+    The attitude controller runs when the plant expects torque (``expect_torque``, false in
+    the planar presets). The plant's ``wait_for_subscribers`` is raised to the number of
+    plant/pose subscribers of this launch (trajectory manager, attitude controller,
+    recorder; plant/twist has those and the translational controller), so t_0 goes out
+    only when all of them, the recorder included, are matched.
+    """
+    scenario_file = resolve_scenario(scenario, config_dir)
+    files = [scenario_file]
+    if params.strip():
+        extra = Path(params.strip()).expanduser()
+        if not extra.is_file():
+            raise LaunchArgumentError(f"params '{params}': no such file")
+        files.append(extra.resolve())
+    per_node = parse_overrides(overrides)
+    seconds = parse_duration(duration)
+    merged = _merged(files, per_node)
+    plant = merged.get(schema.PLANT, {})
+    attitude = bool(plant.get("expect_torque",
+                              schema.node_specs(schema.PLANT)["expect_torque"].default))
+    if bag.strip() and record and Path(bag.strip()).expanduser().exists():
+        raise LaunchArgumentError(f"bag '{bag}': already exists (the recorder never "
+                                  "overwrites a bag)")
+
+    pose_listeners = 1 + attitude + record
+    extra_plant: dict[str, Any] = {"wait_for_subscribers": max(
+        pose_listeners, int(plant.get("wait_for_subscribers", 1)))}
+    if seconds is not None:
+        extra_plant["duration"] = seconds
+    # Each controller holds its first answer until its lockstep outputs have this many
+    # matched subscriptions: the node that consumes them, and the recorder.
+    answer_gate = {"wait_for_subscribers": 1 + record}
+    sim_time = {"use_sim_time": use_sim_time}
+    names = [schema.PLANT, schema.TRAJECTORY_MANAGER, schema.TRANSLATIONAL_CONTROLLER]
+    if attitude:
+        names.append(schema.ATTITUDE_CONTROLLER)
+    elif schema.ATTITUDE_CONTROLLER in per_node:
+        raise LaunchArgumentError("overrides: this scenario runs no attitude_controller "
+                                  "(the plant's expect_torque is false)")
+    nodes = []
+    for name in names:
+        extra = {**answer_gate, **per_node.get(name, {}),
+                 **(extra_plant if name == schema.PLANT else {}), **sim_time}
+        nodes.append(NodeSpec(name, [*map(str, files), extra]))
+    if record:
+        nodes.append(NodeSpec("recorder", [sim_time], ["-o", bag.strip()] if bag.strip()
+                              else []))
+    return SimPlan(scenario_file, nodes)
