@@ -1,0 +1,114 @@
+"""The `ros2` command line on the colcon-built package: `ros2 run`, and `ros2 param` /
+`ros2 topic` on a live graph.
+
+The live graph is one `ros2 launch ... sim.launch.py` for the module, in the namespace
+robot1, endless, in real-time mode at 100 Hz (light on a shared machine, and a rate that
+`ros2 topic hz` can check). Every `ros2` call uses --no-daemon: the ROS 2 daemon would
+outlive the test. Skipped without the ROS 2 tools (conftest.ros2_executable), failed
+instead under CI.
+"""
+from __future__ import annotations
+
+import re
+import signal
+from collections.abc import Iterator
+
+import pytest
+from conftest import Ros2, Ros2Process, next_domain_id
+
+RATE_HZ = 100.0
+TIMEOUT = "10"  # s the ros2 param verbs wait for the node to show up in the graph
+NS = "/robot1"
+
+
+@pytest.fixture(scope="module")
+def live(ros2_executable, colcon_workspace, tmp_path_factory
+         ) -> Iterator[tuple[Ros2, Ros2Process]]:
+    """`ros2` on the live graph's domain, and the `ros2 launch` that runs the graph."""
+    tool = Ros2(ros2_executable, colcon_workspace[1], next_domain_id(),
+                tmp_path_factory.mktemp("live"))
+    try:
+        graph = tool.start(
+            "launch", "trajstab_ros", "sim.launch.py", "namespace:=robot1", "record:=false",
+            "duration:=0", f"overrides:=plant.mode:=realtime plant.rate:={RATE_HZ}",
+            name="graph")
+        graph.wait_for(lambda: "segment 'curve' from t =" in graph.output, 60.0,
+                       "the trajectory manager's first answer")
+        yield tool, graph
+        graph.interrupt()
+        graph.wait(timeout=30.0)
+    finally:
+        tool.close()
+
+
+def param(tool: Ros2, verb: str, node: str, *args: str) -> str:
+    """`ros2 param VERB /robot1/NODE ARGS...`; its output (a refusal is on stderr, exit code
+    0 either way), less Fast DDS's shared-memory port notices."""
+    done = tool.run("param", verb, "--no-daemon", "--timeout", TIMEOUT, f"{NS}/{node}", *args)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return "".join(line for line in (done.stdout + done.stderr).splitlines(keepends=True)
+                   if "RTPS_TRANSPORT_SHM" not in line)
+
+
+def require_rosidl_runtime_py() -> None:
+    """`ros2 topic` imports rosidl_runtime_py; it is neither among the ros-tools wheels nor on
+    PyPI, so this skip stays a skip under CI (see README, Known limitations)."""
+    import importlib.util
+
+    if importlib.util.find_spec("rosidl_runtime_py") is None:
+        pytest.skip("`ros2 topic` needs rosidl_runtime_py, which ../shared/ros-tools does not "
+                    "ship and PyPI does not have; a ROS 2 Jazzy install has it")
+
+
+def test_ros2_run_plant_help(ros2) -> None:
+    done = ros2.run("run", "trajstab_ros", "plant", "--help")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout.startswith("usage: plant"), done.stdout
+    assert "wait_for_subscribers (integer, default 1)" in done.stdout
+    assert "Traceback" not in done.stderr
+
+
+def test_param_set_then_get_a_gain(live) -> None:
+    tool, graph = live
+    assert "Set parameter successful" in param(tool, "set", "trajectory_manager", "k2_e2",
+                                               "20.0")
+    assert param(tool, "get", "trajectory_manager", "k2_e2").strip() == \
+        "Double value is: 20.0"
+    graph.wait_for(lambda: "parameters changed: k2_e2=20.0" in graph.output, 10.0,
+                   "the node's log of the change")
+
+
+def test_param_describe_shows_description_and_range(live) -> None:
+    tool, _ = live
+    described = param(tool, "describe", "translational_controller", "k_q")
+    assert "Type: double" in described
+    assert "Description: velocity-error gain k_q in F = m(a_ff - k_q (v - v_d))" in described
+    assert "Min value: 0.0" in described and "Max value: inf" in described, described
+
+
+def test_param_set_refuses_an_invalid_value_with_the_reason(live) -> None:
+    tool, _ = live
+    refused = param(tool, "set", "translational_controller", "mass", "0.0")
+    assert "Setting parameter failed: translational_controller: parameter 'mass': must be > 0"\
+        in refused, refused
+    assert param(tool, "get", "translational_controller", "mass").strip() == \
+        "Double value is: 2.3"
+
+
+def test_topic_echo_once(live) -> None:
+    require_rosidl_runtime_py()
+    tool, _ = live
+    done = tool.run("topic", "echo", "--no-daemon", "--once", f"{NS}/plant/pose")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "frame_id: world" in done.stdout and "orientation:" in done.stdout, done.stdout
+
+
+def test_topic_hz(live) -> None:
+    require_rosidl_runtime_py()
+    tool, _ = live
+    hz = tool.start("topic", "hz", f"{NS}/plant/twist", name="hz")
+    hz.wait_for(lambda: "average rate:" in hz.output, 30.0, "a rate from ros2 topic hz")
+    hz.popen.send_signal(signal.SIGINT)
+    hz.wait(timeout=30.0)
+    rate = float(re.search(r"average rate: ([0-9.]+)", hz.output).group(1))
+    assert 0.5 * RATE_HZ < rate < 1.5 * RATE_HZ, hz.output
