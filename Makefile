@@ -1,17 +1,20 @@
 # Two commands do all the set-up on a fresh machine (Python 3.11 or 3.12):
 #   make run    set up the venv and run the main job (default scenario)
 #   make test   set up the venv and run lint + the test suite
+# make ros-tools adds the ROS 2 CLI and launch (test tooling) to the venv; CI runs it first.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 SCENARIO ?= q2
 OUT ?= runs/$(SCENARIO)
+# Wheels of the ROS 2 Jazzy CLI and launch (ros2 run/launch/param/topic), beside the repo.
+ROS_TOOLS ?= ../shared/ros-tools
 
 # DDS hygiene: discovery stays on this host; a domain of our own.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 77
 
-.PHONY: venv run test lint bench clean
+.PHONY: venv ros-tools run test lint bench clean
 
 venv: $(VENV)/.installed
 
@@ -21,11 +24,20 @@ $(VENV)/.installed: setup.py setup.cfg package.xml
 	$(BIN)/python -m pip install --quiet -e '.[ros,test]'
 	touch $@
 
+# Not dependencies of the package: the tests that drive it with the real tools skip without
+# them (and fail under CI=true). psutil is a ros2cli requirement its wheel does not declare.
+ros-tools: $(VENV)/.ros-tools
+
+$(VENV)/.ros-tools: $(VENV)/.installed
+	$(BIN)/python -m pip install --quiet osrf-pycommon lark psutil
+	$(BIN)/python -m pip install --quiet --no-deps $(ROS_TOOLS)/*.whl
+	touch $@
+
 run: venv
 	$(BIN)/trajstab run $(SCENARIO) --out $(OUT)
 
 lint: venv
-	$(BIN)/ruff check trajstab_ros test bench
+	$(BIN)/ruff check trajstab_ros test bench launch
 
 test: lint
 	$(BIN)/python -m pytest
