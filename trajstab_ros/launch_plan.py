@@ -155,9 +155,6 @@ def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: st
         pose_listeners, int(plant.get("wait_for_subscribers", 1)))}
     if seconds is not None:
         extra_plant["duration"] = seconds
-    # Each controller holds its first answer until its lockstep outputs have this many
-    # matched subscriptions: the node that consumes them, and the recorder.
-    answer_gate = {"wait_for_subscribers": 1 + record}
     sim_time = {"use_sim_time": use_sim_time}
     names = [schema.PLANT, schema.TRAJECTORY_MANAGER, schema.TRANSLATIONAL_CONTROLLER]
     if attitude:
@@ -167,7 +164,7 @@ def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: st
                                   "(the plant's expect_torque is false)")
     nodes = []
     for name in names:
-        extra = {**answer_gate, **per_node.get(name, {}),
+        extra = {**per_node.get(name, {}),
                  **(extra_plant if name == schema.PLANT else {}), **sim_time}
         nodes.append(NodeSpec(name, [*map(str, files), extra]))
     if record:
