@@ -32,7 +32,7 @@ from launch.events.process import ProcessExited
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from trajstab_ros.launch_plan import PRESETS, LaunchArgumentError, parse_bool, sim_plan
+from trajstab_ros.launch_plan import PRESETS, parse_bool, sim_plan
 
 PACKAGE = "trajstab_ros"
 
@@ -89,13 +89,11 @@ def _setup(context: LaunchContext) -> list:
              for name in ("scenario", "duration", "record", "bag", "namespace",
                           "use_sim_time", "params", "overrides")}
     config_dir = Path(get_package_share_directory(PACKAGE)) / "config"
-    try:
-        plan = sim_plan(value["scenario"], config_dir, params=value["params"],
-                        overrides=value["overrides"], duration=value["duration"],
-                        record=parse_bool("record", value["record"]), bag=value["bag"],
-                        use_sim_time=parse_bool("use_sim_time", value["use_sim_time"]))
-    except LaunchArgumentError as error:
-        raise RuntimeError(str(error)) from None  # launch prints it; exit code 1
+    # A LaunchArgumentError raised here is logged by launch as one line; exit code 1.
+    plan = sim_plan(value["scenario"], config_dir, params=value["params"],
+                    overrides=value["overrides"], duration=value["duration"],
+                    record=parse_bool("record", value["record"]), bag=value["bag"],
+                    use_sim_time=parse_bool("use_sim_time", value["use_sim_time"]))
     actions: list = []
     for spec in plan.nodes:
         node = Node(package=PACKAGE, executable=spec.executable, name=spec.executable,
