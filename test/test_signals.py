@@ -20,7 +20,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from conftest import NodeProcess, next_domain_id, subprocess_environment
+import pytest
+from conftest import NodeProcess, header_stamps, next_domain_id, subprocess_environment
 from geometry_msgs.msg import PoseStamped
 from rclpy.serialization import serialize_message
 
@@ -119,17 +120,37 @@ def test_signals_at_every_phase_end_every_executable_cleanly(tmp_path, processes
 
 def check_contiguous_chain(bag: Path) -> None:
     """rosbags opens the bag; each chain topic holds stamps 0, 1 ms, 2 ms, ... once each."""
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
-
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    stamps: dict[str, list[int]] = {}
-    with Reader(bag) as reader:
-        for connection, _, data in reader.messages():
-            if connection.topic in CHAIN:
-                header = typestore.deserialize_cdr(data, connection.msgtype).header
-                stamps.setdefault(connection.topic, []).append(
-                    header.stamp.sec * 1_000_000_000 + header.stamp.nanosec)
-    for topic, values in stamps.items():
+    for topic, values in header_stamps(bag, CHAIN).items():
         expected = np.arange(len(values), dtype=np.int64) * 1_000_000
         np.testing.assert_array_equal(np.sort(values), expected, topic)
+
+
+# A line each executable logs once its node is up (rclpy initialised, node built).
+UP_LINE = {"trajectory_manager": "segments", "recorder": "recording"}
+
+
+@pytest.mark.parametrize("name", sorted(UP_LINE))
+def test_signals_repeated_while_stopping_still_exit_0(name: str, tmp_path, processes,
+                                                      subprocess_env) -> None:
+    """A second Ctrl-C, or launch's SIGINT after the terminal's, reaches a process that is
+    already stopping, possibly while the interpreter tears rclpy down (where Python has put
+    SIG_DFL back): signals every 2 ms from the first until the exit still give exit 0."""
+    arguments = (["-o", str(tmp_path / "bag")] if name == "recorder"
+                 else ["--ros-args", "--params-file", str(CONFIG)])
+    process = NodeProcess(name, arguments, subprocess_env, tmp_path)
+    processes.append(process)
+    deadline = time.monotonic() + 60.0
+    while UP_LINE[name] not in process.stderr and process.running():
+        assert time.monotonic() < deadline, process.stderr
+        time.sleep(0.01)  # polling the log file, not a synchronisation
+    sent = 0
+    while process.running() and time.monotonic() < deadline:
+        try:
+            process.popen.send_signal(signal.SIGINT)
+            sent += 1
+        except ProcessLookupError:
+            break
+        time.sleep(0.002)
+    assert process.wait(timeout=30.0) == 0, (sent, process.stderr)
+    assert "Traceback" not in process.stderr
+    assert sent >= 2, sent
