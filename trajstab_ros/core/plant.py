@@ -216,15 +216,19 @@ def step(state: RigidBodyState, params: RigidBodyParams, force_world: np.ndarray
                 pz + dt * vz + half_dt_sq * az)
     velocity = (vx + dt * ax, vy + dt * ay, vz + dt * az)
 
-    j, j_inv = params.inertia_flat, params.inertia_inverse_flat
     mx, my, mz = vec3.xyz(torque_body)
     x0 = (*state.quaternion.tolist(), *state.angular_velocity.tolist())
-    half = 0.5 * dt
-    k1 = _rotation_rate(x0, j, j_inv, mx, my, mz)
-    k2 = _rotation_rate(_advanced(x0, half, k1), j, j_inv, mx, my, mz)
-    k3 = _rotation_rate(_advanced(x0, half, k2), j, j_inv, mx, my, mz)
-    k4 = _rotation_rate(_advanced(x0, dt, k3), j, j_inv, mx, my, mz)
-    qx, qy, qz, qw, wx, wy, wz = _rk4_sum(x0, k1, k2, k3, k4, dt / 6.0)
+    qx, qy, qz, qw, wx, wy, wz = x0
+    # With ω = 0 and M = 0 every stage's rate is zero and (q, ω) stays as it is (Q1: no
+    # attitude controller); otherwise the four stages.
+    if not (wx == wy == wz == 0.0 and mx == my == mz == 0.0):
+        j, j_inv = params.inertia_flat, params.inertia_inverse_flat
+        half = 0.5 * dt
+        k1 = _rotation_rate(x0, j, j_inv, mx, my, mz)
+        k2 = _rotation_rate(_advanced(x0, half, k1), j, j_inv, mx, my, mz)
+        k3 = _rotation_rate(_advanced(x0, half, k2), j, j_inv, mx, my, mz)
+        k4 = _rotation_rate(_advanced(x0, dt, k3), j, j_inv, mx, my, mz)
+        qx, qy, qz, qw, wx, wy, wz = _rk4_sum(x0, k1, k2, k3, k4, dt / 6.0)
     # x*x, not x**2: float ** raises OverflowError where * gives inf
     norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     return RigidBodyState(np.array(position), np.array(velocity),
