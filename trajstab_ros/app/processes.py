@@ -129,12 +129,12 @@ class NodeProcess:
     ``directory/<name><tag>.stdout`` and ``.stderr``; ``popen`` is the child."""
 
     def __init__(self, name: str, args: Sequence[str], env: dict[str, str], directory: Path,
-                 tag: str = "") -> None:
+                 tag: str = "", command: Sequence[str] | None = None) -> None:
         self.name = name
         self.stdout_path = Path(directory) / f"{name}{tag}.stdout"
         self.stderr_path = Path(directory) / f"{name}{tag}.stderr"
         with open(self.stdout_path, "wb") as stdout, open(self.stderr_path, "wb") as stderr:
-            self.popen = subprocess.Popen([*node_command(name), *args], env=env,
+            self.popen = subprocess.Popen([*(command or node_command(name)), *args], env=env,
                                           stdout=stdout, stderr=stderr,
                                           stdin=subprocess.DEVNULL)
 
@@ -169,8 +169,10 @@ class NodeProcesses:
         self._env = node_environment(domain_id)
         self.started: dict[str, NodeProcess] = {}
 
-    def start(self, name: str, args: Sequence[str]) -> NodeProcess:
-        process = NodeProcess(name, args, self._env, self._directory)
+    def start(self, name: str, args: Sequence[str], command: Sequence[str] | None = None
+              ) -> NodeProcess:
+        """Start ``name`` (a node executable, or ``command``) with ``args``."""
+        process = NodeProcess(name, args, self._env, self._directory, command=command)
         self.started[name] = process
         return process
 

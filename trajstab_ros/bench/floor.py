@@ -162,25 +162,54 @@ class FloorPlant(Node):
         self._clock.send(stamp)
 
 
+#: The floor's controllers: name -> (inputs, outputs), the real nodes' topics.
+_STATE = (topics.PLANT_POSE, topics.PLANT_TWIST)
+CONTROLLERS: dict[str, tuple[tuple[Topic, ...], tuple[Topic, ...]]] = {
+    "attitude_controller": (_STATE, (topics.TORQUE,)),
+    "translational_controller": (
+        (topics.PLANT_TWIST, topics.VELOCITY_SETPOINT, topics.ACCEL_SETPOINT), (topics.FORCE,)),
+    "trajectory_manager": (
+        _STATE, (topics.VELOCITY_SETPOINT, topics.ACCEL_SETPOINT, topics.PATH_ERROR)),
+}
+
+
+def floor_controller(name: str, context, raw: bool) -> Node:
+    """One floor controller (``CONTROLLERS``) on ``context`` (None: rclpy's default)."""
+    wire = _Wire(raw)
+    inputs, outputs = CONTROLLERS[name]
+    node = _FloorNode(name, context, wire, inputs, outputs)
+    if name == "attitude_controller":  # it also listens to its setpoint (nobody sends it)
+        ports.subscription(node, topics.ATTITUDE_SETPOINT, lambda _message: None,
+                           raw=wire.raw)
+    if name == "trajectory_manager":  # latched once, as the real trajectory manager does
+        ports.publisher(node, topics.SEGMENT).publish(
+            ports.message_class(topics.SEGMENT.type)(data="curve"))
+        ports.publisher(node, topics.MARKERS).publish(
+            ports.message_class(topics.MARKERS.type)())
+    return node
+
+
 def floor_nodes(context, steps: int, dt_ns: int, raw: bool = False
                 ) -> tuple[FloorPlant, list[Node]]:
     """(floor plant, all floor nodes) on ``context``; the plant runs ``steps`` steps."""
-    wire = _Wire(raw)
-    state = (topics.PLANT_POSE, topics.PLANT_TWIST)
-    attitude = _FloorNode("attitude_controller", context, wire, state, (topics.TORQUE,))
-    # The attitude controller also listens to its setpoint (nobody publishes it here).
-    ports.subscription(attitude, topics.ATTITUDE_SETPOINT, lambda _message: None,
-                       raw=wire.raw)
-    translational = _FloorNode(
-        "translational_controller", context, wire,
-        (topics.PLANT_TWIST, topics.VELOCITY_SETPOINT, topics.ACCEL_SETPOINT), (topics.FORCE,))
-    trajectory = _FloorNode(
-        "trajectory_manager", context, wire, state,
-        (topics.VELOCITY_SETPOINT, topics.ACCEL_SETPOINT, topics.PATH_ERROR))
-    # Latched once, as the real trajectory manager does.
-    ports.publisher(trajectory, topics.SEGMENT).publish(
-        ports.message_class(topics.SEGMENT.type)(data="curve"))
-    ports.publisher(trajectory, topics.MARKERS).publish(
-        ports.message_class(topics.MARKERS.type)())
-    plant = FloorPlant(context, wire, steps, dt_ns)
-    return plant, [attitude, translational, trajectory, plant]
+    controllers = [floor_controller(name, context, raw) for name in CONTROLLERS]
+    plant = FloorPlant(context, _Wire(raw), steps, dt_ns)
+    return plant, [*controllers, plant]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m trajstab_ros.bench.floor NAME [--raw]``: one floor controller in a process
+    of its own (the multi-process floor), until SIGINT/SIGTERM."""
+    import argparse
+
+    from trajstab_ros.nodes.runner import run_node
+
+    parser = argparse.ArgumentParser(prog="floor", description=main.__doc__)
+    parser.add_argument("name", choices=list(CONTROLLERS))
+    parser.add_argument("--raw", action="store_true", help="CDR bytes in and out")
+    return run_node("floor", "", lambda args: floor_controller(args.name, None, args.raw),
+                    argv, parser=parser)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

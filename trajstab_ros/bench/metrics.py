@@ -48,6 +48,8 @@ METRIC_NAMES = tuple(metric.name for metric in METRICS)
 #: run with the recorder.
 INFO_METRICS: tuple[Metric, ...] = (
     Metric("floor_raw_steps_per_s", "steps/s"),
+    Metric("floor_multiprocess_steps_per_s", "steps/s"),
+    Metric("multiprocess_over_inprocess", "x"),
     Metric("recording_steps_per_s", "steps/s"),
     Metric("realtime_latency_median_ms", "ms"),
 )

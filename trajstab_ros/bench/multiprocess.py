@@ -100,6 +100,30 @@ def bench_multiprocess(steps: int, domain_id: int, work_dir: Path) -> float:
             processes.stop()
 
 
+def bench_floor_multiprocess(steps: int, domain_id: int, work_dir: Path) -> float:
+    """Steps/s of the bare multi-process floor: the floor plant (raw CDR, nothing computed)
+    in this process and the three floor controllers in processes of their own, the message
+    pattern of the four-process lockstep run with no computation: what the process hops
+    alone cost."""
+    import sys
+
+    from trajstab_ros.bench.floor import CONTROLLERS as FLOOR_CONTROLLERS
+    from trajstab_ros.bench.floor import FloorPlant, _Wire
+    from trajstab_ros.bench.harness import lockstep_rate
+    from trajstab_ros.core.plant import dt_ns
+
+    with session(domain_id) as ros:
+        processes = NodeProcesses(work_dir, domain_id)
+        try:
+            for name in FLOOR_CONTROLLERS:
+                processes.start(name, [name, "--raw"],
+                                command=[sys.executable, "-m", "trajstab_ros.bench.floor"])
+            plant = ros.add(FloorPlant(ros.context, _Wire(True), steps, dt_ns(0.001)))
+            return lockstep_rate(ros.executor, plant, steps)
+        finally:
+            processes.stop()
+
+
 def _step_of(stamp_ns: int) -> int:
     """k of a state stamped t_k = k · 1 ms."""
     return round(stamp_ns / 1e6)

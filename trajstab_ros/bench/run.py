@@ -36,7 +36,11 @@ from trajstab_ros.bench.metrics import (
     Samples,
     Sizes,
 )
-from trajstab_ros.bench.multiprocess import bench_multiprocess, bench_realtime
+from trajstab_ros.bench.multiprocess import (
+    bench_floor_multiprocess,
+    bench_multiprocess,
+    bench_realtime,
+)
 
 
 @dataclass
@@ -131,8 +135,12 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
     if "monolithic" in cases and "inprocess" in cases and EVENTS in options.executors:
         samples.add("monolithic_over_inprocess", monolithic / events_inprocess)
     if "multiprocess" in cases:
-        measure("lockstep_multiprocess_steps_per_s", lambda: bench_multiprocess(
+        multiprocess = measure("lockstep_multiprocess_steps_per_s", lambda: bench_multiprocess(
             sizes.multiprocess_steps, multiprocess_domain, work), "steps/s")
+        measure("floor_multiprocess_steps_per_s", lambda: bench_floor_multiprocess(
+            sizes.multiprocess_steps, multiprocess_domain, work), "steps/s")
+        if "inprocess" in cases and EVENTS in options.executors:
+            samples.add("multiprocess_over_inprocess", multiprocess / events_inprocess)
     if "realtime" in cases:
         result = bench_realtime(sizes.realtime_warmup, sizes.realtime_window,
                                 realtime_domain, work)
