@@ -281,8 +281,10 @@ def _command(torque: Vec3, angle: float, error: Vec3, singular: bool) -> Attitud
 
 
 def _finite_rows(*parts: tuple[float, ...]) -> bool:
-    values = [v for part in parts for v in part]
-    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
+    """Every value of every part finite (a sum is finite only if every term is; the exact
+    test only when it is not)."""
+    return math.isfinite(sum(map(sum, parts))) or all(
+        math.isfinite(v) for part in parts for v in part)
 
 
 def _times(m: Rows, v: Vec3) -> Vec3:
