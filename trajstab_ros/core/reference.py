@@ -23,7 +23,6 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from trajstab_ros.core.config import LoopConfig
 from trajstab_ros.core.controllers import (
@@ -220,6 +219,9 @@ def run_continuous(loop: LoopConfig, duration: float | None = None,
     discrete loop's sample times; commands in the result are evaluated at those samples.
     ``method``: DOP853 (default) or Radau/LSODA for long stiff horizons.
     """
+    # scipy.integrate takes ~0.45 s to import: only the continuous loop needs it.
+    from scipy.integrate import solve_ivp
+
     t_end = _duration(loop, duration)
     if t_eval is None:
         n_steps = int(round(t_end / loop.plant.dt))
