@@ -3,15 +3,21 @@
 Every controller answers each plant stamp t_k exactly once. Its inputs arrive on separate
 topics in any order; ``StampPairer`` completes a set when every input slot holds a message
 with the identical stamp (integer nanoseconds), and never completes the same or an older
-stamp again (a redelivered latched sample is a duplicate, not a new step).
+stamp again (a state the plant re-sent for a late joiner is a duplicate, not a new step).
 ``OutputGate`` holds a (re)started node's first answer until its outputs are matched.
+``Outbox`` sends on keep-all publishers and keeps what a lagging reader holds back.
 """
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
+
+from rclpy._rclpy_pybind11 import RCLError
+
+from trajstab_ros.nodes.diagnostics import WARN
 
 
 @dataclass
@@ -90,16 +96,15 @@ class OutputGate:
     """Holds a node's first answer until its lockstep outputs are matched.
 
     A (re)started node must not publish before the subscribers of its outputs (the plant,
-    a recorder in another process) have matched its new publishers: with keep-last-1
-    transient-local publishers a late match gets only the latest sample and an earlier one
-    would be missing from the bag. ``ready()`` is true once every publisher has as many
-    matched subscriptions as the graph shows for its topic, and each of ``publishers`` at
-    least ``minimum`` (``observed`` publishers: no minimum, e.g. a topic only recorders
-    read); it then stays open (one check per answer until then, none after). With
-    ``minimum`` > 0 (a restart that must lose nothing) the gate opens only ``settle`` wall
-    s after the publishers first saw enough subscriptions: each subscriber matches the new
-    publisher on its own side independently, a moment later or earlier, and a sample sent
-    before that is dropped by it.
+    a recorder in another process) have matched its new publishers: the chain publishers
+    are volatile, so a subscription matched after a sample was sent never gets it (the
+    plant would wait for the command, a bag would miss it). ``ready()`` is true once every
+    publisher has as many matched subscriptions as the graph shows for its topic, and each
+    of ``publishers`` at least ``minimum`` (``observed`` publishers: no minimum, e.g. a
+    topic only recorders read); it then stays open (one check per answer until then, none
+    after). With ``minimum`` > 0 (a restart that must lose nothing) the gate opens only
+    ``settle`` wall s after the publishers first saw enough subscriptions: each subscriber
+    matches the new publisher on its own side independently, a moment later or earlier.
 
     ``submit(*inputs)`` calls ``answer(*inputs)`` at once when ready, else keeps the latest
     inputs (in lockstep only the newest stamp is awaited) and answers them from a
@@ -171,3 +176,85 @@ class OutputGate:
         inputs, self._held = self._held, None
         if inputs is not None:
             self._answer(*inputs)
+
+
+class Outbox:
+    """Publishes serialized samples in order on keep-all publishers, keeping what they
+    cannot take yet.
+
+    A keep-all reliable writer holds each sample until every matched reliable reader has
+    acknowledged it. Once one reader lags 5000 samples (Fast DDS's default ``max_samples``;
+    a stopped process, or a killed one until its lease of 20 s expires), rmw_fastrtps's
+    publish blocks for the writer's ``max_blocking_time`` (100 ms) and then fails: rclpy
+    raises RCLError ("cannot publish data") and nothing was sent. The outbox keeps that
+    sample and those queued after it, retries every ``retry_period`` wall s (steady clock)
+    until they go out, and reports the stall as WARN ``backpressure`` on /diagnostics (OK
+    when it is over). A lagging reader thus slows the lockstep down and loses nothing.
+
+    ``send`` returns True when everything is out; ``on_drained`` is called when held
+    samples went out later.
+    """
+
+    def __init__(self, node: Any, diagnostics: Any, retry_period: float = 0.01,
+                 on_drained: Callable[[], None] | None = None) -> None:
+        self._node = node
+        self._diagnostics = diagnostics
+        self._retry_period = retry_period
+        self._on_drained = on_drained
+        self._queue: deque[tuple[Any, bytes]] = deque()
+        self._timer = None
+        self.stalls = 0  # publish calls refused because a reader lagged
+
+    @property
+    def empty(self) -> bool:
+        return not self._queue
+
+    def send(self, *samples: tuple[Any, bytes]) -> bool:
+        """Publish ``(publisher, data)`` pairs after anything still held; True if all out."""
+        if self._queue:
+            self._queue.extend(samples)
+            return self._drain()
+        for index, (publisher, data) in enumerate(samples):
+            try:
+                publisher.publish(data)
+            except RCLError:
+                self._queue.extend(samples[index:])
+                self._hold(publisher)
+                return False
+        return True
+
+    def _drain(self) -> bool:
+        while self._queue:
+            publisher, data = self._queue[0]
+            try:
+                publisher.publish(data)
+            except RCLError:
+                self._hold(publisher)
+                return False
+            self._queue.popleft()
+        return True
+
+    def _hold(self, publisher: Any) -> None:
+        self.stalls += 1
+        self._diagnostics.report(
+            "backpressure", WARN,
+            f"{publisher.topic_name}: a reliable subscriber has not acknowledged the last "
+            "5000 samples; holding the output until it does (nothing is dropped)",
+            {"held": len(self._queue), "stalls": self.stalls})
+        if self._timer is None:
+            from rclpy.clock import Clock, ClockType
+
+            self._timer = self._node.create_timer(
+                self._retry_period, self._on_retry,
+                clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _on_retry(self) -> None:
+        if not self._drain():
+            return
+        self._timer.cancel()
+        self._node.destroy_timer(self._timer)
+        self._timer = None
+        self._diagnostics.clear("backpressure", "every subscriber acknowledges again",
+                                {"stalls": self.stalls})
+        if self._on_drained is not None:
+            self._on_drained()
