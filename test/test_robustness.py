@@ -49,7 +49,7 @@ OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.E
 HOUR = 3600.0  # diagnostics_period where report counts are asserted
 KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                      durability=DurabilityPolicy.VOLATILE)
 NODES = ("plant", "trajectory_manager", "translational_controller", "attitude_controller")
 
 
@@ -100,12 +100,18 @@ CHAIN = {
 
 
 class Listener(Node):
-    """Everything published on the chain topics (stamp, every float) and /diagnostics."""
+    """Everything published on the chain topics (stamp, every float) and /diagnostics.
+
+    A reader of the chain as the contract says: a message with the stamp of the previous
+    one on its topic is a re-send (the plant sends the state it waits on again when a
+    subscription joins); it must repeat that message exactly, and is counted in ``resent``
+    instead of kept."""
 
     def __init__(self, context) -> None:
         super().__init__("robustness_listener", context=context)
         self.stamps: dict[str, list[int]] = {topic: [] for topic in CHAIN}
         self.rows: dict[str, list[tuple[float, ...]]] = {topic: [] for topic in CHAIN}
+        self.resent: dict[str, int] = {topic: 0 for topic in CHAIN}
         self.statuses: list[Status] = []
         for topic, message_type in CHAIN.items():
             self.create_subscription(message_type, topic,
@@ -116,8 +122,14 @@ class Listener(Node):
                                             reliability=ReliabilityPolicy.RELIABLE))
 
     def _on_chain(self, topic: str, msg) -> None:
-        self.stamps[topic].append(conversions.stamp_to_ns(msg.header.stamp))
-        self.rows[topic].append(_VECTORS[type(msg)](msg))
+        stamp, row = conversions.stamp_to_ns(msg.header.stamp), _VECTORS[type(msg)](msg)
+        stamps = self.stamps[topic]
+        if stamps and stamps[-1] == stamp and topic != "attitude/setpoint":
+            assert np.array_equal(row, self.rows[topic][-1], equal_nan=True), topic
+            self.resent[topic] += 1
+            return
+        stamps.append(stamp)
+        self.rows[topic].append(row)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         stamp = conversions.stamp_to_ns(msg.header.stamp)
@@ -364,6 +376,9 @@ def test_a_restarted_controller_holds_its_first_answer_until_its_subscribers_mat
         context=spinner.context, parameter_overrides=to_ros_parameters({
             **scenario_parameters("q2")["translational_controller"],
             "wait_for_subscribers": 2})))
+    # Volatile chain: the inputs reach the controller only once its subscriptions matched.
+    assert spinner.spin_until(lambda: all(p.get_subscription_count() >= 1
+                                          for p in inputs.values()), timeout=10.0)
     t_ns = 7 * DT_NS
     for topic, publisher in inputs.items():
         msg = CHAIN[topic]()
@@ -495,8 +510,8 @@ def test_bad_attitude_setpoint_is_ignored(spinner) -> None:
     parameters = scenario_parameters("q2", plant={"duration": 0.05})
     listener = spinner.add(Listener(spinner.context))
     source = spinner.add(Node("setpoint_source", context=spinner.context))
-    setpoint = source.create_publisher(QuaternionStamped, "attitude/setpoint",
-                                       qos.CHAIN_PUBLISHER)
+    # Latched and sent before the attitude controller exists: it still gets it.
+    setpoint = source.create_publisher(QuaternionStamped, "attitude/setpoint", qos.LATCHED)
     msg = QuaternionStamped()
     msg.quaternion.x, msg.quaternion.w = math.nan, 1.0
     setpoint.publish(msg)

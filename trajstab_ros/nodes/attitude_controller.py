@@ -4,7 +4,10 @@ Pairs ``plant/pose`` and ``plant/twist`` by identical stamp and publishes ``cont
 (WrenchStamped, frame ``body``) with that stamp, exactly once per stamp. The law
 (parameter ``law``: q2 | q3) is ``core.controllers.attitude_command``. The target attitude
 is the parameter ``target_rotvec`` or the latest ``attitude/setpoint`` (QuaternionStamped,
-body→world), whichever was set last.
+body→world), whichever was set last. attitude/setpoint is read twice: volatile (any reliable
+publisher, ROS's default QoS included) and transient-local (a latched publisher's latest
+target reaches a controller started after it); a setpoint stamped older than the one in
+force is ignored, so a latched copy that arrives after a newer live one does not undo it.
 
 On ``/diagnostics`` (once per episode, cleared when it ends): ``invalid_state`` ERROR for a
 pose/twist pair that is not finite or has a non-unit quaternion (rejected, nothing published
@@ -39,7 +42,7 @@ from trajstab_ros.nodes.conversions import (
     torque_to_cdr,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
+from trajstab_ros.nodes.lockstep import Outbox, OutputGate, StampPairer
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -56,12 +59,14 @@ class AttitudeControllerNode(Node):
                                           on_change=self._on_config)
         self._config: AttitudeConfig = self._node_parameters.config
         self._target_rotation: np.ndarray | None = None  # None: the parameter's target
+        self._target_stamp: int | None = None  # stamp of the newest attitude/setpoint applied
         self._pairer = StampPairer((POSE, TWIST))
         self.answered = 0
         self.last_angle_error = float("nan")
         self._torque_pub = self.create_publisher(WrenchStamped, "control/torque",
                                                  qos.CHAIN_PUBLISHER)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
+        self.outbox = Outbox(self, self.diagnostics)
         self._output_gate = OutputGate(
             self, [self._torque_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer)
@@ -70,8 +75,9 @@ class AttitudeControllerNode(Node):
                                  qos.CHAIN_SUBSCRIPTION, raw=True)
         self.create_subscription(TwistStamped, "plant/twist", self._on_twist,
                                  qos.CHAIN_SUBSCRIPTION, raw=True)
-        self.create_subscription(QuaternionStamped, "attitude/setpoint", self._on_setpoint,
-                                 qos.CHAIN_SUBSCRIPTION, raw=True)
+        for profile in (qos.SETPOINT_SUBSCRIPTION, qos.SETPOINT_LATCHED_SUBSCRIPTION):
+            self.create_subscription(QuaternionStamped, "attitude/setpoint",
+                                     self._on_setpoint, profile, raw=True)
 
     def _on_config(self, config: AttitudeConfig) -> None:
         if not np.array_equal(config.target_rotvec, self._config.target_rotvec):
@@ -92,6 +98,9 @@ class AttitudeControllerNode(Node):
             return
         if self.diagnostics.level("invalid_setpoint") != OK:
             self.diagnostics.clear("invalid_setpoint", "attitude/setpoint valid again")
+        if self._target_stamp is not None and stamp_ns < self._target_stamp:
+            return  # older than the target in force (e.g. a latched copy arriving late)
+        self._target_stamp = stamp_ns
         self._target_rotation = attitude.quat_to_matrix(quaternion)
 
     def _on_pose(self, data: bytes) -> None:
@@ -138,7 +147,7 @@ class AttitudeControllerNode(Node):
                 {"t": seconds(t_ns), "angle_error_rad": command.angle_error}, stamp_ns=t_ns)
         elif self.diagnostics.level("singular") != OK:
             self.diagnostics.clear("singular", "away from singular attitudes", stamp_ns=t_ns)
-        self._torque_pub.publish(msg)
+        self.outbox.send((self._torque_pub, msg))
         self.answered += 1
         self.last_angle_error = command.angle_error
 

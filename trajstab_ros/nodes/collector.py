@@ -2,7 +2,8 @@
 
 Subscribes plant/pose, plant/twist, trajectory/error, control/force, control/torque and
 trajectory/segment (relative names: put it in the graph's namespace) and keeps every
-message's stamp and values in arrival order. ``data()`` returns numpy arrays.
+message's stamp and values in arrival order, each stamp once: a state the plant sent again
+for a late joiner is counted in ``duplicates``, not kept. ``data()`` returns numpy arrays.
 """
 from __future__ import annotations
 
@@ -63,6 +64,7 @@ class CollectorNode(Node):
         self._stamps: dict[str, list[int]] = {
             name: [] for name in ("pose", "twist", "error", "force", "torque")}
         self.segments: list[str] = []
+        self.duplicates = 0
         sub = qos.CHAIN_SUBSCRIPTION
         # Raw CDR bytes, as the nodes themselves (trajstab_ros.cdr decodes the values).
         self.create_subscription(PoseStamped, "plant/pose", self._on_pose, sub, raw=True)
@@ -82,7 +84,11 @@ class CollectorNode(Node):
     def _keep(self, topic: str, rows: list, data: bytes, doubles: int,
               wanted: slice = slice(None)) -> None:
         msg = cdr.decode_stamped(data, doubles)
-        self._stamps[topic].append(msg.stamp_ns)
+        stamps = self._stamps[topic]
+        if stamps and stamps[-1] == msg.stamp_ns:
+            self.duplicates += 1
+            return
+        stamps.append(msg.stamp_ns)
         rows.append(msg.values[wanted])
 
     def _on_pose(self, data: bytes) -> None:

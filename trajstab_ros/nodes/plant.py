@@ -12,7 +12,12 @@ Modes (parameter ``mode``, read-only):
   ``command_timeout`` wall seconds (steady clock, not ROS time), step with the last one
   held and report ERROR on /diagnostics. t_0 is published once control/force (and
   control/torque if ``expect_torque``) have a publisher and plant/pose and plant/twist have
-  ``wait_for_subscribers`` subscriptions.
+  ``wait_for_subscribers`` subscriptions. While it waits for the commands of t_k, a new
+  subscription on plant/pose or plant/twist (a late or restarted node: the chain is
+  volatile, so it missed t_k) makes the plant send t_k again, the same bytes; every reader
+  drops a stamp it already has. A publisher that cannot take the state because a reader
+  lags (``nodes.lockstep.Outbox``) holds the step until it can, and the command timeout
+  counts from when the state went out.
 - realtime: publish t_0 at once, then step dt on a wall timer at ``rate`` Hz with the
   latest commands (zero-order hold; rate = 1/dt runs at wall-clock speed); command latency
   and ticks whose command was not yet answered (missed deadlines) are measured and
@@ -27,7 +32,8 @@ cleared with one OK report when it ends):
   integrator: the last valid one (``invalid_command`` = hold) or zero is integrated instead;
 - a command missing after ``command_timeout`` (lockstep): the last one is held, the plant
   keeps stepping at that pace, and resumes at full speed when the controller answers again
-  (a restarted controller gets the latest state through the transient-local QoS);
+  (a restarted controller gets the state the plant waits on by the re-send above, or the
+  next one);
 - the state leaving the envelope (``envelope_position``, ``envelope_speed``,
   ``envelope_angular_rate``): that state is not published, the plant stops, ``failure``
   says why and ``exit_code`` is 1 (main() exits 1). An initial state outside the envelope
@@ -73,6 +79,7 @@ from trajstab_ros.nodes.conversions import (
     torque_values_of,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
+from trajstab_ros.nodes.lockstep import Outbox
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -89,7 +96,9 @@ class PlantStats:
     """Counters of one run. ``steps``: integration steps done; ``timeouts``: steps taken
     with a held command; ``stale``: commands for another stamp than the awaited one
     (lockstep) or older than the newest applied (realtime); ``invalid``: rejected commands
-    (not finite or beyond the limits). Realtime: ``missed`` ticks where the answer
+    (not finite or beyond the limits); ``resent``: states sent again because a subscription
+    matched while the plant waited for their commands. Realtime: ``missed`` ticks where
+    the previous state was still held back by a lagging reader or the answer
     to the previous state had not arrived; latency (wall s) from publishing a state to
     receiving a command for it; ``latencies`` keeps the most recent ones (for percentiles)."""
 
@@ -97,6 +106,7 @@ class PlantStats:
     timeouts: int = 0
     stale: int = 0
     invalid: int = 0
+    resent: int = 0
     missed: int = 0
     latency_sum: float = 0.0
     latency_max: float = 0.0
@@ -121,7 +131,9 @@ class PlantNode(Node):
                                            self._config.invalid_command)}
         self._received: set[str] = set()
         self._waiting = False  # lockstep: t_k published, commands outstanding
-        self._published_at = 0.0  # wall (monotonic) time t_k was published
+        self._published_at = 0.0  # wall (monotonic) time t_k went out
+        self._state_cdr: tuple[bytes, bytes] = (b"", b"")  # pose, twist of t_k as sent
+        self._matched = (0, 0)  # plant/pose, plant/twist subscriptions at the last watchdog
         self._publish_times: deque[tuple[int, float]] = deque(maxlen=256)  # realtime
         self._newest_stamp = {FORCE: -1, TORQUE: -1}  # realtime: newest applied command
         self.stats = PlantStats()
@@ -135,6 +147,7 @@ class PlantNode(Node):
                                                 qos.CHAIN_PUBLISHER)
         self._clock_pub = self.create_publisher(ClockMsg, "/clock", qos.CLOCK)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
+        self.outbox = Outbox(self, self.diagnostics, on_drained=self._on_state_out)
         # Raw (CDR bytes, decoded by nodes/conversions): no typed message objects on the
         # lockstep chain, the dominant cost of a step otherwise.
         self.create_subscription(WrenchStamped, "control/force", self._on_force,
@@ -263,24 +276,31 @@ class PlantNode(Node):
 
     # ------------------------------------------------------------------ lockstep
 
-    def _ready(self) -> bool:
-        """Start-up gate of t_0 (see module docstring)."""
+    def _ready(self, matched: tuple[int, int]) -> bool:
+        """Start-up gate of t_0 (see module docstring); ``matched``: the subscription
+        counts of plant/pose and plant/twist."""
         if self.count_publishers(self.resolve_topic_name("control/force")) < 1:
             return False
         if self._config.expect_torque and \
                 self.count_publishers(self.resolve_topic_name("control/torque")) < 1:
             return False
-        wanted = self._config.wait_for_subscribers
-        return (self._pose_pub.get_subscription_count() >= wanted
-                and self._twist_pub.get_subscription_count() >= wanted)
+        return min(matched) >= self._config.wait_for_subscribers
 
     def _on_watchdog(self) -> None:
         if self.finished:
             return
+        matched = (self._pose_pub.get_subscription_count(),
+                   self._twist_pub.get_subscription_count())
+        joined = matched[0] > self._matched[0] or matched[1] > self._matched[1]
+        self._matched = matched
         if not self.started:
-            if self._ready():
+            if self._ready(matched):
                 self._publish_state()
             return
+        if joined and self._waiting:
+            self._resend_state()
+        if not self.outbox.empty:
+            return  # t_k is not out yet: no command can be late
         waited = time.monotonic() - self._published_at
         timeout = self._config.command_timeout
         if self._waiting and waited > timeout:
@@ -330,6 +350,9 @@ class PlantNode(Node):
 
     def _on_tick(self) -> None:
         if self.finished:
+            return
+        if not self.outbox.empty:
+            self.stats.missed += 1  # a lagging reader still holds the last state back
             return
         if self._newest_stamp[FORCE] < self.stamp_ns:
             self.stats.missed += 1  # stepping with a command computed for an older state
@@ -416,6 +439,7 @@ class PlantNode(Node):
         t_ns = self.stamp_ns
         pose, twist = measurement_to_cdr(rigid_body.measure(self._state), t_ns,
                                          self._config.frame_id)
+        self._state_cdr = (pose, twist)
         self._received.clear()
         self._waiting = self._config.mode == "lockstep"
         self._published_at = time.monotonic()
@@ -423,9 +447,20 @@ class PlantNode(Node):
             self._publish_times.append((t_ns, self._published_at))
         # /clock first: a recorder logging in sim time then logs the pose and twist of t_k
         # at t_k (after them it would log them at t_{k-1}).
-        self._clock_pub.publish(clock_to_cdr(t_ns))
-        self._pose_pub.publish(pose)
-        self._twist_pub.publish(twist)
+        self.outbox.send((self._clock_pub, clock_to_cdr(t_ns)), (self._pose_pub, pose),
+                          (self._twist_pub, twist))
+
+    def _on_state_out(self) -> None:
+        """A state held back by a lagging reader went out: its commands are due from now."""
+        self._published_at = time.monotonic()
+
+    def _resend_state(self) -> None:
+        """A subscription matched plant/pose or plant/twist while the plant waits for the
+        commands of t_k: send t_k again, the same bytes, so a node that (re)started after
+        t_k went out can answer it (readers that have t_k drop it by its stamp)."""
+        self.stats.resent += 1
+        pose, twist = self._state_cdr
+        self.outbox.send((self._pose_pub, pose), (self._twist_pub, twist))
 
     def _finish(self) -> None:
         if self.finished:

@@ -1,7 +1,8 @@
 """The helper node of ``trajstab run``: announces the attitude target, watches the path error.
 
 It publishes the scenario's attitude target once on ``attitude/setpoint`` (QuaternionStamped,
-stamp 0, frame ``world``, latched like the rest of the chain) so that a bag describes what
+stamp 0, frame ``world``, latched: the attitude controller and a recorder may match it after
+it was sent) so that a bag describes what
 the attitude controller aimed at, and keeps the latest ``trajectory/error`` (raw bytes,
 decoded only when asked) for the progress line.
 """
@@ -43,7 +44,7 @@ class RunMonitorNode(Node):
         self._setpoint_pub = None
         if target_quaternion is not None:
             self._setpoint_pub = self.create_publisher(
-                QuaternionStamped, "attitude/setpoint", qos.CHAIN_PUBLISHER)
+                QuaternionStamped, "attitude/setpoint", qos.LATCHED)
             self._setpoint_pub.publish(attitude_setpoint_msg(target_quaternion, 0, frame_id))
         self.create_subscription(Vector3Stamped, "trajectory/error", self._on_error,
                                  qos.CHAIN_SUBSCRIPTION, raw=True)

@@ -41,7 +41,7 @@ from trajstab_ros.nodes.conversions import (
     setpoint_to_cdr,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
+from trajstab_ros.nodes.lockstep import Outbox, OutputGate, StampPairer
 from trajstab_ros.nodes.markers import path_markers
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
@@ -72,6 +72,7 @@ class TrajectoryManagerNode(Node):
         self._markers_pub = self.create_publisher(MarkerArray, "trajectory/markers",
                                                   qos.LATCHED)
         self.diagnostics = DiagnosticsReporter(self, self._logic.config.diagnostics_period)
+        self.outbox = Outbox(self, self.diagnostics)
         self._output_gate = OutputGate(
             self, [self._velocity_pub, self._accel_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer,
@@ -150,9 +151,8 @@ class TrajectoryManagerNode(Node):
                  "position": measurement.position.tolist()}, stamp_ns=t_ns)
         elif self.diagnostics.level("singular") != OK:
             self.diagnostics.clear("singular", "away from singular points", stamp_ns=t_ns)
-        self._velocity_pub.publish(velocity)
-        self._accel_pub.publish(accel)
-        self._error_pub.publish(error)
+        self.outbox.send((self._velocity_pub, velocity), (self._accel_pub, accel),
+                          (self._error_pub, error))
         self.answered += 1
         if name != self._active_name:
             self._active_name = name

@@ -32,7 +32,7 @@ from trajstab_ros.nodes.conversions import (
     velocity_setpoint_from_stamped,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
+from trajstab_ros.nodes.lockstep import Outbox, OutputGate, StampPairer
 from trajstab_ros.nodes.params import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -54,6 +54,7 @@ class TranslationalControllerNode(Node):
         self._force_pub = self.create_publisher(WrenchStamped, "control/force",
                                                 qos.CHAIN_PUBLISHER)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
+        self.outbox = Outbox(self, self.diagnostics)
         self._output_gate = OutputGate(
             self, [self._force_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer)
@@ -113,7 +114,7 @@ class TranslationalControllerNode(Node):
             self.diagnostics.report("invalid_force", ERROR, f"not published: {problem}",
                                     {"t": seconds(t_ns)}, stamp_ns=t_ns)
             return
-        self._force_pub.publish(msg)
+        self.outbox.send((self._force_pub, msg))
         self.answered += 1
 
 
