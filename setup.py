@@ -52,7 +52,6 @@ setup(
         "test": [
             "pytest>=8",
             "pytest-timeout>=2.3",
-            "pytest-rerunfailures>=14",
             "hypothesis>=6.100",
             "ruff>=0.5",
             "catkin_pkg>=1.0",

@@ -2,13 +2,16 @@
 again, a diverging plant process, bad parameter files.
 
 The nodes run as their console scripts with a params file; the recorder and a listener run
-in this test's process. The listener counts what the publishers sent; the bag must hold
-exactly that (and the plant/trajectory-manager topics exactly one message per step).
+in this test's process. The listener keeps what the publishers sent; the bag must hold
+exactly that, each stamp once (and the plant/trajectory-manager topics exactly one message
+per step): the chain publishers keep every sample until these readers have it, however far
+this process lags behind the four others on 2 cores.
 """
 from __future__ import annotations
 
 import dataclasses
 import signal
+from functools import partial
 from pathlib import Path
 
 import pytest
@@ -52,27 +55,36 @@ def params_file(directory: Path, name: str, overrides: dict, drop: tuple[str, ..
     return path
 
 
-KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-
 class Counter(Node):
     """What the publishers sent: every message of the contract topics, raw, in arrival
-    order (the recorder's QoS: reliable, keep-all, transient-local where offered)."""
+    order (the recorder's QoS: reliable, keep-all, transient-local where offered). On a
+    chain topic a message with the stamp of the previous one is a re-send of it (the plant
+    sends the state it waits on again when a subscription joins): it must repeat that
+    message byte for byte, and is counted in ``resent`` instead of kept."""
 
     def __init__(self, context) -> None:
         super().__init__("restart_counter", context=context)
         self.messages: dict[str, list[bytes]] = {}
+        self.resent: dict[str, int] = {}
         for name, spec in CONTRACT_TOPICS.items():
             topic = "/" + name.lstrip("/")
             self.messages[topic] = []
-            profile = KEEP_ALL if spec.durability == "transient_local" else QoSProfile(
-                history=HistoryPolicy.KEEP_ALL, depth=1000,
-                reliability=ReliabilityPolicy.RELIABLE)
+            self.resent[topic] = 0
+            durability = (DurabilityPolicy.TRANSIENT_LOCAL if spec.durability == "transient_local"
+                          else DurabilityPolicy.VOLATILE)
+            profile = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
+                                 reliability=ReliabilityPolicy.RELIABLE, durability=durability)
             self.create_subscription(_import_message(spec.type), topic,
-                                     lambda data, topic=topic: self.messages[topic].append(data),
-                                     profile, raw=True)
+                                     partial(self._on_message, topic, spec.chain), profile,
+                                     raw=True)
+
+    def _on_message(self, topic: str, chain: bool, data: bytes) -> None:
+        kept = self.messages[topic]
+        if chain and kept and kept[-1][4:12] == data[4:12]:  # header stamp bytes
+            assert data == kept[-1], f"{topic}: a different message with the same stamp"
+            self.resent[topic] += 1
+            return
+        kept.append(data)
 
     def stamps(self, topic: str, message_type) -> list[int]:
         return [stamp_to_ns(deserialize_message(data, message_type).header.stamp)
@@ -97,12 +109,6 @@ def bag_messages(path: Path) -> dict[str, list[bytes]]:
     return by_topic
 
 
-# Known limitation, not hidden: the chain publishers keep depth 1 (so a restarted node gets
-# only the latest state), and a reader in another process that lags by more than the DDS
-# buffers hold (here the recorder and the counter share this test's one executor while four
-# processes run on 2 cores) can lose a sample. It happens in about 1 run in 5 under load;
-# the README says so. Rerun, and report the rerun in the summary (-ra).
-@pytest.mark.flaky(reruns=2)
 def test_killed_translational_controller_restarts_and_the_bag_loses_nothing(
         spinner, subprocess_env, tmp_path, processes) -> None:
     duration, timeout = 1.0, 0.5
@@ -132,8 +138,9 @@ def test_killed_translational_controller_restarts_and_the_bag_loses_nothing(
     assert spinner.spin_until(
         lambda: any(s.level == ERROR for s in counter.statuses("plant: command_timeout")),
         timeout=30.0), plant.stderr
-    # A new process: it gets the latest state through the transient-local QoS and holds
-    # its first answer until the plant, the recorder and the counter have matched it.
+    # A new process: its subscriptions joining make the plant send the state it waits on
+    # again (or it answers the next one, after the timeout step); it holds its first answer
+    # until the plant, the recorder and the counter have matched it.
     reborn = NodeProcess("translational_controller", [*common, "-p", "wait_for_subscribers:=3"],
                      subprocess_env, tmp_path, tag="_reborn")
     processes.append(reborn)
@@ -173,12 +180,14 @@ def test_killed_translational_controller_restarts_and_the_bag_loses_nothing(
     assert missing[0] >= (killed_at - 50) * DT_NS  # the gap is where the kill was
     assert len(missing) <= held_steps <= len(missing) + 1
 
-    # The bag holds exactly what was sent, per topic, in the same order.
+    # The bag holds exactly what was sent, per topic, in the same order, each stamp once:
+    # the recorder dropped the same re-sends as the counter.
     contract = [topic for topic in counter.messages if counter.messages[topic]]
     assert spinner.spin_until(lambda: all(
         recorder.message_counts.get(topic, 0) >= len(counter.messages[topic])
         for topic in contract), timeout=30.0)
     recorder.close()
+    assert recorder.duplicates == {topic: n for topic, n in counter.resent.items() if n}
     bag = bag_messages(recorder.bag_path)
     assert sorted(bag) == sorted(contract)
     for topic in contract:

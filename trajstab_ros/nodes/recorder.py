@@ -7,10 +7,16 @@ of ARCHITECTURE.md (relative names resolve in the node's namespace) plus ``/cloc
 the graph.
 
 - Subscriptions are raw (serialized), reliable, keep_all (the reader never drops a sample
-  it has not handed over), and transient_local where the contract's publisher offers it,
-  so the latest latched sample of a late start is recorded too. If a publisher offers less
-  (volatile, best effort), the subscription is recreated to match it (with a warning), as
-  ``ros2 bag record`` adapts to offers.
+  it has not handed over), and transient_local where the contract's publisher offers it
+  (trajectory/segment, trajectory/markers, attitude/setpoint), so the latest latched sample
+  of a late start is recorded too. If a publisher offers less (volatile, best effort), the
+  subscription is recreated to match it (with a warning), as ``ros2 bag record`` adapts to
+  offers. The lockstep chain publishers are keep_all too, so a recorder in another process
+  that falls behind holds the run back rather than losing samples (``nodes.qos``).
+- On the lockstep chain topics (plant/pose ... control/torque) a message with the same
+  header stamp as the previous one on its topic is a re-send (the plant sends the state it
+  waits on again when a subscription joins) and is not written: the bag has each stamp
+  once. ``duplicates`` counts them per topic.
 - Log time is the node clock's time when the message is written: with ``use_sim_time`` the
   latest simulated time received on ``/clock`` (lockstep time; 0 before the first one), else
   the system time. It is read from a cache, not from ``Clock.now()`` per message (that call
@@ -68,28 +74,38 @@ _VOLATILE = "volatile"
 
 @dataclass(frozen=True)
 class ContractTopic:
-    """A topic of ARCHITECTURE.md's contract: type and the QoS its publisher offers."""
+    """A topic of ARCHITECTURE.md's contract: type and the QoS its publisher offers
+    (``nodes.qos``); ``chain``: a lockstep chain topic, one message per header stamp."""
 
     type: str
     durability: str
     depth: int
+    history: str = "keep_last"
+    chain: bool = False
 
 
-#: The topic contract (ARCHITECTURE.md and the lead's lockstep QoS decisions).
+def _chain(type_name: str) -> ContractTopic:
+    return ContractTopic(type_name, _VOLATILE, 1, "keep_all", chain=True)
+
+
+#: The topic contract (ARCHITECTURE.md and the profiles of nodes/qos.py).
 CONTRACT_TOPICS: dict[str, ContractTopic] = {
-    "plant/pose": ContractTopic("geometry_msgs/msg/PoseStamped", _LATCHED, 1),
-    "plant/twist": ContractTopic("geometry_msgs/msg/TwistStamped", _LATCHED, 1),
-    "trajectory/velocity_setpoint": ContractTopic("geometry_msgs/msg/TwistStamped", _LATCHED, 1),
-    "trajectory/accel_setpoint": ContractTopic("geometry_msgs/msg/AccelStamped", _LATCHED, 1),
-    "trajectory/error": ContractTopic("geometry_msgs/msg/Vector3Stamped", _LATCHED, 1),
+    "plant/pose": _chain("geometry_msgs/msg/PoseStamped"),
+    "plant/twist": _chain("geometry_msgs/msg/TwistStamped"),
+    "trajectory/velocity_setpoint": _chain("geometry_msgs/msg/TwistStamped"),
+    "trajectory/accel_setpoint": _chain("geometry_msgs/msg/AccelStamped"),
+    "trajectory/error": _chain("geometry_msgs/msg/Vector3Stamped"),
     "trajectory/segment": ContractTopic("std_msgs/msg/String", _LATCHED, 1),
     "trajectory/markers": ContractTopic("visualization_msgs/msg/MarkerArray", _LATCHED, 1),
     "attitude/setpoint": ContractTopic("geometry_msgs/msg/QuaternionStamped", _LATCHED, 1),
-    "control/force": ContractTopic("geometry_msgs/msg/WrenchStamped", _LATCHED, 1),
-    "control/torque": ContractTopic("geometry_msgs/msg/WrenchStamped", _LATCHED, 1),
-    CLOCK_TOPIC: ContractTopic("rosgraph_msgs/msg/Clock", _VOLATILE, 10),
+    "control/force": _chain("geometry_msgs/msg/WrenchStamped"),
+    "control/torque": _chain("geometry_msgs/msg/WrenchStamped"),
+    CLOCK_TOPIC: ContractTopic("rosgraph_msgs/msg/Clock", _VOLATILE, 10, "keep_all"),
     "/diagnostics": ContractTopic("diagnostic_msgs/msg/DiagnosticArray", _VOLATILE, 10),
 }
+#: Bytes of a serialized ``*Stamped`` message that hold header.stamp (after the 4-byte CDR
+#: encapsulation header: int32 sec, uint32 nanosec). Compared as bytes: no decoding.
+_STAMP_BYTES = slice(4, 12)
 
 
 def default_bag_name(now: datetime | None = None) -> str:
@@ -124,7 +140,9 @@ def _recording_qos(reliable: bool, transient_local: bool) -> QoSProfile:
 
 @dataclass
 class _Recording:
-    """One recorded topic: its type, subscription and the QoS it was requested with."""
+    """One recorded topic: its type, subscription and the QoS it was requested with;
+    ``dedupe`` (chain topics): skip a message with the stamp (``last_stamp``, header stamp
+    bytes) of the last one written."""
 
     topic: str
     type_name: str
@@ -133,6 +151,9 @@ class _Recording:
     contract: ContractTopic | None
     subscription: object = None
     in_bag: bool = False
+    dedupe: bool = False
+    last_stamp: bytes | None = None
+    duplicates: int = 0
 
 
 class Recorder(Node):
@@ -185,13 +206,21 @@ class Recorder(Node):
         contract = {self.resolve_topic_name(name, only_expand=True): spec
                     for name, spec in CONTRACT_TOPICS.items()}
         requested = list(topics) if topics else list(CONTRACT_TOPICS)
-        for name in dict.fromkeys(self.resolve_topic_name(t, only_expand=True)
-                                  for t in requested):
+        names = list(dict.fromkeys(self.resolve_topic_name(t, only_expand=True)
+                                   for t in requested))
+        # plant/pose and plant/twist last: a plant whose wait_for_subscribers counts this
+        # recorder then sends t_0 only after every other subscription was announced (the
+        # chain is volatile: a subscription the controllers match late misses their
+        # first answers).
+        states = {self.resolve_topic_name(t, only_expand=True)
+                  for t in ("plant/pose", "plant/twist")}
+        for name in sorted(names, key=lambda topic: topic in states):
             spec = contract.get(name)
             if spec is None:
                 self._pending.append(name)  # type comes from the graph
                 continue
-            self._subscribe(_Recording(name, spec.type, True, spec.durability == _LATCHED, spec))
+            self._subscribe(_Recording(name, spec.type, True, spec.durability == _LATCHED, spec,
+                                       dedupe=spec.chain))
 
         # Graph polling and idle flushing run on wall time even with use_sim_time.
         self._graph_timer = self.create_timer(
@@ -219,6 +248,12 @@ class Recorder(Node):
     def message_count(self) -> int:
         return self.writer.message_count
 
+    @property
+    def duplicates(self) -> dict[str, int]:
+        """Re-sent chain messages not written (same stamp as the previous), per topic."""
+        return {name: rec.duplicates for name, rec in self._recordings.items()
+                if rec.duplicates}
+
     def set_custom_data(self, custom_data: Mapping[str, str]) -> None:
         """Strings to store in the bag metadata's ``custom_data`` (at the next flush/close)."""
         self.writer.set_custom_data(custom_data)
@@ -228,9 +263,15 @@ class Recorder(Node):
         """Write one serialized message with the node clock's time as log time."""
         if self.error is not None or self._closed:
             return
+        recording = self._recordings[topic]
+        if recording.dedupe:
+            stamp = data[_STAMP_BYTES]
+            if stamp == recording.last_stamp:
+                recording.duplicates += 1
+                return
+            recording.last_stamp = stamp
         log_time = self._log_time()
         try:
-            recording = self._recordings[topic]
             if not recording.in_bag:
                 self._add_to_bag(recording)
             self.writer.write(topic, data, log_time)
@@ -332,7 +373,8 @@ class Recorder(Node):
         profiles = [qos_from_endpoint(o.qos_profile) for o in offers]
         if not profiles and recording.contract is not None:
             spec = recording.contract
-            profiles = [QosProfile(depth=spec.depth, durability=spec.durability)]
+            profiles = [QosProfile(history=spec.history, depth=spec.depth,
+                                   durability=spec.durability)]
         # The installed type's hash, else the one its publishers announce.
         announced = [str(o.topic_type_hash) for o in offers
                      if str(o.topic_type_hash) != "INVALID"]
