@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
@@ -83,11 +83,14 @@ def test_schedule_start_offset_and_clock_ticks():
 def test_playback_qos_follows_recorded_offers():
     latched = playback_qos([QosProfile(depth=1, durability="transient_local")] * 2)
     assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL
-    assert latched.reliability == ReliabilityPolicy.RELIABLE and latched.depth == 10
+    assert latched.reliability == ReliabilityPolicy.RELIABLE
+    assert latched.history == HistoryPolicy.KEEP_ALL  # reliable: nothing replaced unread
     mixed = playback_qos([QosProfile(durability="transient_local"), QosProfile()])
     assert mixed.durability == DurabilityPolicy.VOLATILE  # differing offers: the default
-    assert playback_qos([QosProfile(reliability="best_effort")]).reliability == \
-        ReliabilityPolicy.BEST_EFFORT
+    assert mixed.history == HistoryPolicy.KEEP_ALL
+    best_effort = playback_qos([QosProfile(reliability="best_effort", depth=50)])
+    assert best_effort.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert best_effort.history == HistoryPolicy.KEEP_LAST and best_effort.depth == 50
 
 
 # ---------------------------------------------------------------------- in-process playback
@@ -190,6 +193,94 @@ def test_player_plays_a_rosbags_written_bag(spinner, tmp_path):
 def run_player(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "trajstab_ros.nodes.player", *args],
                           capture_output=True, text=True, env=env, timeout=60)
+
+
+def write_pose_bag(path: Path, poses: int) -> Path:
+    """``poses`` plant/pose at 1 kHz (stamp = log time = k ms), offered as the recorder of
+    the time before keep-all recorded it: reliable, transient-local, depth 1."""
+    with BagWriter(path) as writer:
+        writer.add_topic("/plant/pose", "geometry_msgs/msg/PoseStamped",
+                         [QosProfile(depth=1, durability="transient_local")])
+        message = PoseStamped()
+        for k in range(poses):
+            message.header.stamp.sec, message.header.stamp.nanosec = divmod(
+                k * 1_000_000, 1_000_000_000)
+            writer.write("/plant/pose", serialize_message(message), k * 1_000_000)
+    return path
+
+
+LISTENER = """
+import sys, time
+import rclpy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.experimental import EventsExecutor
+from rclpy.serialization import deserialize_message
+from geometry_msgs.msg import PoseStamped
+
+expected = int(sys.argv[1])
+rclpy.init()
+node = rclpy.create_node("lagging_listener")
+stamps = []
+
+
+def on_pose(data):
+    stamp = deserialize_message(data, PoseStamped).header.stamp
+    stamps.append(stamp.sec * 10**9 + stamp.nanosec)
+
+
+node.create_subscription(PoseStamped, "/plant/pose", on_pose, QoSProfile(
+    history=HistoryPolicy.KEEP_ALL, depth=1, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+executor = EventsExecutor()
+executor.add_node(node)
+deadline = time.monotonic() + 120.0
+while len(stamps) < expected and time.monotonic() < deadline:
+    executor.spin_once(timeout_sec=0.1)
+print(len(stamps), stamps == [k * 1_000_000 for k in range(expected)], flush=True)
+"""
+
+
+@pytest.mark.parametrize("rate, poses", [(1.0, 5001), (20.0, 10001)])
+def test_a_subscriber_in_another_process_that_lags_receives_every_message(
+        spinner, tmp_path, subprocess_env, rate: float, poses: int) -> None:
+    """A reliable keep-all subscriber in another process is stopped (SIGSTOP: its DDS
+    threads too, so it acknowledges nothing) after 1000 messages: at rate 1 for 2000
+    messages (more than the shared-memory port queue (512) and a keep_last 10 history hold:
+    a listener got 3,676 of 5,001 that way), at rate 20 (a 10 s bag) until the player is
+    held back by its full 5000-message history. It still gets every message, in order,
+    once."""
+    import signal
+    import subprocess
+    import sys
+
+    bag = write_pose_bag(tmp_path / "poses", poses)
+    script = tmp_path / "listener.py"
+    script.write_text(LISTENER)
+    listener = subprocess.Popen([sys.executable, str(script), str(poses)], env=subprocess_env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        player = spinner.add(Player(bag, rate=rate, wait_for_subscribers=1,
+                                    context=spinner.context))
+        player.start()
+        played = lambda: player.counts["/plant/pose"]  # noqa: E731
+        assert spinner.spin_until(lambda: played() >= 1000, timeout=60.0)
+        listener.send_signal(signal.SIGSTOP)
+        stopped_at = played()
+        if rate == 1.0:
+            assert spinner.spin_until(lambda: played() >= stopped_at + 2000, timeout=30.0)
+        else:
+            assert spinner.spin_until(lambda: player.blocked > 0, timeout=30.0), played()
+        listener.send_signal(signal.SIGCONT)
+        assert spinner.spin_until(player.done.is_set, timeout=60.0)
+        assert player.flush(timeout=30.0)
+        stdout, stderr = listener.communicate(timeout=60.0)
+    finally:
+        if listener.poll() is None:
+            listener.send_signal(signal.SIGCONT)
+            listener.kill()
+    assert listener.returncode == 0, stderr
+    assert stdout.split() == [str(poses), "True"], (stdout, stderr)
+    assert player.counts == {"/plant/pose": poses} and player.error is None
+    assert (player.blocked > 0) == (rate == 20.0)
 
 
 def test_player_cli_rejects_bad_bags_cleanly(tmp_path, subprocess_env):

@@ -8,8 +8,17 @@
 - Messages go out as the recorded CDR bytes, in log-time order, each at the wall offset the
   pure ``PlaybackSchedule`` gives it (relative log time / rate, after the start offset).
 - Publishers offer the QoS the bag recorded for the topic (reliability and durability, as
-  ros2 bag play adapts them), keep_last 10 unless the recording says deeper.
+  ros2 bag play adapts them). Reliable topics are played keep_all: a message stays in the
+  writer until every reliable subscriber has it, so one that is briefly slower than the
+  bag's rate (another process on a busy machine) still receives every message (with
+  keep_last 10 a listener got 3,676 of 5,001 poses at rate 1). A subscriber 5000 messages
+  behind holds playback back: publish blocks up to 100 ms, fails, and the player sends
+  the same message again until it goes out (``blocked`` counts the refusals). Best-effort
+  topics: keep_last 10 unless the recording says deeper.
 - ``--clock HZ`` publishes ``/clock`` with bag time at HZ wall ticks.
+- At the end of playback (not on a signal) the player waits up to ``FLUSH_TIMEOUT`` wall s
+  until every subscriber has acknowledged the last messages: a writer's unacknowledged
+  samples die with the process.
 - Ends with a per-topic summary. A missing, truncated, empty or non-bag file gives one error
   line on stderr and exit code 1, before any ROS communication starts.
 """
@@ -24,6 +33,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -36,6 +46,9 @@ from trajstab_ros.nodes.runner import SPIN_SLICE, STOP, init_context
 #: rosbag2's default --clock rate (Hz) and publisher depth.
 DEFAULT_CLOCK_HZ = 40.0
 DEFAULT_DEPTH = 10
+#: Longest wait (wall s) at the end for the subscribers to acknowledge the last messages; a
+#: lagging subscriber's reader history holds at most 5000 of them.
+FLUSH_TIMEOUT = 5.0
 
 
 @dataclass(frozen=True)
@@ -53,8 +66,9 @@ def playback_qos(recorded: Sequence[QosProfile]) -> QoSProfile:
     """The publisher QoS for a topic recorded with these offers (ros2 bag play's rule).
 
     If every recorded offer has the same compatibility-relevant policies, offer those;
-    otherwise (or with none recorded) reliable, volatile. Depth: the recorded one if known
-    and deeper than 10.
+    otherwise (or with none recorded) reliable, volatile. History: keep_all when reliable
+    (every reliable subscriber gets every message, see the module docstring), else keep_last
+    with the recorded depth if known and deeper than 10.
     """
     reliability, durability = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
     depth = DEFAULT_DEPTH
@@ -64,7 +78,9 @@ def playback_qos(recorded: Sequence[QosProfile]) -> QoSProfile:
         durability = {"transient_local": DurabilityPolicy.TRANSIENT_LOCAL}.get(
             recorded[0].durability, DurabilityPolicy.VOLATILE)
         depth = max(depth, max(p.depth for p in recorded))
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
+    history = (HistoryPolicy.KEEP_ALL if reliability == ReliabilityPolicy.RELIABLE
+               else HistoryPolicy.KEEP_LAST)
+    return QoSProfile(history=history, depth=depth, reliability=reliability,
                       durability=durability)
 
 
@@ -124,6 +140,7 @@ class Player(Node):
         self.counts: dict[str, int] = {}
         self.skipped: dict[str, str] = {}
         self.passes = 0
+        self.blocked = 0  # publish calls refused while a subscriber lagged (then retried)
         self.error: BaseException | None = None
         self.done = threading.Event()
         self._stop = threading.Event()
@@ -193,14 +210,28 @@ class Player(Node):
     def message_count(self) -> int:
         return sum(self.counts.values())
 
+    def flush(self, timeout: float = FLUSH_TIMEOUT) -> bool:
+        """Wait until every subscriber has acknowledged what was played, at most ``timeout``
+        wall s in all; False if some had not."""
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout
+        for publisher in self._bag_publishers.values():
+            left = max(0.0, deadline - time.monotonic())
+            if not publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                return False
+        return True
+
     def summary(self) -> str:
-        """One line: messages played per topic, passes, rate; skipped topics."""
+        """One line: messages played per topic, passes, rate; skipped topics; back-pressure."""
         per_topic = ", ".join(f"{t} {n}" for t, n in sorted(self.counts.items()))
         text = (f"played {self.message_count} messages from {self.reader.path} "
                 f"({self.passes} pass{'es' if self.passes != 1 else ''}, rate "
                 f"{self.schedule.rate:g}): {per_topic}")
         if self.skipped:
             text += f"; skipped {', '.join(sorted(self.skipped))}"
+        if self.blocked:
+            text += f"; held back {self.blocked} times by a lagging subscriber"
         return text
 
     # ------------------------------------------------------------------ playback thread
@@ -239,12 +270,29 @@ class Player(Node):
             tick = self._publish_clock_until(origin, due, tick)
             if not self._sleep_until(origin + due):
                 return
-            self._bag_publishers[message.topic].publish(message.data)
+            if not self._publish(self._bag_publishers[message.topic], message.data):
+                return
             self.counts[message.topic] += 1
             if self.record_log:
                 self.played.append(PlayedMessage(message.topic, message.log_time, due,
                                                  time.monotonic() - origin, self.passes))
         self._publish_clock_until(origin, self.schedule.pass_duration, tick)
+
+    def _publish(self, publisher, data: bytes) -> bool:
+        """Publish ``data``, again and again while a lagging subscriber fills the writer's
+        keep-all history (each refusal has blocked 100 ms); False if playback was stopped."""
+        while True:
+            try:
+                publisher.publish(data)
+                return True
+            except RCLError:
+                if self._stop.is_set() or not self.context.ok():
+                    return False
+                if self.blocked == 0:
+                    self.get_logger().warning(
+                        f"{publisher.topic_name}: a subscriber has not acknowledged the last "
+                        "5000 messages; playback waits for it (nothing is dropped)")
+                self.blocked += 1
 
     def _publish_clock_until(self, origin: float, offset: float, tick: int) -> int:
         """Publish the /clock ticks due up to ``offset`` seconds into the pass."""
@@ -346,6 +394,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         while not STOP and not player.done.is_set():
             executor.spin_once(timeout_sec=SPIN_SLICE)
         player.stop()
+        if player.done.is_set() and not STOP and not player.flush():
+            player.get_logger().warning(
+                f"a subscriber had not acknowledged every message after {FLUSH_TIMEOUT:g} s")
         print(f"player: {player.summary()}", flush=True)
         executor.remove_node(player)
         executor.shutdown()
