@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+import pytest
 from geometry_msgs.msg import PoseStamped, QuaternionStamped, TwistStamped, WrenchStamped
 from mcap.reader import make_reader
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -23,7 +25,12 @@ from std_msgs.msg import String
 
 from trajstab_ros.bag import BagReader
 from trajstab_ros.bag.metadata import BagMetadata
-from trajstab_ros.nodes.recorder import CONTRACT_TOPICS, Recorder, split_ros_args
+from trajstab_ros.nodes.recorder import (
+    CONTRACT_TOPICS,
+    Recorder,
+    clock_message_ns,
+    split_ros_args,
+)
 
 DT_NS = 1_000_000  # 1 kHz lockstep
 CHAIN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -287,3 +294,75 @@ def test_recorder_node_destroy_finalises(spinner, tmp_path):
     spinner.nodes.remove(recorder)
     recorder.destroy_node()
     assert BagReader(tmp_path / "destroyed").message_count == 1
+
+
+# ---------------------------------------------------------------------- across processes
+RECORDED = ("plant/pose", "plant/twist", "trajectory/velocity_setpoint",
+            "trajectory/accel_setpoint", "trajectory/error", "control/force",
+            "control/torque", "/clock")
+
+
+@pytest.mark.parametrize("duration, stop", [(2.0, False), (6.0, True)],
+                         ids=["full_speed", "recorder_stopped_mid_run"])
+def test_a_recorder_process_records_every_sample_of_a_full_speed_lockstep_run(
+        spinner, tmp_path, subprocess_env, processes, duration: float, stop: bool) -> None:
+    """The four nodes at full speed in this process, the recorder in its own, started before
+    the first state: every stamp of every chain topic (and /clock) is in the bag exactly
+    once, in order. Undisturbed, the run is the core's discrete loop. In the second case the
+    recorder process is stopped (SIGSTOP: it acknowledges nothing) at step 200 until a
+    writer is full (5000 unacknowledged samples) and refuses a sample: the run waits for
+    the recorder and the bag still has everything."""
+    from conftest import NodeProcess
+
+    from trajstab_ros.core import scenarios
+    from trajstab_ros.core.config import loop_config_from_parameters
+    from trajstab_ros.core.reference import run_discrete
+    from trajstab_ros.nodes.graph import build_graph, run_lockstep
+
+    bag = tmp_path / "bag"
+    recorder = NodeProcess("recorder", ["-o", str(bag), "--topics", *RECORDED],
+                           subprocess_env, tmp_path)
+    processes.append(recorder)
+    # The controllers' first answers wait for every subscription the graph shows: let it
+    # show the recorder's before the graph exists.
+    watcher = make_node(spinner, "watcher")
+    absolute = ["/" + topic.lstrip("/") for topic in RECORDED]
+    assert spinner.spin_until(lambda: all(watcher.count_subscribers(t) >= 1 for t in absolute),
+                              timeout=60.0), recorder.stderr
+
+    parameters = {node: dict(values) for node, values in scenarios.get_scenario("q2")
+                  .with_parameters({"plant": {"duration": duration}}).parameters.items()}
+    # plant/pose listeners: trajectory manager, attitude controller, collector, recorder.
+    parameters["plant"]["wait_for_subscribers"] = 4
+    graph = build_graph(spinner.context, parameters)
+    for node in graph.nodes:
+        spinner.add(node)
+    outboxes = [node.outbox for node in graph.nodes if hasattr(node, "outbox")]
+    if stop:
+        assert spinner.spin_until(lambda: graph.plant.step_count >= 200, timeout=60.0)
+        recorder.popen.send_signal(signal.SIGSTOP)
+        try:
+            assert spinner.spin_until(lambda: any(o.stalls for o in outboxes), timeout=90.0), \
+                graph.plant.step_count
+        finally:
+            recorder.popen.send_signal(signal.SIGCONT)
+    result = run_lockstep(graph, spinner.executor, timeout=120.0)
+    samples = int(round(duration * 1e9 / DT_NS)) + 1
+    assert result.failure is None and result.steps == samples - 1
+    if not stop:
+        assert graph.plant.stats.timeouts == 0
+        ref = run_discrete(loop_config_from_parameters(parameters))
+        np.testing.assert_allclose(result.data.position, ref.position, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(result.data.force, ref.force, rtol=0, atol=1e-9)
+
+    # The recorder flushes every second: once the metadata counts everything, stop it.
+    assert spinner.spin_until(lambda: flushed_count(bag) == len(RECORDED) * samples,
+                              timeout=60.0), (flushed_count(bag), recorder.stderr)
+    recorder.popen.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=30.0) == 0, recorder.stderr
+    stamps: dict[str, list[int]] = {topic: [] for topic in absolute}
+    for message in BagReader(bag).messages():
+        stamps[message.topic].append(clock_message_ns(message.data))  # header.stamp first
+    everything = [k * DT_NS for k in range(samples)]
+    for topic in absolute:
+        assert stamps[topic] == everything, topic
