@@ -55,7 +55,7 @@ class RunBagError(ValueError):
 def contract_qos(topic: str) -> QosProfile:
     """The QoS the topic contract's publisher offers (what the recorder stores)."""
     spec = CONTRACT_TOPICS[topic]
-    return QosProfile(history="keep_last", depth=spec.depth, reliability="reliable",
+    return QosProfile(history=spec.history, depth=spec.depth, reliability="reliable",
                       durability=spec.durability)
 
 
