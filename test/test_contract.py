@@ -32,4 +32,4 @@ def test_every_topic_is_declared_once_with_a_role_and_a_type() -> None:
     for topic in TOPICS:
         package, kind, name = topic.type.split("/")
         assert kind == "msg" and package and name, topic
-        assert topic.role in ("chain", "latched", "clock", "diagnostics"), topic
+        assert topic.role in ("chain", "setpoint", "latched", "clock", "diagnostics"), topic

@@ -19,7 +19,7 @@ from rclpy.subscription import Subscription
 from trajstab_ros.bag.errors import MessageDefinitionError
 from trajstab_ros.bag.msgdef import split_type_name
 from trajstab_ros.contract import qos
-from trajstab_ros.contract.topics import CHAIN, CLOCK, Topic
+from trajstab_ros.contract.topics import CHAIN, CLOCK, SETPOINT, Topic
 
 
 @cache
@@ -42,8 +42,9 @@ def publisher(node: Node, topic: Topic, profile: QoSProfile | None = None) -> Pu
 def subscription(node: Node, topic: Topic, callback: Callable, *, raw: bool | None = None,
                  profile: QoSProfile | None = None) -> Subscription:
     """``node``'s subscription to ``topic`` with the contract's subscription QoS (or
-    ``profile``); raw (bytes to ``callback``) by default for chain topics and /clock."""
-    raw = topic.role in (CHAIN, CLOCK) if raw is None else raw
+    ``profile``); raw (bytes to ``callback``) by default for chain topics, setpoints and
+    /clock."""
+    raw = topic.role in (CHAIN, SETPOINT, CLOCK) if raw is None else raw
     return node.create_subscription(message_class(topic.type), topic.name, callback,
                                     profile or qos.SUBSCRIPTION[topic.role], raw=raw)
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 #: QoS roles (the profiles are in ``contract.qos``).
 CHAIN = "chain"  # the lockstep chain: every sample matters
+SETPOINT = "setpoint"  # a target announced now and then: live, and the latest to late joiners
 LATCHED = "latched"  # the latest sample matters, also to late joiners
 CLOCK = "clock"
 DIAGNOSTICS = "diagnostics"
@@ -61,7 +62,7 @@ MARKERS = Topic(
     "trajectory/markers", "visualization_msgs/msg/MarkerArray", "trajectory_manager",
     LATCHED, "the reference paths, for RViz / Foxglove")
 ATTITUDE_SETPOINT = Topic(
-    "attitude/setpoint", "geometry_msgs/msg/QuaternionStamped", "anyone", CHAIN,
+    "attitude/setpoint", "geometry_msgs/msg/QuaternionStamped", "anyone", SETPOINT,
     "desired attitude (body→world); the attitude controller's parameter is the default")
 FORCE = Topic(
     "control/force", "geometry_msgs/msg/WrenchStamped", "translational_controller", CHAIN,

@@ -2,7 +2,8 @@
 
 Subscribes plant/pose, plant/twist, trajectory/error, control/force, control/torque and
 trajectory/segment (relative names: put it in the graph's namespace) and keeps every
-message's stamp and values in arrival order. ``data()`` returns numpy arrays.
+message's stamp and values in arrival order, each stamp once: a state the plant sent again
+for a late joiner is counted in ``duplicates``, not kept. ``data()`` returns numpy arrays.
 """
 from __future__ import annotations
 
@@ -68,6 +69,7 @@ class CollectorNode(Node):
         self._rows: dict[Topic, list[tuple[float, ...]]] = {topic: [] for topic in _KEPT}
         self._stamps: dict[Topic, list[int]] = {topic: [] for topic in _KEPT}
         self.segments: list[str] = []
+        self.duplicates = 0  # re-sent states (the plant's late-joiner re-send), dropped
         # Raw CDR bytes, as the nodes themselves (contract.codec decodes the values).
         self.subscriptions_by_topic = {
             topic: ports.subscription(self, topic, partial(self._keep, topic))
@@ -80,7 +82,11 @@ class CollectorNode(Node):
 
     def _keep(self, topic: Topic, data: bytes) -> None:
         msg = codec.decode(topic, data)
-        self._stamps[topic].append(msg.stamp_ns)
+        stamps = self._stamps[topic]
+        if stamps and stamps[-1] == msg.stamp_ns:
+            self.duplicates += 1
+            return
+        stamps.append(msg.stamp_ns)
         self._rows[topic].append(msg.values[_KEPT[topic][1]])
 
     def _on_segment(self, msg: String) -> None:

@@ -7,10 +7,16 @@
 the graph.
 
 - Subscriptions are raw (serialized), reliable, keep_all (the reader never drops a sample
-  it has not handed over), and transient_local where the contract's publisher offers it,
-  so the latest latched sample of a late start is recorded too. If a publisher offers less
-  (volatile, best effort), the subscription is recreated to match it (with a warning), as
-  ``ros2 bag record`` adapts to offers.
+  it has not handed over), and transient_local where the contract's publisher offers it
+  (trajectory/segment, trajectory/markers, attitude/setpoint), so the latest latched sample
+  of a late start is recorded too. If a publisher offers less (volatile, best effort), the
+  subscription is recreated to match it (with a warning), as ``ros2 bag record`` adapts to
+  offers. The lockstep chain publishers are keep_all too, so a recorder in another process
+  that falls behind holds the run back rather than losing samples (``nodes.qos``).
+- On the lockstep chain topics (plant/pose ... control/torque) a message with the same
+  header stamp as the previous one on its topic is a re-send (the plant sends the state it
+  waits on again when a subscription joins) and is not written: the bag has each stamp
+  once. ``duplicates`` counts them per topic.
 - Log time is the node clock's time when the message is written: with ``use_sim_time`` the
   latest simulated time received on ``/clock`` (lockstep time; 0 before the first one), else
   the system time. It is read from a cache, not from ``Clock.now()`` per message (that call
@@ -54,7 +60,7 @@ from trajstab_ros.bag.msgdef import (
     type_description_hash,
 )
 from trajstab_ros.contract import codec, ports, qos, topics
-from trajstab_ros.contract.topics import TOPICS, Topic
+from trajstab_ros.contract.topics import CHAIN, PLANT_POSE, PLANT_TWIST, TOPICS, Topic
 from trajstab_ros.nodes.runner import run_node
 
 #: Depth hint of the recording subscriptions (their history is keep_all).
@@ -79,7 +85,9 @@ def _recording_qos(reliable: bool, transient_local: bool) -> QoSProfile:
 
 @dataclass
 class _Recording:
-    """One recorded topic: its type, subscription and the QoS it was requested with."""
+    """One recorded topic: its type, subscription and the QoS it was requested with;
+    ``dedupe`` (chain topics): skip a message with the header stamp (``last_stamp``, ns) of
+    the last one written (the plant's re-send of a state)."""
 
     topic: str
     type_name: str
@@ -88,6 +96,9 @@ class _Recording:
     contract: Topic | None
     subscription: object = None
     in_bag: bool = False
+    dedupe: bool = False
+    last_stamp: int | None = None
+    duplicates: int = 0
 
 
 class Recorder(Node):
@@ -140,14 +151,22 @@ class Recorder(Node):
         contract = {self.resolve_topic_name(topic.name, only_expand=True): topic
                     for topic in TOPICS}
         requested = list(topics) if topics else [topic.name for topic in TOPICS]
-        for name in dict.fromkeys(self.resolve_topic_name(t, only_expand=True)
-                                  for t in requested):
+        names = list(dict.fromkeys(self.resolve_topic_name(t, only_expand=True)
+                                   for t in requested))
+        # plant/pose and plant/twist last: a plant whose wait_for_subscribers counts this
+        # recorder then sends t_0 only after every other subscription was announced (the
+        # chain is volatile: a subscription the controllers match late misses their
+        # first answers).
+        states = {self.resolve_topic_name(t.name, only_expand=True)
+                  for t in (PLANT_POSE, PLANT_TWIST)}
+        for name in sorted(names, key=lambda topic: topic in states):
             spec = contract.get(name)
             if spec is None:
                 self._pending.append(name)  # type comes from the graph
                 continue
             latched = qos.PUBLISHER[spec.role].durability == DurabilityPolicy.TRANSIENT_LOCAL
-            self._subscribe(_Recording(name, spec.type, True, latched, spec))
+            self._subscribe(_Recording(name, spec.type, True, latched, spec,
+                                       dedupe=spec.role == CHAIN))
 
         # Graph polling and idle flushing run on wall time even with use_sim_time.
         self._graph_timer = self.create_timer(
@@ -180,6 +199,12 @@ class Recorder(Node):
     def message_count(self) -> int:
         return self.writer.message_count
 
+    @property
+    def duplicates(self) -> dict[str, int]:
+        """Re-sent chain messages not written (same stamp as the previous), per topic."""
+        return {name: rec.duplicates for name, rec in self._recordings.items()
+                if rec.duplicates}
+
     def set_custom_data(self, custom_data: Mapping[str, str]) -> None:
         """Strings to store in the bag metadata's ``custom_data`` (at the next flush/close)."""
         self.writer.set_custom_data(custom_data)
@@ -189,9 +214,18 @@ class Recorder(Node):
         """Write one serialized message with the node clock's time as log time."""
         if self.error is not None or self._closed:
             return
+        recording = self._recordings[topic]
+        if recording.dedupe:
+            try:
+                stamp = codec.decode_stamp(data)
+            except codec.CdrError:  # not a stamped message: recorded as it is
+                stamp = None
+            if stamp is not None and stamp == recording.last_stamp:
+                recording.duplicates += 1
+                return
+            recording.last_stamp = stamp
         log_time = self._log_time()
         try:
-            recording = self._recordings[topic]
             if not recording.in_bag:
                 self._add_to_bag(recording)
             self.writer.write(topic, data, log_time)

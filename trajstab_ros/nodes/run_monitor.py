@@ -1,9 +1,9 @@
 """The helper node of ``trajstab run``: announces the attitude target, watches the path error.
 
 It publishes the scenario's attitude target once on ``attitude/setpoint`` (stamp 0, frame
-``world``, latched like the rest of the chain) so that a bag describes what the attitude
-controller aimed at, and keeps the latest ``trajectory/error`` (raw bytes, decoded only when
-asked) for the progress line.
+``world``, latched: the attitude controller and a recorder may match it after it was sent) so
+that a bag describes what the attitude controller aimed at, and keeps the latest
+``trajectory/error`` (raw bytes, decoded only when asked) for the progress line.
 """
 from __future__ import annotations
 

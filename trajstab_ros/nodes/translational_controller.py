@@ -22,7 +22,7 @@ from trajstab_ros.core.config import TranslationalConfig
 from trajstab_ros.core.controllers import translational_command
 from trajstab_ros.core.plant import Measurement, seconds
 from trajstab_ros.nodes.diagnostics import ERROR, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import OutputGate, StampPairer
+from trajstab_ros.nodes.lockstep import Outbox, OutputGate, StampPairer
 from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -41,6 +41,7 @@ class TranslationalControllerNode(Node):
         self.answered = 0
         self._force_pub = ports.publisher(self, topics.FORCE)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
+        self.outbox = Outbox(self, self.diagnostics)
         self._output_gate = OutputGate(
             self, [self._force_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer)
@@ -86,7 +87,7 @@ class TranslationalControllerNode(Node):
             self.diagnostics.report("invalid_force", ERROR, f"not published: {problem}",
                                     {"t": seconds(t_ns)}, stamp_ns=t_ns)
             return
-        self._force_pub.publish(msg)
+        self.outbox.send((self._force_pub, msg))
         self.answered += 1
 
 
