@@ -9,6 +9,8 @@ Expectations come from the core (``core.reference.run_discrete``, ``core.plant.s
 """
 from __future__ import annotations
 
+import time
+
 import messages as conversions
 import numpy as np
 import pytest
@@ -258,7 +260,10 @@ def test_attitude_setpoint_from_a_default_qos_or_an_earlier_latched_publisher(
     answers = spinner.add(Answers(spinner.context,
                                   {"control/torque": (WrenchStamped, "wrench.torque")}))
     torque = [p for p in controller.publishers if p.topic_name == "/control/torque"]
-    assert spinner.spin_until(lambda: all_matched([setpoint, *states.values(), *torque]),
+    # Every half of the controller's setpoint reading this publisher can serve is matched (a
+    # latched publisher serves both; the latched half delivers the history once matched).
+    assert spinner.spin_until(lambda: all_matched([setpoint, *states.values(), *torque])
+                              and setpoint.get_subscription_count() == (2 if latched else 1),
                               timeout=10.0)
     if not latched:
         setpoint.publish(message)
@@ -268,6 +273,7 @@ def test_attitude_setpoint_from_a_default_qos_or_an_earlier_latched_publisher(
     wanted = attitude_command(config, measurement, target).torque
     # The target arrives on its own topic: answer states until a torque shows it.
     k = 0
+    deadline = time.monotonic() + 20.0  # a safety net: the history arrives soon after the match
     while True:
         pose, twist = conversions.measurement_to_msgs(measurement, k * DT_NS, "world")
         states["plant/pose"].publish(pose)
@@ -277,7 +283,7 @@ def test_attitude_setpoint_from_a_default_qos_or_an_earlier_latched_publisher(
         if np.array_equal(answers.values("control/torque")[-1], wanted):
             break
         k += 1
-        assert k < 100, "the target never reached the attitude controller"
+        assert time.monotonic() < deadline, f"the target never reached the controller ({k})"
     assert not np.allclose(wanted, attitude_command(config, measurement).torque)
 
 
