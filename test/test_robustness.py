@@ -481,7 +481,9 @@ def test_bad_state_is_rejected_and_the_plant_timeout_holds(
         return serialize_message(pose), serialize_message(twist)
 
     monkeypatch.setattr(codec, "measurement_to_cdr", faulty)  # what the plant calls
-    parameters = scenario_parameters("q2", plant={"duration": 0.08, "command_timeout": 0.05})
+    # command_timeout 0.5 s: the one timeout is the bad stamp's; with 0.05 s a scheduler stall
+    # of the loaded test machine passed for a second one (1 run in 3 at load 10).
+    parameters = scenario_parameters("q2", plant={"duration": 0.08, "command_timeout": 0.5})
     listener = spinner.add(Listener(spinner.context))
     graph = start_graph(spinner, parameters)
     plant = graph.plant
