@@ -28,15 +28,16 @@ destroyed, so its last messages reach the subscribers of other processes.
 """
 from __future__ import annotations
 
-import argparse
-import importlib
-import re
+# Only what the signal handlers need is imported here: a console script installs them
+# before anything else is imported (argparse, re, rclpy come later, inside the functions).
 import signal
 import sys
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    import argparse
+
     from rclpy.node import Node
 
 EXIT_OK = 0
@@ -142,6 +143,8 @@ def run_node(executable: str, description: str, make_node: Callable[..., Node],
     in any case, e.g. to finalise a bag and print a summary; its int is the exit code).
     """
     STOP.install()
+    import argparse
+
     import rclpy
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
@@ -199,6 +202,8 @@ def run_node(executable: str, description: str, make_node: Callable[..., Node],
 
 def _one_line(error: BaseException) -> str:
     text = " ".join(str(error).split())
+    import re
+
     text = re.sub(r"(, at /\S+:\d+)+", "", text)  # rcl's source locations
     return text or type(error).__name__
 
@@ -253,6 +258,8 @@ def _entry(module: str) -> Callable[[], int]:
     def main() -> int:
         STOP.install()
         try:
+            import importlib
+
             return int(importlib.import_module(module).main() or 0)
         finally:
             STOP.ignore_from_now()
