@@ -290,7 +290,9 @@ def test_rejected_command_never_reaches_the_integrator(
 def test_dead_controller_in_lockstep_holds_the_command_then_the_loop_resumes(spinner) -> None:
     """The translational controller dies mid-run: the plant holds its last force at the
     command_timeout pace (ERROR once), a new controller node resumes the loop (OK)."""
-    parameters = scenario_parameters("q2", plant={"duration": 0.3, "command_timeout": 0.05})
+    # command_timeout 0.2 s: a held step is a timeout; with 0.05 s a scheduler stall of a
+    # loaded machine also timed out a step the new controller answered (a second episode).
+    parameters = scenario_parameters("q2", plant={"duration": 0.3, "command_timeout": 0.2})
     listener = spinner.add(Listener(spinner.context))
     graph = start_graph(spinner, parameters)
     plant = graph.plant
@@ -325,7 +327,7 @@ def test_dead_controller_in_lockstep_holds_the_command_then_the_loop_resumes(spi
     assert len(missing) <= plant.stats.timeouts <= len(missing) + 1
 
     assert_one_episode(listener, "plant: command_timeout", ERROR, "no control/force",
-                       "command_timeout = 0.05 s", "last command held")
+                       "command_timeout = 0.2 s", "last command held")
     assert listener.non_finite() == []
     assert_state_finite(plant)
 

@@ -19,8 +19,6 @@ bounded torque there, which is published.
 """
 from __future__ import annotations
 
-from functools import partial
-
 import numpy as np
 from rclpy.node import Node
 
@@ -32,7 +30,7 @@ from trajstab_ros.core.config import AttitudeConfig
 from trajstab_ros.core.controllers import attitude_command
 from trajstab_ros.core.plant import seconds
 from trajstab_ros.nodes.diagnostics import ERROR, WARN, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import Outbox, OutputGate, StampPairer
+from trajstab_ros.nodes.lockstep import ChainInputs, Outbox, OutputGate
 from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -49,7 +47,6 @@ class AttitudeControllerNode(Node):
         self._config: AttitudeConfig = self._node_parameters.config
         self._target_rotation: np.ndarray | None = None  # None: the parameter's target
         self._target_stamp: int | None = None  # stamp of the newest attitude/setpoint applied
-        self._pairer = StampPairer((POSE, TWIST))
         self.answered = 0
         self.last_angle_error = float("nan")
         self._torque_pub = ports.publisher(self, topics.TORQUE)
@@ -59,8 +56,8 @@ class AttitudeControllerNode(Node):
             self, [self._torque_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer)
         # Raw: the chain is CDR bytes in and out (contract.codec gives them meaning).
-        for topic in (POSE, TWIST):
-            ports.subscription(self, topic, partial(self._add, topic))
+        self._inputs = ChainInputs(self, (POSE, TWIST), self._output_gate.submit, self.diagnostics,
+                                   "invalid_state")
         for profile in (None, qos.SETPOINT_LATCHED_SUBSCRIPTION):  # live and latched targets
             ports.subscription(self, SETPOINT, self._on_setpoint, profile=profile)
 
@@ -87,18 +84,9 @@ class AttitudeControllerNode(Node):
         self._target_stamp = stamp_ns
         self._target_rotation = attitude.quat_to_matrix(quaternion)
 
-    def _add(self, topic: Topic, data: bytes) -> None:
-        """Decode one input sample and pair it by stamp; answer once its set is complete."""
-        try:
-            msg = codec.decode(topic, data)
-        except InvalidMessage as problem:  # not our layout: cannot even read its stamp
-            self.diagnostics.report("invalid_state", ERROR, f"ignored: {problem}")
-            return
-        pair = self._pairer.add(topic, msg.stamp_ns, msg)
-        if pair is not None:
-            self._output_gate.submit(pair[POSE], pair[TWIST])
 
-    def _answer(self, pose: Stamped, twist: Stamped) -> None:
+    def _answer(self, inputs: dict[Topic, Stamped]) -> None:
+        pose, twist = inputs[POSE], inputs[TWIST]
         t_ns = pose.stamp_ns
         try:
             measurement = codec.measurement_from_stamped(pose, twist)

@@ -13,11 +13,15 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 from rclpy._rclpy_pybind11 import RCLError
 
-from trajstab_ros.nodes.diagnostics import WARN
+from trajstab_ros.contract import codec, ports
+from trajstab_ros.contract.codec import InvalidMessage, Stamped
+from trajstab_ros.contract.topics import Topic
+from trajstab_ros.nodes.diagnostics import ERROR, WARN
 
 
 @dataclass
@@ -258,3 +262,30 @@ class Outbox:
                                 {"stalls": self.stalls})
         if self._on_drained is not None:
             self._on_drained()
+
+
+class ChainInputs:
+    """A node's lockstep inputs: one raw subscription per topic (the contract's QoS), each
+    sample decoded by the codec and paired by stamp; ``on_complete({topic: Stamped})`` runs
+    once per complete stamp. A sample that is not its topic's layout cannot even give its
+    stamp: it is reported as a ``problem_key`` ERROR on ``diagnostics`` and dropped."""
+
+    def __init__(self, node: Any, inputs: Sequence[Topic],
+                 on_complete: Callable[[dict[Topic, Stamped]], None], diagnostics: Any,
+                 problem_key: str) -> None:
+        self.pairer = StampPairer(inputs)
+        self._on_complete = on_complete
+        self._diagnostics = diagnostics
+        self._problem_key = problem_key
+        for topic in inputs:
+            ports.subscription(node, topic, partial(self._add, topic))
+
+    def _add(self, topic: Topic, data: bytes) -> None:
+        try:
+            msg = codec.decode(topic, data)
+        except InvalidMessage as problem:
+            self._diagnostics.report(self._problem_key, ERROR, f"ignored: {problem}")
+            return
+        inputs = self.pairer.add(topic, msg.stamp_ns, msg)
+        if inputs is not None:
+            self._on_complete(inputs)

@@ -20,8 +20,6 @@ On ``/diagnostics`` (once per episode, cleared when it ends):
 """
 from __future__ import annotations
 
-from functools import partial
-
 from rclpy.node import Node
 from std_msgs.msg import String
 
@@ -33,7 +31,7 @@ from trajstab_ros.core.config import TrajectoryConfig
 from trajstab_ros.core.controllers import TrajectoryLogic
 from trajstab_ros.core.plant import seconds
 from trajstab_ros.nodes.diagnostics import ERROR, WARN, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import Outbox, OutputGate, StampPairer
+from trajstab_ros.nodes.lockstep import ChainInputs, Outbox, OutputGate
 from trajstab_ros.nodes.markers import path_markers
 from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
@@ -50,7 +48,6 @@ class TrajectoryManagerNode(Node):
                                           on_change=self._on_config)
         self._logic = TrajectoryLogic(self._node_parameters.config)
         self._active_name: str | None = None
-        self._pairer = StampPairer((POSE, TWIST))
         self.answered = 0
 
         self._velocity_pub = ports.publisher(self, topics.VELOCITY_SETPOINT)
@@ -65,8 +62,8 @@ class TrajectoryManagerNode(Node):
             self._node_parameters.values["wait_for_subscribers"], self._answer,
             observed=[self._error_pub])
         # Raw: the chain is CDR bytes in and out (contract.codec gives them meaning).
-        for topic in (POSE, TWIST):
-            ports.subscription(self, topic, partial(self._add, topic))
+        self._inputs = ChainInputs(self, (POSE, TWIST), self._output_gate.submit, self.diagnostics,
+                                   "invalid_state")
         self._frame_id = "world"
         self._publish_markers()
         config = self._logic.config
@@ -89,18 +86,9 @@ class TrajectoryManagerNode(Node):
 
     # ------------------------------------------------------------------ states
 
-    def _add(self, topic: Topic, data: bytes) -> None:
-        """Decode one input sample and pair it by stamp; answer once its set is complete."""
-        try:
-            msg = codec.decode(topic, data)
-        except InvalidMessage as problem:  # not our layout: cannot even read its stamp
-            self.diagnostics.report("invalid_state", ERROR, f"ignored: {problem}")
-            return
-        pair = self._pairer.add(topic, msg.stamp_ns, msg)
-        if pair is not None:
-            self._output_gate.submit(pair[POSE], pair[TWIST])
 
-    def _answer(self, pose: Stamped, twist: Stamped) -> None:
+    def _answer(self, inputs: dict[Topic, Stamped]) -> None:
+        pose, twist = inputs[POSE], inputs[TWIST]
         t_ns = pose.stamp_ns
         self._frame_id = pose.frame_id or self._frame_id
         try:

@@ -10,8 +10,6 @@ then holds the last force after its ``command_timeout``); no NaN is ever publish
 """
 from __future__ import annotations
 
-from functools import partial
-
 from rclpy.node import Node
 
 from trajstab_ros.contract import codec, ports, topics
@@ -22,7 +20,7 @@ from trajstab_ros.core.config import TranslationalConfig
 from trajstab_ros.core.controllers import translational_command
 from trajstab_ros.core.plant import Measurement, seconds
 from trajstab_ros.nodes.diagnostics import ERROR, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import Outbox, OutputGate, StampPairer
+from trajstab_ros.nodes.lockstep import ChainInputs, Outbox, OutputGate
 from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -37,7 +35,6 @@ class TranslationalControllerNode(Node):
         self._node_parameters = NodeParameters(self, schema.TRANSLATIONAL_CONTROLLER,
                                           on_change=self._on_config)
         self._config: TranslationalConfig = self._node_parameters.config
-        self._pairer = StampPairer((TWIST, VELOCITY, ACCEL))
         self.answered = 0
         self._force_pub = ports.publisher(self, topics.FORCE)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
@@ -46,23 +43,13 @@ class TranslationalControllerNode(Node):
             self, [self._force_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer)
         # Raw: the chain is CDR bytes in and out (contract.codec gives them meaning).
-        for topic in (TWIST, VELOCITY, ACCEL):
-            ports.subscription(self, topic, partial(self._add, topic))
+        self._inputs = ChainInputs(self, (TWIST, VELOCITY, ACCEL), self._output_gate.submit,
+                                   self.diagnostics, "invalid_input")
 
     def _on_config(self, config: TranslationalConfig) -> None:
         self._config = config
         self.diagnostics.throttle = config.diagnostics_period
 
-    def _add(self, topic: Topic, data: bytes) -> None:
-        """Decode one input sample and pair it by stamp; answer once its set is complete."""
-        try:
-            msg = codec.decode(topic, data)
-        except InvalidMessage as problem:  # not our layout: cannot even read its stamp
-            self.diagnostics.report("invalid_input", ERROR, f"ignored: {problem}")
-            return
-        inputs = self._pairer.add(topic, msg.stamp_ns, msg)
-        if inputs is not None:
-            self._output_gate.submit(inputs)
 
     def _answer(self, inputs: dict[Topic, Stamped]) -> None:
         t_ns = inputs[TWIST].stamp_ns
