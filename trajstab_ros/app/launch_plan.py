@@ -67,7 +67,7 @@ def parse_overrides(text: str) -> dict[str, dict[str, Any]]:
 
     Values are read as ``-p name:=value`` reads them (yaml: 20, 2.5, true, [1.0, 2.0]);
     ``name`` may be dotted (``trajectory_manager.curve.surface1.radius:=25.0``)."""
-    from trajstab_ros.cli import parse_value
+    from trajstab_ros.app.overrides import parse_value
 
     result: dict[str, dict[str, Any]] = {}
     for item in _OVERRIDE_START.split(text.strip()) if text.strip() else []:
