@@ -217,7 +217,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.serialization import deserialize_message
 from geometry_msgs.msg import PoseStamped
 
-expected = int(sys.argv[1])
+expected, topic = int(sys.argv[1]), sys.argv[2]
 rclpy.init()
 node = rclpy.create_node("lagging_listener")
 stamps = []
@@ -228,7 +228,7 @@ def on_pose(data):
     stamps.append(stamp.sec * 10**9 + stamp.nanosec)
 
 
-node.create_subscription(PoseStamped, "/plant/pose", on_pose, QoSProfile(
+node.create_subscription(PoseStamped, topic, on_pose, QoSProfile(
     history=HistoryPolicy.KEEP_ALL, depth=1, reliability=ReliabilityPolicy.RELIABLE), raw=True)
 executor = EventsExecutor()
 executor.add_node(node)
@@ -248,6 +248,7 @@ def test_a_subscriber_in_another_process_that_lags_receives_every_message(
     a listener got 3,676 of 5,001 that way), at rate 20 (a 10 s bag) until the player is
     held back by its full 5000-message history. It still gets every message, in order,
     once."""
+    import os
     import signal
     import subprocess
     import sys
@@ -255,11 +256,14 @@ def test_a_subscriber_in_another_process_that_lags_receives_every_message(
     bag = write_pose_bag(tmp_path / "poses", poses)
     script = tmp_path / "listener.py"
     script.write_text(LISTENER)
-    listener = subprocess.Popen([sys.executable, str(script), str(poses)], env=subprocess_env,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # A topic of this test's own: another suite's graph on this host may share the domain.
+    topic = f"/lagging_listener_{os.getpid()}/pose"
+    listener = subprocess.Popen([sys.executable, str(script), str(poses), topic],
+                                env=subprocess_env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
     try:
         player = spinner.add(Player(bag, rate=rate, wait_for_subscribers=1,
-                                    context=spinner.context))
+                                    remap={"/plant/pose": topic}, context=spinner.context))
         player.start()
         played = lambda: player.counts["/plant/pose"]  # noqa: E731
         assert spinner.spin_until(lambda: played() >= 1000, timeout=60.0)

@@ -7,6 +7,7 @@ one line and no traceback.
 """
 from __future__ import annotations
 
+import os
 import resource
 import signal
 import subprocess
@@ -299,7 +300,7 @@ def test_recorder_node_destroy_finalises(spinner, tmp_path):
 # ---------------------------------------------------------------------- across processes
 RECORDED = ("plant/pose", "plant/twist", "trajectory/velocity_setpoint",
             "trajectory/accel_setpoint", "trajectory/error", "control/force",
-            "control/torque", "/clock")
+            "control/torque")
 
 
 @pytest.mark.parametrize("duration, stop", [(2.0, False), (6.0, True)],
@@ -307,11 +308,11 @@ RECORDED = ("plant/pose", "plant/twist", "trajectory/velocity_setpoint",
 def test_a_recorder_process_records_every_sample_of_a_full_speed_lockstep_run(
         spinner, tmp_path, subprocess_env, processes, duration: float, stop: bool) -> None:
     """The four nodes at full speed in this process, the recorder in its own, started before
-    the first state: every stamp of every chain topic (and /clock) is in the bag exactly
-    once, in order. Undisturbed, the run is the core's discrete loop. In the second case the
-    recorder process is stopped (SIGSTOP: it acknowledges nothing) at step 200 until a
-    writer is full (5000 unacknowledged samples) and refuses a sample: the run waits for
-    the recorder and the bag still has everything."""
+    the first state: every stamp of every chain topic is in the bag exactly once, in order.
+    Undisturbed, the run is the core's discrete loop. In the second case the recorder
+    process is stopped (SIGSTOP: it acknowledges nothing) at step 200 until a writer is
+    full (5000 unacknowledged samples) and refuses a sample: the run waits for the recorder
+    and the bag still has everything."""
     from conftest import NodeProcess
 
     from trajstab_ros.core import scenarios
@@ -320,13 +321,15 @@ def test_a_recorder_process_records_every_sample_of_a_full_speed_lockstep_run(
     from trajstab_ros.nodes.graph import build_graph, run_lockstep
 
     bag = tmp_path / "bag"
-    recorder = NodeProcess("recorder", ["-o", str(bag), "--topics", *RECORDED],
-                           subprocess_env, tmp_path)
+    # A namespace of this test's own: another suite's graph on this host may share the domain.
+    namespace = f"/recorded_{os.getpid()}"
+    recorder = NodeProcess("recorder", ["-o", str(bag), "--topics", *RECORDED, "--ros-args",
+                                        "-r", f"__ns:={namespace}"], subprocess_env, tmp_path)
     processes.append(recorder)
     # The controllers' first answers wait for every subscription the graph shows: let it
     # show the recorder's before the graph exists.
     watcher = make_node(spinner, "watcher")
-    absolute = ["/" + topic.lstrip("/") for topic in RECORDED]
+    absolute = [f"{namespace}/{topic}" for topic in RECORDED]
     assert spinner.spin_until(lambda: all(watcher.count_subscribers(t) >= 1 for t in absolute),
                               timeout=60.0), recorder.stderr
 
@@ -334,7 +337,7 @@ def test_a_recorder_process_records_every_sample_of_a_full_speed_lockstep_run(
                   .with_parameters({"plant": {"duration": duration}}).parameters.items()}
     # plant/pose listeners: trajectory manager, attitude controller, collector, recorder.
     parameters["plant"]["wait_for_subscribers"] = 4
-    graph = build_graph(spinner.context, parameters)
+    graph = build_graph(spinner.context, parameters, namespace=namespace)
     for node in graph.nodes:
         spinner.add(node)
     outboxes = [node.outbox for node in graph.nodes if hasattr(node, "outbox")]
@@ -362,7 +365,8 @@ def test_a_recorder_process_records_every_sample_of_a_full_speed_lockstep_run(
     assert recorder.wait(timeout=30.0) == 0, recorder.stderr
     stamps: dict[str, list[int]] = {topic: [] for topic in absolute}
     for message in BagReader(bag).messages():
-        stamps[message.topic].append(clock_message_ns(message.data))  # header.stamp first
+        stamps[message.topic].append(clock_message_ns(message.data))  # header.stamp first,
+        # as in rosgraph_msgs/Clock
     everything = [k * DT_NS for k in range(samples)]
     for topic in absolute:
         assert stamps[topic] == everything, topic
