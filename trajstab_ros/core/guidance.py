@@ -407,10 +407,18 @@ def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndar
     phi1, phi2, g1, g2 = frame.phi1, frame.phi2, frame.grad1, frame.grad2
     e1_dot, e2_dot = dot(g1, v), dot(g2, v)
     t, t_dot, h1v, h2v = frame.tangent, frame.tangent_rate, frame.hess1_v, frame.hess2_v
-    v_d = tuple(speed * t[i] - k_phi[i] * (phi1 * g1[i] + phi2 * g2[i]) for i in range(3))
-    v_d_dot = tuple(speed * t_dot[i] - k_phi[i] * (e1_dot * g1[i] + phi1 * h1v[i]
-                                                   + e2_dot * g2[i] + phi2 * h2v[i])
-                    for i in range(3))
+    # v_d = ṡ_des t̂ - K_φ(φ1∇φ1 + φ2∇φ2), per component (K_φ diagonal)
+    v_d = (speed * t[0] - k_phi[0] * (phi1 * g1[0] + phi2 * g2[0]),
+           speed * t[1] - k_phi[1] * (phi1 * g1[1] + phi2 * g2[1]),
+           speed * t[2] - k_phi[2] * (phi1 * g1[2] + phi2 * g2[2]))
+    # v̇_d = ṡ_des dt̂/dt - K_φ(ė1 ∇φ1 + φ1 ∇²φ1 q̇ + ė2 ∇φ2 + φ2 ∇²φ2 q̇)
+    v_d_dot = (
+        speed * t_dot[0] - k_phi[0] * (e1_dot * g1[0] + phi1 * h1v[0] + e2_dot * g2[0]
+                                       + phi2 * h2v[0]),
+        speed * t_dot[1] - k_phi[1] * (e1_dot * g1[1] + phi1 * h1v[1] + e2_dot * g2[1]
+                                       + phi2 * h2v[1]),
+        speed * t_dot[2] - k_phi[2] * (e1_dot * g1[2] + phi1 * h1v[2] + e2_dot * g2[2]
+                                       + phi2 * h2v[2]))
     v_d, v_d_dot = _saturated(v_d, v_d_dot, gains.max_speed)
     return _bounded_setpoint(v_d, v_d_dot, phi1, phi2, speed - dot(t, v),
                              frame.near_singular)
