@@ -64,10 +64,12 @@ def start_round(index: int, bag: Path, directory: Path) -> list[tuple[NodeProces
     player_env = subprocess_environment(next_domain_id())  # its poses must not enter the loop
     common = ["--ros-args", "--params-file", str(CONFIG)]
     arguments = {
+        # The recorder is a reader of every output (as sim.launch.py sets it up): the plant
+        # waits for it, each controller holds its first answer until it is matched.
         "plant": [*common, "-p", "duration:=1.0", "-p", "wait_for_subscribers:=3"],
-        "trajectory_manager": common,
-        "translational_controller": common,
-        "attitude_controller": common,
+        "trajectory_manager": [*common, "-p", "wait_for_subscribers:=2"],
+        "translational_controller": [*common, "-p", "wait_for_subscribers:=2"],
+        "attitude_controller": [*common, "-p", "wait_for_subscribers:=2"],
         "recorder": ["-o", str(directory / f"bag{index}")],
         "player": [str(bag), "--loop", "--rate", "2"],
     }

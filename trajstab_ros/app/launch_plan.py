@@ -132,7 +132,10 @@ def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: st
     the planar presets). The plant's ``wait_for_subscribers`` is raised to the number of
     plant/pose subscribers of this launch (trajectory manager, attitude controller,
     recorder; plant/twist has those and the translational controller), so t_0 goes out
-    only when all of them, the recorder included, are matched.
+    only when all of them, the recorder included, are matched. With a recorder, the
+    controllers' ``wait_for_subscribers`` is 2 (their downstream node and the recorder):
+    each holds its first answer until the recorder's subscription is matched too, or the
+    volatile chain would not deliver it (t_0 waits for them: the plant times out no t_0).
     """
     scenario_file = resolve_scenario(scenario, config_dir)
     files = [scenario_file]
@@ -163,10 +166,14 @@ def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: st
     elif schema.ATTITUDE_CONTROLLER in per_node:
         raise LaunchArgumentError("overrides: this scenario runs no attitude_controller "
                                   "(the plant's expect_torque is false)")
+    # Readers of each controller output in this launch: the downstream node, the recorder.
+    extra_controller: dict[str, Any] = {"wait_for_subscribers": 1 + record}
     nodes = []
     for name in names:
-        extra = {**per_node.get(name, {}),
-                 **(extra_plant if name == schema.PLANT else {}), **sim_time}
+        if name == schema.PLANT:  # (a smaller wish than the listeners is raised)
+            extra = {**per_node.get(name, {}), **extra_plant, **sim_time}
+        else:  # (a user's own value wins)
+            extra = {**extra_controller, **per_node.get(name, {}), **sim_time}
         nodes.append(NodeSpec(name, [*map(str, files), extra]))
     if record:
         nodes.append(NodeSpec("recorder", [sim_time], ["-o", bag.strip()] if bag.strip()

@@ -215,8 +215,9 @@ DIAGNOSTICS_PERIOD = ParamSpec(
 OUTPUT_SUBSCRIBERS = ParamSpec(
     "wait_for_subscribers", "integer", 0,
     "hold the first answer until every subscription the graph shows on the node's command "
-    "or setpoint topics is matched, and at least this many are (e.g. the plant and a "
-    "recorder, for a node restarted mid-run)", low=0, high=1000, read_only=True)
+    "or setpoint topics is matched, and at least this many are (e.g. 2: the plant or the "
+    "translational controller, and a recorder in another process; trajectory/error, which "
+    "no node reads, needs one less)", low=0, high=1000, read_only=True)
 
 
 # --- the static parameters of each node ----------------------------------------------------

@@ -104,8 +104,9 @@ class OutputGate:
     are volatile, so a subscription matched after a sample was sent never gets it (the
     plant would wait for the command, a bag would miss it). ``ready()`` is true once every
     publisher has as many matched subscriptions as the graph shows for its topic, and each
-    of ``publishers`` at least ``minimum`` (``observed`` publishers: no minimum, e.g. a
-    topic only recorders read); it then stays open (one check per answer until then, none
+    of ``publishers`` at least ``minimum`` (``observed`` publishers, topics only recorders
+    read, at least ``minimum`` - 1: the readers of every output but the downstream node);
+    it then stays open (one check per answer until then, none
     after). With ``minimum`` > 0 (a restart that must lose nothing) the gate opens only
     ``settle`` wall s after the publishers first saw enough subscriptions: each subscriber
     matches the new publisher on its own side independently, a moment later or earlier.
@@ -122,7 +123,7 @@ class OutputGate:
                  settle: float = 0.05) -> None:
         self._node = node
         self._required = {publisher: minimum for publisher in publishers}
-        self._required.update({publisher: 0 for publisher in observed})
+        self._required.update({publisher: max(0, minimum - 1) for publisher in observed})
         self.minimum = minimum
         self._answer = answer
         self._poll_period = poll_period

@@ -290,7 +290,11 @@ class PlantNode(Node):
             return  # t_k is not out yet: no command can be late
         waited = time.monotonic() - self._published_at
         timeout = self._config.command_timeout
-        if self._waiting and waited > timeout:
+        # t_0 waits as long as it takes: its answers come once every node's outputs are
+        # matched (their wait_for_subscribers), which on a loaded machine can take longer
+        # than a command timeout; holding a command at t_0 would only step a run that is
+        # still starting.
+        if self._waiting and self._k > 0 and waited > timeout:
             missing = [name for name in self._expected() if name not in self._received]
             self.stats.timeouts += 1
             # One message per episode (the stamp and counts are in the values), so a dead
