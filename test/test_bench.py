@@ -71,11 +71,15 @@ def test_bad_arguments_are_refused(args, reason, tmp_path) -> None:
     assert "Traceback" not in result.stderr
 
 
-def test_unwritable_output_is_a_clear_error(tmp_path) -> None:
+def test_unwritable_output_is_a_clear_error(tmp_path, capsys) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("")
-    code = bench_main(["--cases", "bag", "--quick", "--out", str(blocker / "bench.json")])
+    out = blocker / "bench.json"
+    code = bench_main(["--cases", "bag", "--quick", "--out", str(out)])
     assert code == 1
+    errors = [line for line in capsys.readouterr().err.splitlines()
+              if line.startswith("trajstab bench: error:")]
+    assert len(errors) == 1 and f"cannot write {out}" in errors[0], errors
 
 
 def test_a_domain_in_use_is_refused(ros_context, domain_id) -> None:

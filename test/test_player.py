@@ -144,6 +144,12 @@ def test_player_delivers_every_message_once_in_order_at_scaled_times(spinner, tm
     assert [p.due_offset for p in player.played] == \
         [(t - T0) / 1e9 / 4.0 for t in log_times]
     assert all(p.sent_offset >= p.due_offset for p in player.played)
+    # ... and not much after: the player sleeps until each due time, then publishes. On this
+    # 2-core machine the lateness measured 0.15-0.3 ms median, 1-2.7 ms worst (2026-12-16,
+    # load 1-4); 3 ms for the median and 50 ms for the worst (a scheduler stall) still fail
+    # a player that sleeps a tick too long or drifts (the 15 messages span 75 ms).
+    lateness = sorted(p.sent_offset - p.due_offset for p in player.played)
+    assert lateness[len(lateness) // 2] < 0.003 and lateness[-1] < 0.05, lateness
     # Per topic the receive order is the publish order (stamps ascending as in the bag).
     stamps = [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec for p in poses]
     assert stamps == [T0 + t for t in POSE_TIMES]
