@@ -34,8 +34,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 
 from trajstab_ros.contract import codec, qos
+from trajstab_ros.core import attitude, scenarios
 from trajstab_ros.core import plant as rigid_body
-from trajstab_ros.core import scenarios
 from trajstab_ros.core.config import ConfigError, loop_config_from_parameters
 from trajstab_ros.core.reference import LoopDiverged, run_discrete
 from trajstab_ros.nodes.diagnostics import DiagnosticsReporter
@@ -325,6 +325,24 @@ def test_dead_controller_in_lockstep_holds_the_command_then_the_loop_resumes(spi
     # Every missing answer was a held step; the stamp the new node answered first may have
     # timed out just before (then its answer came late and was ignored).
     assert len(missing) <= plant.stats.timeouts <= len(missing) + 1
+    # Every state of the gap is the core's RK4 step from the one before under the held
+    # force (the last one the dead controller sent) and the torque the attitude controller
+    # answered for it: held at every step, not only where it was looked at (a zero or a
+    # stale force would move the velocity by |F|/m·dt ≈ 1e-3 m/s a step).
+    config = loop_config_from_parameters(parameters).plant
+    held = listener.values("control/force")[forces.index(missing[0] - DT_NS), :3]
+    pose, twist = listener.values("plant/pose"), listener.values("plant/twist")
+    torque = listener.values("control/torque")[:, 3:6]
+    for k in (stamp // DT_NS for stamp in missing):
+        rotation = attitude.quat_to_matrix(pose[k, 3:7])
+        state = rigid_body.RigidBodyState(pose[k, :3], twist[k, :3], pose[k, 3:7],
+                                          rotation.T @ twist[k, 3:6])
+        after = rigid_body.measure(rigid_body.step(state, config.params, held, torque[k],
+                                                   config.dt))
+        np.testing.assert_allclose(pose[k + 1, :3], after.position, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(twist[k + 1, :3], after.linear_velocity, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(twist[k + 1, 3:6], after.angular_velocity, rtol=0,
+                                   atol=1e-9)
 
     assert_one_episode(listener, "plant: command_timeout", ERROR, "no control/force",
                        "command_timeout = 0.2 s", "last command held")
