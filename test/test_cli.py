@@ -119,6 +119,32 @@ def q1_distance(p: np.ndarray, segment: str) -> np.ndarray:
     return np.abs((x - cx) ** 2 + (y - cy) ** 2 - r**2) / np.hypot(2 * (x - cx), 2 * (y - cy))
 
 
+#: ṡ_des of each run (the seed's: 2 and 5 for Q1, 5 for Q2, 1 for Q3).
+SPEED = {"q1": 2.0, "q1_fast": 5.0, "q2": 5.0, "q3": 1.0}
+
+
+def seed_errors(p: np.ndarray, v: np.ndarray, segment: str, scenario: str) -> np.ndarray:
+    """(φ1, φ2, ṡ_des − ṡ) from position and velocity with the seed's own definitions,
+    typed from the seed: Q1's φ1, φ2, φ3 and ṡ = ψ̇ = φ_y ẋ − φ_x ẏ (the first row of its
+    J_i); Q2/Q3's φ1 = x² + y² − 400, φ2 = y + z − 10 and ṡ = (∇φ1 × ∇φ2)ᵀ q̇ / ‖∇φ1 × ∇φ2‖
+    (the first row of its J(q))."""
+    x, y, z = p.T
+    if scenario in ("q2", "q3"):
+        phi1, phi2 = x**2 + y**2 - 400, y + z - 10
+        grad1 = np.stack([2 * x, 2 * y, 0 * x], axis=1)
+        tangent = np.cross(grad1, np.tile([0.0, 1.0, 1.0], (len(p), 1)))
+        along = np.einsum("ij,ij->i", tangent, v) / np.linalg.norm(tangent, axis=1)
+        return np.stack([phi1, phi2, SPEED[scenario] - along], axis=1)
+    if segment == "phi2":
+        a = np.pi / 3
+        phi, phi_x, phi_y = -np.sin(a) * x + np.cos(a) * y + 1.4, -np.sin(a), np.cos(a)
+    else:
+        cx, cy, r = (-7.0, -5.0, 2.5) if segment == "phi1" else (10.0, 10.0, 6.0)
+        phi, phi_x, phi_y = (x - cx) ** 2 + (y - cy) ** 2 - r**2, 2 * (x - cx), 2 * (y - cy)
+    along = phi_y * v[:, 0] - phi_x * v[:, 1]
+    return np.stack([phi, 0 * x, SPEED[scenario] - along], axis=1)
+
+
 def independent_metrics(topics: dict[str, list[tuple[int, object]]], scenario: str) -> dict:
     """The metric definitions of the report, recomputed from decoded messages."""
     pose = {_stamp(m): m for _, m in topics["/plant/pose"]}
@@ -128,8 +154,9 @@ def independent_metrics(topics: dict[str, list[tuple[int, object]]], scenario: s
     t = np.array(stamps) / 1e9
     position = np.array([[pose[s].pose.position.x, pose[s].pose.position.y,
                           pose[s].pose.position.z] for s in stamps])
-    speed = np.array([np.linalg.norm([twist[s].twist.linear.x, twist[s].twist.linear.y,
-                                      twist[s].twist.linear.z]) for s in stamps])
+    velocity = np.array([[twist[s].twist.linear.x, twist[s].twist.linear.y,
+                          twist[s].twist.linear.z] for s in stamps])
+    speed = np.linalg.norm(velocity, axis=1)
     phi = np.array([[error[s].vector.x, error[s].vector.y, error[s].vector.z] for s in stamps])
     segment_msgs = sorted(topics["/trajectory/segment"], key=lambda item: item[0])
     names = [msg.data for _, msg in segment_msgs]
@@ -157,6 +184,11 @@ def independent_metrics(topics: dict[str, list[tuple[int, object]]], scenario: s
     segments = []
     for name in dict.fromkeys(names):
         rows = np.flatnonzero(active == name)
+        # What the trajectory manager published is the seed's φ and speed error of the state
+        # (not taken on trust: a wrong φ or ṡ in the law's code would differ here).
+        np.testing.assert_allclose(
+            phi[rows], seed_errors(position[rows], velocity[rows], name, scenario),
+            rtol=1e-9, atol=1e-9, err_msg=name)
         e = np.hypot(phi[rows, 0], phi[rows, 1])
         d = (space_curve_distance(position[rows]) if scenario in ("q2", "q3")
              else q1_distance(position[rows], name))
