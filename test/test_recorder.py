@@ -367,3 +367,50 @@ def test_a_recorder_process_records_every_sample_of_a_full_speed_lockstep_run(
     everything = [k * DT_NS for k in range(samples)]
     for topic in absolute:
         assert stamps[topic] == everything, topic
+
+
+def test_a_recorder_process_killed_mid_run_leaves_a_readable_prefix(
+        spinner, tmp_path, subprocess_env, processes) -> None:
+    """SIGKILL the ``recorder`` executable while it records a live lockstep graph: no
+    finalisation runs, yet the bag (metadata rewritten after every flushed chunk, the file
+    read with ``recover``) holds, per chain topic, every stamp from 0 up to where it got,
+    once each, with no gap."""
+    from conftest import NodeProcess
+
+    from trajstab_ros.core import scenarios
+    from trajstab_ros.nodes.graph import build_graph, run_lockstep
+
+    bag = tmp_path / "bag"
+    namespace = f"/killed_{os.getpid()}"
+    recorder = NodeProcess("recorder", ["-o", str(bag), "--topics", *RECORDED,
+                                        "--flush-period", "0.1", "--chunk-size", "4096",
+                                        "--ros-args", "-r", f"__ns:={namespace}"],
+                           subprocess_env, tmp_path)
+    processes.append(recorder)
+    watcher = make_node(spinner, "watcher")
+    absolute = [f"{namespace}/{topic}" for topic in RECORDED]
+    assert spinner.spin_until(lambda: all(watcher.count_subscribers(t) >= 1 for t in absolute),
+                              timeout=60.0), recorder.stderr
+    parameters = {node: dict(values) for node, values in scenarios.get_scenario("q2")
+                  .with_parameters({"plant": {"duration": 3.0}}).parameters.items()}
+    parameters["plant"]["wait_for_subscribers"] = 4  # TM, attitude, collector, recorder
+    graph = build_graph(spinner.context, parameters, namespace=namespace)
+    for node in graph.nodes:
+        spinner.add(node)
+    # Killed once a chunk is on disk and while the run goes on (3000 states: below the 5000
+    # samples after which the writers would wait for the dead reader).
+    # (step count first: reading the metadata on every spin would pace the run)
+    assert spinner.spin_until(lambda: graph.plant.step_count > 300 and flushed_count(bag) > 0,
+                              timeout=60.0), (flushed_count(bag), graph.plant.step_count)
+    recorder.popen.send_signal(signal.SIGKILL)
+    assert not graph.plant.finished  # mid-run
+    assert recorder.wait(timeout=10.0) == -signal.SIGKILL
+    run = run_lockstep(graph, spinner.executor, timeout=60.0)
+    assert run.failure is None
+
+    stamps: dict[str, list[int]] = {topic: [] for topic in absolute}
+    for message in BagReader(bag, recover=True).messages():
+        stamps[message.topic].append(codec.decode_stamp(message.data))
+    assert sum(map(len, stamps.values())) >= flushed_count(bag) > 0
+    for topic, got in stamps.items():
+        assert got == [k * DT_NS for k in range(len(got))], topic  # a prefix, no gap
