@@ -690,13 +690,20 @@ def test_diagnostics_reporter_publishes_an_episode_once_and_clears_it(spinner) -
 
 
 anything = st.floats(allow_nan=True, allow_infinity=True, width=64)
+# Mostly plausible values, so both outcomes (refused, accepted) are drawn often.
+value = st.one_of(anything, st.floats(-1e3, 1e3))
+unit = st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(
+    lambda v: math.hypot(*v) > 0.1).map(lambda v: [x / math.hypot(*v) for x in v])
+# Unit quaternions scaled by 1 + ε, |ε| up to 3e-6: either side of the 1e-6 tolerance.
+scaled_unit = st.tuples(unit, st.floats(-3e-6, 3e-6)).map(
+    lambda qe: [x * (1.0 + qe[1]) for x in qe[0]])
 
 
 @settings(max_examples=300, deadline=None)
-@given(position=st.lists(anything, min_size=3, max_size=3),
-       quaternion=st.lists(anything, min_size=4, max_size=4),
-       velocity=st.lists(anything, min_size=3, max_size=3),
-       angular=st.lists(anything, min_size=3, max_size=3))
+@given(position=st.lists(value, min_size=3, max_size=3),
+       quaternion=st.one_of(st.lists(anything, min_size=4, max_size=4), unit, scaled_unit),
+       velocity=st.lists(value, min_size=3, max_size=3),
+       angular=st.lists(value, min_size=3, max_size=3))
 def test_state_adapter_rejects_or_returns_finite_unit_states(position, quaternion, velocity,
                                                              angular) -> None:
     pose, twist = PoseStamped(), TwistStamped()
@@ -706,11 +713,20 @@ def test_state_adapter_rejects_or_returns_finite_unit_states(position, quaternio
     v, w = twist.twist.linear, twist.twist.angular
     v.x, v.y, v.z = velocity
     w.x, w.y, w.z = angular
+    # What must be refused, decided here: a non-finite value anywhere, an orientation whose
+    # norm is off 1 by more than 1e-6; the error names the first bad field, in this order.
+    fields = {"pose.position": position, "pose.orientation": quaternion,
+              "twist.linear": velocity, "twist.angular": angular}
+    bad = [name for name, values in fields.items()
+           if not all(map(math.isfinite, values))
+           or (name == "pose.orientation" and not abs(math.hypot(*values) - 1.0) <= 1e-6)]
     try:
         measurement = conversions.measurement_from_msgs(pose, twist)
     except conversions.InvalidMessage as error:
-        assert str(error).startswith(("pose.", "twist.")), str(error)
+        assert bad, f"a valid state was refused: {error}"
+        assert str(error).startswith(bad[0]), (str(error), bad)
         return
+    assert not bad, f"a state with bad {bad} was accepted"
     for vector in (measurement.position, measurement.quaternion,
                    measurement.linear_velocity, measurement.angular_velocity):
         assert np.all(np.isfinite(vector))
