@@ -19,6 +19,7 @@ from rclpy.task import Future
 
 from trajstab_ros.contract import codec, ports, topics
 from trajstab_ros.contract.topics import Topic
+from trajstab_ros.nodes.lockstep import OutputGate
 
 FRAME = "world"
 
@@ -77,6 +78,10 @@ class _Outgoing:
             self._zeros = (0.0,) * codec.doubles_of(topic)
 
     @property
+    def publisher(self):
+        return self._publisher
+
+    @property
     def subscriptions(self) -> int:
         return self._publisher.get_subscription_count()
 
@@ -93,7 +98,10 @@ class _Outgoing:
 
 
 class _FloorNode(Node):
-    """Answers each stamp once all ``inputs`` arrived: ``outputs`` sent with that stamp."""
+    """Answers each stamp once all ``inputs`` arrived: ``outputs`` sent with that stamp. The
+    first answer waits, as the real nodes' (``nodes.lockstep.OutputGate``), until the
+    outputs' publishers are matched: in another process a volatile sample sent before the
+    plant's subscription matched would be lost and the run would stall at t_0."""
 
     def __init__(self, name: str, context, wire: _Wire, inputs: tuple[Topic, ...],
                  outputs: tuple[Topic, ...]) -> None:
@@ -101,20 +109,26 @@ class _FloorNode(Node):
         self._wire = wire
         self._join = _StampJoin(len(inputs))
         self._outputs = [_Outgoing(self, topic, wire) for topic in outputs]
+        self._gate = OutputGate(self, [output.publisher for output in self._outputs], 0,
+                                self._answer)
         for topic in inputs:
             ports.subscription(self, topic, self._on_input, raw=wire.raw)
 
     def _on_input(self, message: Any) -> None:
         stamp = self._wire.stamp_of(message)
         if self._join.arrived(self._wire.key(stamp)):
-            for output in self._outputs:
-                output.send(stamp)
+            self._gate.submit(stamp)
+
+    def _answer(self, stamp: Any) -> None:
+        for output in self._outputs:
+            output.send(stamp)
 
 
 class FloorPlant(Node):
     """Publishes pose, twist, /clock for t_k; steps when force and torque for t_k are in,
     until ``steps`` steps. Starts, as the real plant, once the controllers' publishers and
-    two listeners of each state topic are matched."""
+    every listener of the state topics are matched (plant/pose: trajectory manager and
+    attitude controller; plant/twist: those and the translational controller)."""
 
     def __init__(self, context, wire: _Wire, steps: int, dt_ns: int) -> None:
         super().__init__("plant", context=context)
@@ -141,7 +155,7 @@ class FloorPlant(Node):
             return
         if (ports.count_publishers(self, topics.FORCE) >= 1
                 and ports.count_publishers(self, topics.TORQUE) >= 1
-                and self._pose.subscriptions >= 2 and self._twist.subscriptions >= 2):
+                and self._pose.subscriptions >= 2 and self._twist.subscriptions >= 3):
             self.started = True
             self._publish()
 
