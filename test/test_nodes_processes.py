@@ -7,6 +7,8 @@ round of bad configurations, each with all processes started at once.
 from __future__ import annotations
 
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -116,7 +118,13 @@ def test_every_node_exits_cleanly_on_sigint_and_sigterm(
     for (_, sig), process in started.items():
         process.popen.send_signal(sig)
     for (name, sig), process in started.items():
-        code = process.wait(timeout=15.0)
+        try:
+            code = process.wait(timeout=15.0)
+        except subprocess.TimeoutExpired:  # where it hangs, for the report
+            stack = subprocess.run([str(Path(sys.executable).parent / "py-spy"), "dump",
+                                    "--native", "--pid", str(process.popen.pid)],
+                                   capture_output=True, text=True, timeout=60).stdout
+            raise AssertionError(f"{name} did not exit on {sig.name}:\n{stack}") from None
         assert code == 0, (name, sig.name, process.stderr)
         assert "Traceback" not in process.stderr, (name, sig.name, process.stderr)
 
