@@ -268,22 +268,22 @@ def decode_clock(data: bytes) -> int | None:
 
 # ---------------------------------------------------------------- what the values mean
 
-def checked_vector(values, field: str) -> np.ndarray:
-    """Three values (x, y, z) -> array (3,); InvalidMessage naming ``field`` if not finite."""
+def _checked(values, field: str, problem_of) -> np.ndarray:
     array = np.array(values, dtype=float)
-    problem = vector_problem(array, field)
+    problem = problem_of(array, field)
     if problem:
         raise InvalidMessage(problem)
     return array
 
 
+def checked_vector(values, field: str) -> np.ndarray:
+    """Three values (x, y, z) -> array (3,); InvalidMessage naming ``field`` if not finite."""
+    return _checked(values, field, vector_problem)
+
+
 def checked_quaternion(values, field: str) -> np.ndarray:
     """Four values (x, y, z, w) -> array; InvalidMessage if not finite or not unit."""
-    q = np.array(values, dtype=float)
-    problem = quaternion_problem(q, field)
-    if problem:
-        raise InvalidMessage(problem)
-    return q
+    return _checked(values, field, quaternion_problem)
 
 
 def require_finite(values: np.ndarray, what: str) -> np.ndarray:
