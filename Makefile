@@ -21,7 +21,7 @@ venv: $(VENV)/.installed
 $(VENV)/.installed: setup.py setup.cfg package.xml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[ros,test]'
+	$(BIN)/python -m pip install --quiet -e '.[ros,sweep,live,test]'
 	touch $@
 
 # Not dependencies of the package: the tests that drive it with the real tools skip without

@@ -51,6 +51,17 @@ setup(
             "ros-jazzy-rclpy[fastrtps]==7.1.6",
             "ros-jazzy-common-interfaces==5.3.6",
         ],
+        # trajstab sweep / tune: many runs on a Dask cluster, results as Parquet tables.
+        "sweep": [
+            "dask[distributed]>=2024.8",
+            "optuna>=4.0",
+            "pandas>=2.2",
+            "pyarrow>=16",
+        ],
+        # trajstab run --live and the live_view node: the Foxglove WebSocket server.
+        "live": [
+            "foxglove-sdk>=0.14",
+        ],
         "test": [
             "pytest>=8",
             "pytest-timeout>=2.3",
