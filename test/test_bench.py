@@ -17,6 +17,7 @@ from conftest import next_domain_id
 
 from trajstab_ros.app.processes import domain_after
 from trajstab_ros.bench import harness, metrics, profile_step
+from trajstab_ros.bench.baseline import BASELINE_COMMIT
 from trajstab_ros.bench.cli import main as bench_main
 
 
@@ -56,6 +57,15 @@ def test_quick_benchmark_writes_every_field(tmp_path, subprocess_env, domain_id)
         document["executors"][metrics.EVENTS]["lockstep_inprocess_steps_per_s"]
     assert document["settings"]["quick"] is True and document["settings"]["repeats"] == 1
     assert all(len(series) == 1 for series in document["samples"].values())
+    # The issue-14 ratios are what they say, from the same round's figures.
+    samples = {key: series[0] for key, series in document["samples"].items()}
+    assert document["inprocess_over_raw_floor"] == pytest.approx(
+        samples[f"{metrics.EVENTS}/lockstep_inprocess_steps_per_s"]
+        / samples["floor_raw_steps_per_s"], rel=1e-12)
+    baseline = document["settings"]["baseline"]
+    assert baseline["commit"] == BASELINE_COMMIT
+    assert document["monolithic_speedup_vs_baseline"] == pytest.approx(
+        samples["monolithic_cpu_steps_per_s"] / baseline["monolithic_steps_per_s"], rel=1e-12)
 
 
 @pytest.mark.parametrize("args, reason", [

@@ -8,7 +8,8 @@ in-process cases and bag writing), ``multiprocess`` (the cases with node process
 ``main``), ``profile_step`` (where a step's time goes, py-spy).
 
 Cases (JSON field names):
-- ``monolithic_steps_per_s``: ``core.reference.run_discrete``, no ROS.
+- ``monolithic_steps_per_s``: ``core.reference.run_discrete``, no ROS (and
+  ``monolithic_cpu_steps_per_s``: the same run in the process's CPU time).
 - ``floor_steps_per_s``: the same topic graph (same message types, QoS, fan-out, lockstep
   pairing by stamp) with bare nodes that compute nothing: the cost of the middleware alone.
 - ``lockstep_inprocess_steps_per_s``: the four real nodes in one process, one executor.
@@ -25,6 +26,10 @@ Cases (JSON field names):
 - ``bag_write_msgs_per_s``: ``BagWriter.write`` of the chain's serialized messages.
 - ``floor_over_inprocess``, ``monolithic_over_inprocess``: ratios, taken per round (both
   runs close in time on a shared machine) and reported as the median over rounds.
+- ``inprocess_over_raw_floor``: the in-process lockstep rate over the raw floor's (issue
+  14: the nodes' own work against the middleware's; 0.5 = as much again as the middleware).
+- ``monolithic_speedup_vs_baseline``: ``monolithic_steps_per_s`` over the figure recorded in
+  ``bench.baseline`` (its commit, machine and date are in the JSON's settings).
 The in-process cases run under each executor tried (EventsExecutor, which the node
 executables use and which the top-level fields report, and SingleThreadedExecutor);
 results are under ``executors``.

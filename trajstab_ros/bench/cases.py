@@ -11,17 +11,18 @@ from pathlib import Path
 from trajstab_ros.bench.harness import lockstep_rate, scenario_parameters, session
 
 
-def bench_monolithic(duration: float) -> float:
-    """Steps/s of core.reference.run_discrete on the Q2 preset."""
+def bench_monolithic(duration: float) -> tuple[float, float]:
+    """Steps/s of core.reference.run_discrete on the Q2 preset: in wall time, and in the
+    process's CPU time (what ``bench.baseline`` recorded; steadier on a shared machine)."""
     from trajstab_ros.core.config import loop_config_from_parameters
     from trajstab_ros.core.reference import run_discrete
 
     steps = int(round(duration / 0.001))
     loop = loop_config_from_parameters(scenario_parameters(steps))
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     run = run_discrete(loop, duration)
-    wall = time.perf_counter() - start
-    return (len(run) - 1) / wall
+    wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
+    return (len(run) - 1) / wall, (len(run) - 1) / cpu
 
 
 def bench_floor(executor_name: str, steps: int, domain_id: int, raw: bool = False) -> float:

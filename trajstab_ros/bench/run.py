@@ -15,6 +15,11 @@ from pathlib import Path
 from typing import Any
 
 from trajstab_ros.app.processes import domain_after
+from trajstab_ros.bench.baseline import (
+    BASELINE_COMMIT,
+    BASELINE_MEASURED,
+    BASELINE_MONOLITHIC_STEPS_PER_S,
+)
 from trajstab_ros.bench.cases import (
     bench_bag_write,
     bench_floor,
@@ -104,8 +109,9 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
         return value
 
     if "monolithic" in cases:
-        measure("monolithic_steps_per_s", lambda: bench_monolithic(sizes.monolithic_duration),
-                "steps/s")
+        wall_rate, cpu_rate = bench_monolithic(sizes.monolithic_duration)
+        measure("monolithic_steps_per_s", lambda: wall_rate, "steps/s")
+        measure("monolithic_cpu_steps_per_s", lambda: cpu_rate, "steps/s (CPU time)")
     for executor in options.executors:
         prefix = f"{executor}/"
         if "floor" in cases:
@@ -132,8 +138,14 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
             samples.add(prefix + "floor_over_inprocess", floor / inprocess)
     monolithic = samples.last("monolithic_steps_per_s")
     events_inprocess = samples.last(f"{EVENTS}/lockstep_inprocess_steps_per_s")
+    if "monolithic" in cases:
+        samples.add("monolithic_speedup_vs_baseline",  # CPU time, as the baseline
+                    samples.last("monolithic_cpu_steps_per_s") / BASELINE_MONOLITHIC_STEPS_PER_S)
     if "monolithic" in cases and "inprocess" in cases and EVENTS in options.executors:
         samples.add("monolithic_over_inprocess", monolithic / events_inprocess)
+    if "floor" in cases and "inprocess" in cases and EVENTS in options.executors:
+        samples.add("inprocess_over_raw_floor",
+                    events_inprocess / samples.last("floor_raw_steps_per_s"))
     if "multiprocess" in cases:
         multiprocess = measure("lockstep_multiprocess_steps_per_s", lambda: bench_multiprocess(
             sizes.multiprocess_steps, multiprocess_domain, work), "steps/s")
@@ -184,5 +196,8 @@ def _document(options: BenchOptions, sizes: Sizes, samples: Samples,
         "cpu_count": os.cpu_count(), "python": sys.version.split()[0],
         "rmw_implementation": os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
         "wall_s": wall,
+        "baseline": {"commit": BASELINE_COMMIT,
+                     "monolithic_steps_per_s": BASELINE_MONOLITHIC_STEPS_PER_S,
+                     "measured": BASELINE_MEASURED},
     }
     return document
