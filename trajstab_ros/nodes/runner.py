@@ -5,7 +5,8 @@ Console scripts enter through the functions at the bottom of this module (``plan
 rclpy, numpy or the node's module are imported, so a signal at any moment after the
 interpreter started the script ends the process cleanly with exit code 0 and no traceback.
 Once the executable's ``main()`` has returned, further SIGINT/SIGTERM are ignored (see
-``StopSignals.ignore_from_now``): a second Ctrl-C cannot turn a clean stop into -SIGINT.
+``StopSignals.ignore_from_now``): a second Ctrl-C cannot turn a clean stop into -SIGINT; the
+process then ends with ``os._exit`` (see ``_exit_after_clean_shutdown``).
 
 Why not rclpy's own handlers: they shut the Context down from a signal thread while the
 executor may be inside a callback that uses it (the plant's 10 ms watchdog queries the
@@ -260,12 +261,35 @@ def _entry(module: str) -> Callable[[], int]:
         try:
             import importlib
 
-            return int(importlib.import_module(module).main() or 0)
+            code = int(importlib.import_module(module).main() or 0)
         finally:
             STOP.ignore_from_now()
+        _exit_after_clean_shutdown(code)
+        return code  # not reached
 
     main.__doc__ = f"Entry point: ``{module}.main()`` with the stop handlers installed first."
     return main
+
+
+def _exit_after_clean_shutdown(code: int) -> None:
+    """End the process now: the node's work is complete (bag finalised, node destroyed,
+    Context shut down, see ``run_node``), so skip the interpreter's finalization and the C++
+    libraries' static destructors.
+
+    That tear-down is where Fast DDS is known to hang at exit (its DomainParticipantFactory
+    and shared-memory watchdog singletons joining threads; e.g. eProsima/Fast-DDS#1921). In
+    about 1 of 8 CI runs here a node signalled with eleven others at once had not exited 15 s
+    later; where it hung was not captured (test_nodes_processes now dumps the native stack if
+    it happens again), and this is the one part of the exit that is neither ours nor needed.
+    Only an exception from main() takes the ordinary exit path (its traceback is printed)."""
+    import os
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can be said
+            pass
+    os._exit(code)
 
 
 plant = _entry("trajstab_ros.nodes.plant")
