@@ -139,3 +139,44 @@ def test_sigint_mid_run_ends_everything_cleanly(ros2, whole_group: bool) -> None
         np.testing.assert_array_equal(
             np.sort(values), np.arange(len(values), dtype=np.int64) * DT_NS, topic)
     assert min(len(values) for values in stamps.values()) >= MID_RUN, stamps
+
+
+def _chain_bytes(bag: Path, topics: tuple[str, ...]) -> dict[str, dict[int, bytes]]:
+    """CDR bytes by header stamp of ``topics`` in ``bag``, read with ``rosbags``."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    found: dict[str, dict[int, bytes]] = {topic: {} for topic in topics}
+    with Reader(bag) as reader:
+        for connection, _, data in reader.messages():
+            if connection.topic in found:
+                stamp = typestore.deserialize_cdr(data, connection.msgtype).header.stamp
+                found[connection.topic][stamp.sec * 1_000_000_000 + stamp.nanosec] = data
+    return found
+
+
+def test_replay_launch_answers_every_recorded_state_as_the_loop_did(ros2) -> None:
+    """replay.launch.py with the run's own gains: the controllers, fed the recorded states by
+    the player, answer every stamp once with the very bytes the closed loop recorded, and
+    the launch ends by itself when the recorder has the last answer."""
+    run = ros2.directory / "run"
+    code = launch(ros2, "scenario:=q2", "duration:=1.0", f"bag:={run}").wait(
+        timeout=RUN_TIMEOUT)
+    assert code == 0
+    replay = ros2.directory / "replay"
+    process = ros2.start("launch", "trajstab_ros", "replay.launch.py", f"bag:={run}",
+                         f"out:={replay}", "scenario:=q2", "rate:=4.0", name="replay")
+    code = process.wait(timeout=RUN_TIMEOUT)
+    output = process.output
+    assert code == 0, output
+    assert_clean(output)
+    # the recorder ended by itself (holding the last answer); launch then stopped the rest
+    assert "[recorder-4]: process has finished cleanly" in output, output
+    assert "sending signal 'SIGINT' to process[recorder" not in output, output
+    answers = ("/trajectory/velocity_setpoint", "/trajectory/accel_setpoint",
+               "/trajectory/error", "/control/force", "/control/torque")
+    assert_every_stamp_once(replay, answers, 1000)
+    recorded, replayed = _chain_bytes(run, answers), _chain_bytes(replay, answers)
+    for topic in answers:
+        assert replayed[topic] == recorded[topic], topic

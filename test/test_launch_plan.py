@@ -11,6 +11,7 @@ from trajstab_ros.app.launch_plan import (
     parse_bool,
     parse_duration,
     parse_overrides,
+    replay_plan,
     resolve_scenario,
     sim_plan,
 )
@@ -142,3 +143,55 @@ def test_every_launched_executable_is_a_console_script() -> None:
     scripts = {entry.name for entry in metadata.distribution("trajstab_ros").entry_points
                if entry.group == "console_scripts"}
     assert set(executables(sim_plan("q2", CONFIG))) <= scripts
+
+
+def _state_bag(directory: Path, last_pose: int, last_twist: int) -> Path:
+    """A bag with plant/pose stamps 0..last_pose and plant/twist 0..last_twist (ms)."""
+    from trajstab_ros.bag import BagWriter
+    from trajstab_ros.contract import codec, topics
+
+    path = directory / "states"
+    with BagWriter(path) as writer:
+        for topic, last in ((topics.PLANT_POSE, last_pose), (topics.PLANT_TWIST, last_twist)):
+            writer.add_topic(topic.resolved(), topic.type)
+            for k in range(last + 1):
+                data = codec.encode(topic, k * 1_000_000, "world",
+                                    (0.0,) * codec.doubles_of(topic))
+                writer.write(topic.resolved(), data, k * 1_000_000)
+    return path
+
+
+@pytest.mark.parametrize(("scenario", "controllers", "pose", "twist", "answers"), [
+    ("q2", ["trajectory_manager", "translational_controller", "attitude_controller"], 2, 3, 5),
+    ("q1", ["trajectory_manager", "translational_controller"], 1, 2, 4),  # planar
+])
+def test_replay_plan_waits_for_every_reader_and_stops_at_the_last_state(
+        tmp_path, scenario, controllers, pose, twist, answers) -> None:
+    bag = _state_bag(tmp_path, last_pose=7, last_twist=5)  # the last whole state: 5 ms
+    plan = replay_plan(str(bag), scenario, CONFIG, out=str(tmp_path / "out"), rate="2",
+                       overrides="trajectory_manager.k_s:=20.0")
+    assert executables(plan) == [*controllers, "recorder", "player"]
+    extra = {node.executable: node.parameters[-1] for node in plan.nodes[:len(controllers)]}
+    assert extra["trajectory_manager"] == {"wait_for_subscribers": 2, "k_s": 20.0,
+                                           "answer_every_held_state": True}
+    assert extra["translational_controller"] == {"wait_for_subscribers": 1,
+                                                 "answer_every_held_state": True}
+    recorder = plan.node("recorder").arguments
+    assert recorder[-2:] == ["--until-stamp", "5000000"]
+    assert len(recorder[recorder.index("--topics") + 1:recorder.index("--until-stamp")]) \
+        == answers
+    player = plan.node("player").arguments
+    assert player[0] == str(bag) and player[player.index("--rate") + 1] == "2"
+    assert player[-2:] == [f"/plant/pose:={pose}", f"/plant/twist:={twist}"]
+
+
+@pytest.mark.parametrize(("arguments", "problem"), [
+    ({"bag": "nowhere"}, "no such bag"),
+    ({"rate": "0"}, "expected a positive playback factor"),
+    ({"overrides": "plant.dt:=0.002"}, "runs no plant"),
+])
+def test_bad_replay_arguments_are_refused(tmp_path, arguments, problem) -> None:
+    values = {"bag": str(_state_bag(tmp_path, 3, 3)), "rate": "1.0", "overrides": "",
+              **arguments}
+    with pytest.raises(LaunchArgumentError, match=problem):
+        replay_plan(values.pop("bag"), "q2", CONFIG, **values)

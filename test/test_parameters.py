@@ -122,7 +122,7 @@ def test_missing_required_segment_key_is_reported():
 def test_defaults_fill_in_and_ros_builtins_are_ignored():
     values = schema.validate_node("translational_controller", {"use_sim_time": True})
     assert values == {"mass": 2.3, "k_q": 7.0, "diagnostics_period": 1.0,
-                      "wait_for_subscribers": 0}
+                      "wait_for_subscribers": 0, "answer_every_held_state": False}
 
 
 def test_config_error_names_node_parameter_and_problem():

@@ -179,3 +179,94 @@ def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: st
         nodes.append(NodeSpec("recorder", [sim_time], ["-o", bag.strip()] if bag.strip()
                               else []))
     return SimPlan(scenario_file, nodes)
+
+
+def last_state_stamp(bag: str) -> int:
+    """The header stamp (ns) of the last state the bag holds both halves of (plant/pose and
+    plant/twist, root namespace): what the replayed nodes answer last."""
+    from trajstab_ros.bag import BagError, BagReader
+    from trajstab_ros.contract import codec, topics
+
+    path = Path(bag.strip()).expanduser()
+    if not bag.strip() or not path.exists():
+        raise LaunchArgumentError(f"bag '{bag}': no such bag (a directory with metadata.yaml "
+                                  "or an .mcap file)")
+    states = (topics.PLANT_POSE.resolved(), topics.PLANT_TWIST.resolved())
+    last: dict[str, int] = {}
+    try:
+        for message in BagReader(path).messages(states):
+            stamp = codec.decode_stamp(message.data)
+            last[message.topic] = max(stamp, last.get(message.topic, stamp))
+    except (BagError, codec.CdrError) as error:
+        raise LaunchArgumentError(f"bag '{bag}': {error}") from None
+    if len(last) < len(states):
+        raise LaunchArgumentError(f"bag '{bag}': holds no {' and '.join(states)} to replay")
+    return min(last.values())
+
+
+def replay_plan(bag: str, scenario: str, config_dir: Path, *, params: str = "",
+                overrides: str = "", out: str = "", rate: str = "1.0") -> SimPlan:
+    """The processes of ``replay.launch.py``: the recorded states of ``bag`` played into a
+    fresh trajectory manager and controllers (the scenario's gains, changed by ``params``
+    and ``overrides``; no plant), and a recorder of what they answer into ``out``.
+
+    Nothing is lost and the launch ends by itself: the player starts once every node that
+    reads plant/pose and plant/twist is subscribed (``--wait-for``, per topic); each node
+    holds its first answer until the recorder (and, for the trajectory manager, the
+    translational controller) is matched on its outputs; the recorder finishes once every
+    answer topic reached the bag's last state (``--until-stamp``), and its exit ends the
+    launch.
+    """
+    from trajstab_ros.contract import topics
+
+    try:
+        speed = float(rate)
+    except ValueError:
+        speed = -1.0
+    if not 0.0 < speed < float("inf"):
+        raise LaunchArgumentError(f"rate '{rate}': expected a positive playback factor")
+    if out.strip() and Path(out.strip()).expanduser().exists():
+        raise LaunchArgumentError(f"out '{out}': already exists (the recorder never "
+                                  "overwrites a bag)")
+    last = last_state_stamp(bag)
+    scenario_file = resolve_scenario(scenario, config_dir)
+    files = [scenario_file]
+    if params.strip():
+        extra = Path(params.strip()).expanduser()
+        if not extra.is_file():
+            raise LaunchArgumentError(f"params '{params}': no such file")
+        files.append(extra.resolve())
+    per_node = parse_overrides(overrides)
+    if schema.PLANT in per_node:
+        raise LaunchArgumentError("overrides: a replay runs no plant (the states come from "
+                                  "the bag)")
+    plant = _merged(files, {}).get(schema.PLANT, {})
+    attitude = bool(plant.get("expect_torque",
+                              schema.node_specs(schema.PLANT)["expect_torque"].default))
+    if not attitude and schema.ATTITUDE_CONTROLLER in per_node:
+        raise LaunchArgumentError("overrides: this scenario runs no attitude_controller "
+                                  "(the plant's expect_torque is false)")
+    # Readers of each node's outputs here: the trajectory manager's setpoints go to the
+    # translational controller and the recorder, the controllers' commands to the recorder.
+    readers = {schema.TRAJECTORY_MANAGER: 2, schema.TRANSLATIONAL_CONTROLLER: 1,
+               schema.ATTITUDE_CONTROLLER: 1}
+    names = [schema.TRAJECTORY_MANAGER, schema.TRANSLATIONAL_CONTROLLER]
+    answers = [topics.VELOCITY_SETPOINT, topics.ACCEL_SETPOINT, topics.PATH_ERROR,
+               topics.FORCE]
+    if attitude:
+        names.append(schema.ATTITUDE_CONTROLLER)
+        answers.append(topics.TORQUE)
+    nodes = [NodeSpec(name, [*map(str, files),
+                             {"wait_for_subscribers": readers[name],
+                              "answer_every_held_state": True, **per_node.get(name, {})}])
+             for name in names]
+    recorder = ["--topics", *(topic.resolved() for topic in answers), "--until-stamp", str(last)]
+    nodes.append(NodeSpec("recorder", [], (["-o", out.strip()] if out.strip() else [])
+                          + recorder))
+    # plant/pose: trajectory manager (+ attitude controller); plant/twist: and the
+    # translational controller
+    pose, twist = topics.PLANT_POSE.resolved(), topics.PLANT_TWIST.resolved()
+    nodes.append(NodeSpec("player", [], [
+        str(Path(bag.strip()).expanduser()), "--topics", pose, twist, "--rate", f"{speed:g}",
+        "--wait-for", f"{pose}:={1 + attitude}", f"{twist}:={2 + attitude}"]))
+    return SimPlan(scenario_file, nodes)

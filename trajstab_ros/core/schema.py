@@ -218,6 +218,15 @@ OUTPUT_SUBSCRIBERS = ParamSpec(
     "or setpoint topics is matched, and at least this many are (e.g. 2: the plant or the "
     "translational controller, and a recorder in another process; trajectory/error, which "
     "no node reads, needs one less)", low=0, high=1000, read_only=True)
+# What the held inputs get once the gate opens: in lockstep the newest (the plant awaits one
+# stamp; an answer to a state it moved past would be recorded but never applied); replaying
+# recorded states, every one (launch/replay.launch.py sets it).
+ANSWER_EVERY_HELD = ParamSpec(
+    "answer_every_held_state", "bool", False,
+    "while the first answer is held (wait_for_subscribers), keep every state received and "
+    "answer each, in order, once the outputs are matched (replay of recorded states); false: "
+    "only the newest (lockstep, where the plant awaits one state at a time)",
+    read_only=True)
 
 
 # --- the static parameters of each node ----------------------------------------------------
@@ -321,6 +330,7 @@ TRAJECTORY_SPECS: tuple[ParamSpec, ...] = (
               "needs at least one segment"),
     DIAGNOSTICS_PERIOD,
     OUTPUT_SUBSCRIBERS,
+    ANSWER_EVERY_HELD,
 )
 
 TRANSLATIONAL_SPECS: tuple[ParamSpec, ...] = (
@@ -331,6 +341,7 @@ TRANSLATIONAL_SPECS: tuple[ParamSpec, ...] = (
               "Q1: 7, Q2: 0, Q3: K_v/m", "1/s", low=0.0),
     DIAGNOSTICS_PERIOD,
     OUTPUT_SUBSCRIBERS,
+    ANSWER_EVERY_HELD,
 )
 
 ATTITUDE_SPECS: tuple[ParamSpec, ...] = (
@@ -349,6 +360,7 @@ ATTITUDE_SPECS: tuple[ParamSpec, ...] = (
               "attitude/setpoint overrides it", "rad", lengths=(3,)),
     DIAGNOSTICS_PERIOD,
     OUTPUT_SUBSCRIBERS,
+    ANSWER_EVERY_HELD,
 )
 
 NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {

@@ -112,16 +112,20 @@ class OutputGate:
     matches the new publisher on its own side independently, a moment later or earlier.
 
     ``submit(*inputs)`` calls ``answer(*inputs)`` at once when ready, else keeps the latest
-    inputs (in lockstep only the newest stamp is awaited) and answers them from a
-    ``poll_period`` (wall s) timer as soon as the gate opens, or after ``max_wait`` wall s
-    with a warning (a subscription that can never match must not stop the loop).
+    inputs (in lockstep only the newest stamp is awaited; an answer to a state the plant
+    stepped past would be recorded but never applied) or, with ``answer_every_held``, every
+    one in order (a player feeding recorded states may deliver many before the outputs are
+    matched, and each needs its answer); they are answered from a ``poll_period`` (wall s)
+    timer as soon as the gate opens, or after ``max_wait`` wall s with a warning (a
+    subscription that can never match must not stop the loop).
     """
 
     def __init__(self, node: Any, publishers: Sequence[Any], minimum: int,
                  answer: Callable[..., None], observed: Sequence[Any] = (),
                  poll_period: float = 0.01, max_wait: float = 10.0,
-                 settle: float = 0.05) -> None:
+                 settle: float = 0.05, answer_every_held: bool = False) -> None:
         self._node = node
+        self._answer_every_held = answer_every_held
         self._required = {publisher: minimum for publisher in publishers}
         self._required.update({publisher: max(0, minimum - 1) for publisher in observed})
         self.minimum = minimum
@@ -132,9 +136,8 @@ class OutputGate:
         self._matched_at: float | None = None  # wall time enough subscriptions were seen
         self._open = False
         self._since: float | None = None  # wall (monotonic) time of the first held answer
-        self._held: tuple[Any, ...] | None = None
+        self._held: deque[tuple[Any, ...]] = deque()  # inputs awaiting the gate, in order
         self._timer = None
-        self.held = 0  # answers given up because newer inputs superseded them
 
     def ready(self) -> bool:
         if self._open:
@@ -160,13 +163,14 @@ class OutputGate:
 
     def submit(self, *inputs: Any) -> None:
         if self.ready():
+            self._answer_held()  # (the poll timer may not have run since the gate opened)
             self._answer(*inputs)
             return
-        if self._held is not None:
-            self.held += 1
-        elif self._since is None:
+        if self._since is None:
             self._since = time.monotonic()
-        self._held = inputs
+        if not self._answer_every_held:
+            self._held.clear()  # superseded: only the newest state is awaited
+        self._held.append(inputs)
         if self._timer is None:
             from rclpy.clock import Clock, ClockType
 
@@ -178,9 +182,11 @@ class OutputGate:
             return
         self._timer.cancel()
         self._node.destroy_timer(self._timer)
-        inputs, self._held = self._held, None
-        if inputs is not None:
-            self._answer(*inputs)
+        self._answer_held()
+
+    def _answer_held(self) -> None:
+        while self._held:
+            self._answer(*self._held.popleft())
 
 
 class Outbox:

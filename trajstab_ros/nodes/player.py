@@ -106,6 +106,7 @@ class Player(Node):
         start_offset: float = 0.0,
         clock_hz: float | None = None,
         wait_for_subscribers: int = 0,
+        wait_for: Mapping[str, int] | None = None,
         recover: bool = False,
         record_log: bool = False,
         node_name: str = "player",
@@ -125,6 +126,8 @@ class Player(Node):
         self.loop = loop
         self.clock_hz = clock_hz
         self.wait_for_subscribers = wait_for_subscribers
+        # per bag topic: how many subscriptions to wait for (else wait_for_subscribers)
+        self.wait_for = {_absolute(topic): count for topic, count in (wait_for or {}).items()}
         self.record_log = record_log
         self.played: list[PlayedMessage] = []
         self.counts: dict[str, int] = {}
@@ -236,12 +239,13 @@ class Player(Node):
             self.done.set()
 
     def _wait_until_subscribed(self) -> bool:
-        """Wait until each publisher (and /clock's) has ``wait_for_subscribers`` subscriptions."""
-        publishers = list(self._bag_publishers.values())
+        """Wait until each publisher (and /clock's) has ``wait_for_subscribers`` subscriptions
+        (a bag topic in ``wait_for``: that many)."""
+        required = [(publisher, self.wait_for.get(topic, self.wait_for_subscribers))
+                    for topic, publisher in self._bag_publishers.items()]
         if self._clock_publisher is not None:
-            publishers.append(self._clock_publisher)
-        while self.wait_for_subscribers > 0 and any(
-                p.get_subscription_count() < self.wait_for_subscribers for p in publishers):
+            required.append((self._clock_publisher, self.wait_for_subscribers))
+        while any(publisher.get_subscription_count() < count for publisher, count in required):
             if self._stop.wait(0.02):
                 return False
         return True
@@ -308,6 +312,13 @@ def _remap_pair(text: str) -> tuple[str, str]:
     return old, new
 
 
+def _topic_count(text: str) -> tuple[str, int]:
+    topic, sep, count = text.partition(":=")
+    if not sep or not topic or not count.isdigit():
+        raise argparse.ArgumentTypeError(f"must be TOPIC:=N (N >= 0), not {text!r}")
+    return topic, int(count)
+
+
 def _positive(text: str) -> float:
     value = float(text)
     if not value > 0.0 or value == float("inf"):
@@ -343,6 +354,10 @@ def _parser() -> argparse.ArgumentParser:
                         help=f"publish /clock with bag time at HZ (default {DEFAULT_CLOCK_HZ:g})")
     parser.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
                         help="start once every topic has N subscriptions")
+    parser.add_argument("--wait-for", nargs="+", type=_topic_count, default=[],
+                        metavar="TOPIC:=N",
+                        help="start once bag topic TOPIC has N subscriptions (instead of "
+                             "--wait-for-subscribers for that topic)")
     parser.add_argument("--recover", action="store_true",
                         help="play what is readable of a truncated bag")
     return parser
@@ -356,6 +371,7 @@ class _PlayerTool(Player):
         super().__init__(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
                          remap=dict(args.remap), start_offset=args.start_offset,
                          clock_hz=args.clock, wait_for_subscribers=args.wait_for_subscribers,
+                         wait_for=dict(args.wait_for),
                          recover=args.recover)
         self.start()
 

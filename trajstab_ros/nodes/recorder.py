@@ -403,7 +403,16 @@ def _parser() -> argparse.ArgumentParser:
                         help=f"bytes per chunk (default {DEFAULT_CHUNK_SIZE})")
     parser.add_argument("--flush-period", type=float, default=1.0,
                         help="flush at least every this many wall seconds (default 1)")
+    parser.add_argument("--until-stamp", type=_stamp, default=None, metavar="NS",
+                        help="finish (finalise the bag, exit 0) once every recorded lockstep "
+                             "chain topic has a message stamped NS (header stamp, ns) or later")
     return parser
+
+
+def _stamp(text: str) -> int:
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"must be a stamp in ns (an integer >= 0), not {text!r}")
+    return int(text)
 
 
 class _RecorderTool(Recorder):
@@ -412,10 +421,24 @@ class _RecorderTool(Recorder):
 
     def __init__(self, args: argparse.Namespace) -> None:
         self.done = threading.Event()
+        self._until_stamp: int | None = args.until_stamp
         super().__init__(args.output, args.topics,
                          use_sim_time=True if args.use_sim_time else None,
                          compression=args.compression, chunk_size=args.chunk_size,
                          flush_period=args.flush_period, on_failure=lambda _: self.done.set())
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        super()._on_message(topic, data)
+        until = self._until_stamp
+        if until is None or self.done.is_set():
+            return
+        recording = self._recordings[topic]
+        # (a comparison per message; the whole check only once this topic got there)
+        if recording.dedupe and recording.last_stamp is not None \
+                and recording.last_stamp >= until:
+            if all(r.last_stamp is not None and r.last_stamp >= until
+                   for r in self._recordings.values() if r.dedupe):
+                self.done.set()
 
     def finish(self) -> int:
         self.close()

@@ -60,6 +60,7 @@ class TrajectoryManagerNode(Node):
         self._output_gate = OutputGate(
             self, [self._velocity_pub, self._accel_pub],
             self._node_parameters.values["wait_for_subscribers"], self._answer,
+            answer_every_held=self._node_parameters.values["answer_every_held_state"],
             observed=[self._error_pub])
         # Raw: the chain is CDR bytes in and out (contract.codec gives them meaning).
         self._inputs = ChainInputs(self, (POSE, TWIST), self._output_gate.submit, self.diagnostics,

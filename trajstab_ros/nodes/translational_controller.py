@@ -41,7 +41,8 @@ class TranslationalControllerNode(Node):
         self.outbox = Outbox(self, self.diagnostics)
         self._output_gate = OutputGate(
             self, [self._force_pub],
-            self._node_parameters.values["wait_for_subscribers"], self._answer)
+            self._node_parameters.values["wait_for_subscribers"], self._answer,
+            answer_every_held=self._node_parameters.values["answer_every_held_state"])
         # Raw: the chain is CDR bytes in and out (contract.codec gives them meaning).
         self._inputs = ChainInputs(self, (TWIST, VELOCITY, ACCEL), self._output_gate.submit,
                                    self.diagnostics, "invalid_input")
