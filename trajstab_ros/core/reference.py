@@ -12,8 +12,10 @@ Per step k of ``run_discrete`` (t_k = seconds(k·dt_ns)):
     M = attitude_command(cfg, m).torque     # attitude_controller (zero torque without one)
     F', M' = force_gate.offer(F), torque_gate.offer(M)   # plant: limits, hold/zero policy
     state = step(state, body, F', M', dt)   # plant
-Messages carry float64, so a node sees exactly these numbers; the lockstep ROS run must
-reproduce this loop to rounding. The envelope and the command gates are the plant node's
+The last four lines are ``loop_step`` (``path_step`` on one path without gates is the map
+that ``core.stability`` linearises). Messages carry float64, so a node sees exactly these
+numbers; the lockstep ROS run must reproduce
+this loop to rounding. The envelope and the command gates are the plant node's
 (``core.validation``, limits from the plant's parameters), so both agree on divergence
 and on which commands are rejected.
 """
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 
@@ -151,6 +154,53 @@ def _commands(loop: LoopConfig, m: Measurement, sp: MotionSetpoint
     return force, command.torque, command.angle_error
 
 
+class LoopStep(NamedTuple):
+    """One lockstep step: the commands computed for the state (force N world, torque N·m
+    body, attitude error rad), whether a gate rejected one, and the next state (None when
+    not advanced)."""
+
+    force: np.ndarray
+    torque: np.ndarray
+    angle_error: float
+    rejected: bool
+    state: RigidBodyState | None
+
+
+def loop_step(loop: LoopConfig, state: RigidBodyState, m: Measurement, sp: MotionSetpoint,
+              dt: float, gates: tuple[CommandGate, CommandGate] | None = None,
+              advance: bool = True) -> LoopStep:
+    """The controllers' answer to the measured state ``m`` (setpoint ``sp`` already
+    computed), the plant's gates (None: commands pass as computed) and one zero-order-hold
+    plant step of ``dt`` s: the step ``run_discrete`` takes, and the one
+    ``core.stability`` linearises."""
+    force, torque, angle_error = _commands(loop, m, sp)
+    rejected = False
+    if gates is not None:
+        applied_force, applied_torque = gates[0].offer(force), gates[1].offer(torque)
+        rejected = not (applied_force.accepted and applied_torque.accepted)
+        force_in, torque_in = applied_force.applied, applied_torque.applied
+    else:
+        force_in, torque_in = force, torque
+    following = step(state, loop.plant.params, force_in, torque_in, dt) if advance else None
+    return LoopStep(force, torque, angle_error, rejected, following)
+
+
+def state_commands(loop: LoopConfig, path, state: RigidBodyState
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(force N world, torque N·m body) the controllers answer to ``state`` with ``path``
+    active: measure, the law's setpoint, the commands (as in ``loop_step``)."""
+    m = measure(state)
+    force, torque, _ = _commands(loop, m, law_setpoint(loop.trajectory, path, m))
+    return force, torque
+
+
+def path_step(loop: LoopConfig, path, state: RigidBodyState, dt: float) -> RigidBodyState:
+    """``loop_step`` with ``path`` active (no schedule) and no gates: the sampled closed
+    loop's map state_k -> state_k+1 on one segment."""
+    m = measure(state)
+    return loop_step(loop, state, m, law_setpoint(loop.trajectory, path, m), dt).state
+
+
 def run_discrete(loop: LoopConfig, duration: float | None = None) -> Run:
     """The sampled closed loop over ``duration`` s (default: the plant's duration).
 
@@ -163,10 +213,9 @@ def run_discrete(loop: LoopConfig, duration: float | None = None) -> Run:
     n_steps = int(round(_duration(loop, duration) / loop.plant.dt))
     logic = TrajectoryLogic(loop.trajectory)
     plant = loop.plant
-    body = plant.params
     dt = plant.dt
-    force_gate = CommandGate(FORCE, plant.max_force, plant.invalid_command)
-    torque_gate = CommandGate(TORQUE, plant.max_torque, plant.invalid_command)
+    gates = (CommandGate(FORCE, plant.max_force, plant.invalid_command),
+             CommandGate(TORQUE, plant.max_torque, plant.invalid_command))
     state = plant.initial_state
     run = Run.empty(n_steps + 1)
     for k in range(n_steps + 1):
@@ -176,13 +225,11 @@ def run_discrete(loop: LoopConfig, duration: float | None = None) -> Run:
             raise LoopDiverged(t, run.slice(slice(0, k)), divergence)
         m = measure(state)
         index, sp = logic.setpoint(t, m)
-        force, torque, angle_error = _commands(loop, m, sp)
-        run.record(k, t, m, index, sp, force, torque, angle_error)
-        applied_force = force_gate.offer(force)
-        applied_torque = torque_gate.offer(torque)
-        run.command_rejected[k] = not (applied_force.accepted and applied_torque.accepted)
-        if k < n_steps:
-            state = step(state, body, applied_force.applied, applied_torque.applied, dt)
+        answer = loop_step(loop, state, m, sp, dt, gates, advance=k < n_steps)
+        run.record(k, t, m, index, sp, answer.force, answer.torque, answer.angle_error)
+        run.command_rejected[k] = answer.rejected
+        if answer.state is not None:
+            state = answer.state
     return run
 
 
