@@ -4,6 +4,7 @@
     trajstab run q1 --engine reference     # the core's discrete loop, same bag topics
     trajstab report runs/q2/bag [--json]   # per-segment tracking metrics of any bag
     trajstab plot runs/q2/bag --out figs   # the seed's figures from a bag
+    trajstab analyze q1 [--json] [--out D] # predicted stability, rates, steady state
     trajstab bench                         # the benchmark (trajstab_ros.bench)
 
 Exit codes (``app.errors``): 0 success; 1 a runtime failure (unwritable output, damaged bag
@@ -13,7 +14,8 @@ or invalid parameter, bad option, missing file); 130 interrupted (Ctrl-C), 143 t
 
 This module parses the command line and puts the parts together: ``overrides`` (what to
 run), ``engines`` (how), ``rundir`` (where to), ``runbag``/``report``/``analysis`` (what the
-bag says), ``plot`` (the figures).
+bag says), ``plot`` (the figures), ``analyze`` (what the laws predict before a run; ``run``
+checks it first and warns, ``--strict`` makes a predicted instability an error).
 """
 from __future__ import annotations
 
@@ -64,6 +66,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     setup = build_setup(args.scenario, args.params, args.parameter or (), args.duration,
                         args.rate)
+    _preflight(setup, args.strict)
     out = Path(args.out) if args.out else Path("runs") / setup.name
     bag = prepare_output(out)
     info = {"scenario": setup.name, "engine": args.engine,
@@ -116,6 +119,49 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"summary: {summary}")
     if failure is not None:
         raise CliError(f"{failure}; the bag, figures and summary show the run up to there")
+    return EXIT_OK
+
+
+def _preflight(setup, strict: bool) -> None:
+    """``trajstab analyze``'s on-path check before a run: a warning line per loop predicted
+    unstable at the configured dt; with ``strict`` a usage error instead."""
+    from trajstab_ros.app.analyze import preflight_warnings
+
+    warnings = preflight_warnings(setup)
+    for line in warnings:
+        print(f"{PROGRAM} run {setup.name}: warning: {line}", file=sys.stderr)
+    if warnings and strict:
+        raise CliError(f"{len(warnings)} loop(s) predicted unstable at dt = "
+                       f"{setup.loop.plant.dt:g} s (--strict); see `trajstab analyze`",
+                       EXIT_USAGE)
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from trajstab_ros.app.analyze import (
+        FIGURE_NAME,
+        JSON_NAME,
+        analysis_dict,
+        format_report,
+        stability_map,
+    )
+    from trajstab_ros.app.overrides import build_setup
+
+    setup = build_setup(args.scenario, args.params, args.parameter or ())
+    result = analysis_dict(setup)
+    if args.out:
+        out = Path(args.out)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / JSON_NAME).write_text(json.dumps(result, indent=2) + "\n")
+            stability_map(setup, result, out / FIGURE_NAME)
+        except OSError as error:
+            raise CliError(f"--out {out}: cannot write: {error.strerror}") from None
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(format_report(result))
+        if args.out:
+            print(f"\n{Path(args.out) / JSON_NAME}, {Path(args.out) / FIGURE_NAME}")
     return EXIT_OK
 
 
@@ -201,7 +247,31 @@ def build_parser() -> argparse.ArgumentParser:
                           "declares NAME gets it (e.g. mass)")
     run.add_argument("-v", "--verbose", action="store_true",
                      help="show the nodes' log output (engine ros)")
+    run.add_argument("--strict", action="store_true",
+                     help="refuse to run (exit 2) when `trajstab analyze` predicts a loop "
+                          "unstable at the configured dt (default: a warning)")
     run.set_defaults(func=cmd_run)
+
+    analyze = sub.add_parser(
+        "analyze", help="predict stability, rates and steady state of the sampled loop",
+        description=(
+            "Linearise the sampled closed loop (one lockstep step at the configured dt) "
+            "about the steady motion on each segment's path: eigenvalues, spectral radius, "
+            "the largest stable dt, the predicted steady offset, speed and settle time; "
+            "and whether the start and every switch lie inside the stable region."),
+        epilog="Examples: trajstab analyze q1 | trajstab analyze q1 -p plant.dt:=0.002 | "
+               "trajstab analyze q2 --json --out runs/q2_analysis")
+    analyze.add_argument("scenario", metavar="SCENARIO",
+                         help=f"one of {', '.join(SCENARIOS)} or a parameter file (.yaml)")
+    analyze.add_argument("--params", metavar="FILE",
+                         help="a ROS parameter file merged over the scenario")
+    analyze.add_argument("-p", dest="parameter", action="append",
+                         metavar="[NODE.]NAME:=VALUE",
+                         help="override a parameter (repeatable), as for `trajstab run`")
+    analyze.add_argument("--json", action="store_true", help="print JSON instead of the report")
+    analyze.add_argument("--out", metavar="DIR",
+                         help=f"also write DIR/{'stability.json'} and DIR/stability_map.png")
+    analyze.set_defaults(func=cmd_analyze)
 
     report = sub.add_parser("report", help="tracking metrics of a bag",
                             description="Per-segment tracking metrics of a bag with our "
