@@ -82,3 +82,13 @@ def test_run_strict_refuses_a_predicted_instability(tmp_path, capsys):
 def test_run_at_the_presets_rate_gives_no_warning(tmp_path, capsys, scenario):
     assert _run([scenario, "--strict"], tmp_path) == EXIT_OK
     assert ": warning: " not in capsys.readouterr().err
+
+
+def test_the_readme_shows_the_presets_analysis_table_and_the_q1_map():
+    from trajstab_ros.app.analyze import readme_table
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert readme_table() in readme, (
+        "README's analysis table is stale: paste `python -m trajstab_ros.app.analyze --table`")
+    assert "## Stability analysis (`trajstab analyze`)" in readme
+    assert "](docs/figures/q1_stability_map.png)" in readme

@@ -252,7 +252,7 @@ def _box(points: Sequence[np.ndarray], margin: float) -> tuple[np.ndarray, np.nd
 
 
 def stability_map(setup: RunSetup, result: dict[str, Any], path: Path,
-                  extra_points: Sequence[tuple[str, np.ndarray]] = ()) -> Path:
+                  extra_points: Sequence[tuple[str, np.ndarray, bool]] = ()) -> Path:
     """``stability_map.png``: planar paths: per segment, the control rate the sampled loop
     needs (1/largest stable dt, log colour) over the plane for that segment's law, the
     contour of the configured rate (inside it: stable), every path (the segment's solid),
@@ -289,55 +289,166 @@ def stability_map(setup: RunSetup, result: dict[str, Any], path: Path,
 
     traced = [sample_path(s.path, step=0.1, extent=200.0) for s in segments]
     start = loop.plant.initial_state.position[:2]
-    entries = [np.array(e["position"][:2]) for e in result.get("entries", [])]
+    entries = list(result.get("entries", []))
     closed = [t for t in traced if len(t) > 2 and np.allclose(t[0], t[-1])]
-    low, high = _box([start[None], *entries, *closed], 3.0)
-    side = float(max(high - low))
-    centre = (low + high) / 2.0
-    low, high = centre - side / 2.0, centre + side / 2.0
-    xs = np.linspace(low[0], high[0], MAP_POINTS)
-    ys = np.linspace(low[1], high[1], MAP_POINTS)
-    grid_x, grid_y = np.meshgrid(xs, ys)
-    points = np.c_[grid_x.ravel(), grid_y.ravel()]
-    count = len(segments)
-    fig, axes = plt.subplots(1, count, figsize=(5.2 * count, 5.4), dpi=100, squeeze=False)
+    low, high = _square(*_box([start[None], *[np.array(e["position"][:2]) for e in entries],
+                               *closed], 3.0))
+    # One panel per segment over the whole scene, and (with switches) a close-up of the
+    # last segment's map round the last switch, where the rate it needs changes fastest.
+    panels = [(index, low, high) for index in range(len(segments))]
+    if len(entries) > 1:
+        focus = [np.array(entries[-1]["position"][:2])[None]]
+        focus += [np.asarray(p)[None, :2] for _, p, _ in extra_points]
+        panels.append((len(segments) - 1, *_square(*_box(focus, 1.5))))
+    columns = 2 if len(panels) == 4 else len(panels)
+    rows = math.ceil(len(panels) / columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5.6 * columns, 5.0 * rows), dpi=100,
+                             squeeze=False)
     norm = LogNorm(vmin=1.0, vmax=1e6)
-    image = None
     trajectory = np.array(result.get("trajectory", []))
-    for index, (ax, segment) in enumerate(zip(axes[0], segments, strict=True)):
-        local = core.local_dt_max_grid(loop, segment.path, points)
+    image = None
+    for number, (ax, (index, lo, hi)) in enumerate(zip(axes.ravel(), panels, strict=False)):
+        segment = segments[index]
+        xs = np.linspace(lo[0], hi[0], MAP_POINTS)
+        ys = np.linspace(lo[1], hi[1], MAP_POINTS)
+        grid_x, grid_y = np.meshgrid(xs, ys)
+        local = core.local_dt_max_grid(loop, segment.path, np.c_[grid_x.ravel(),
+                                                                 grid_y.ravel()])
         with np.errstate(divide="ignore"):
             needed = np.where(local > 0.0, 1.0 / local, 1e6).reshape(grid_x.shape)
         needed = np.clip(needed, 1.0, 1e6)
         image = ax.pcolormesh(xs, ys, needed, norm=norm, cmap="viridis", shading="auto")
         ax.contour(xs, ys, needed, levels=[rate], colors="w", linewidths=1.5)
         for other, points_on in zip(segments, traced, strict=True):
-            inside = points_on[(points_on[:, 0] >= low[0]) & (points_on[:, 0] <= high[0])
-                               & (points_on[:, 1] >= low[1]) & (points_on[:, 1] <= high[1])]
-            ax.plot(inside[:, 0], inside[:, 1], "-" if other is segment else "--",
+            ax.plot(points_on[:, 0], points_on[:, 1], "-" if other is segment else "--",
                     color="tab:red" if other is segment else "0.85",
                     lw=2.0 if other is segment else 1.0)
         if len(trajectory):
-            ax.plot(trajectory[:, 0], trajectory[:, 1], color="k", lw=0.6, alpha=0.6)
+            ax.plot(trajectory[:, 0], trajectory[:, 1], color="k", lw=0.6, alpha=0.6,
+                    label="reference loop (this start)")
         ax.plot(*start, "o", color="tab:orange", ms=8, mec="k", label="start")
-        for entry in result.get("entries", [])[1:]:
+        for entry in entries[1:]:
             ax.plot(*entry["position"][:2], "*", color="tab:orange" if entry["inside"]
                     else "tab:red", ms=13, mec="k",
                     label=f"switch to {display_name(entry['segment'])} ({entry['time']:g} s)")
-        for _label, point in extra_points:
-            ax.plot(*np.asarray(point)[:2], "x", color="w", ms=7, mew=1.5)
-        ax.set_xlim(low[0], high[0])
-        ax.set_ylim(low[1], high[1])
+        if index == len(segments) - 1:
+            for k, (_label, point, inside) in enumerate(extra_points):
+                ax.plot(*np.asarray(point)[:2], "x", color="w" if inside else "tab:red",
+                        ms=9, mew=2.0, label=None if k else
+                        "last switch from other starts (red: outside)")
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal")
-        ax.set_title(f"{display_name(segment.name)}'s field: white = {rate:.4g} Hz boundary")
+        zoom = " (close-up)" if number >= len(segments) else ""
+        ax.set_title(f"{display_name(segment.name)}'s law{zoom}; white: {rate:.4g} Hz boundary")
         ax.set_xlabel("x [m]")
-        if index == 0:
-            ax.set_ylabel("y [m]")
-            ax.legend(loc="lower right", fontsize=7)
-    fig.colorbar(image, ax=list(axes[0]), shrink=0.8,
-                 label="control rate needed [Hz] (1 / largest stable dt)")
+        ax.set_ylabel("y [m]")
+        if number == len(panels) - 1:
+            ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
+    fig.colorbar(image, ax=list(axes.ravel()[:len(panels)]), shrink=0.8,
+                 label="control rate needed [Hz] (1 / largest stable dt; at rest there)")
     fig.suptitle(f"{result['scenario']}: where the sampled loop is stable at "
                  f"dt = {result['dt']:g} s")
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def _square(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    side = float(max(high - low))
+    centre = (low + high) / 2.0
+    return centre - side / 2.0, centre + side / 2.0
+
+
+# ---------------------------------------------------------------- README material
+
+
+def alternative_entries(setup: RunSetup, count: int = 8, outside: float = 0.5
+                        ) -> list[tuple[str, np.ndarray, bool]]:
+    """For the README's map: the robot's position at the last switch from ``count`` other
+    starts (at rest, ``outside`` m outside the first path's circle, evenly round it; the
+    first path must be a circle), each with whether the configured dt is stable there
+    (``core.stability.segment_entries``). Returns (label, position, inside)."""
+    import dataclasses
+
+    from trajstab_ros.core import stability as core
+    from trajstab_ros.core.plant import make_state
+
+    loop = setup.loop
+    first = loop.trajectory.segments[0].path.phi
+    centre, radius = np.asarray(first.center, dtype=float), float(first.radius)
+    initial = loop.plant.initial_state
+    result = []
+    for angle in np.linspace(0.0, 2.0 * math.pi, count, endpoint=False):
+        position = np.zeros(3)
+        position[:2] = centre + (radius + outside) * np.array([math.cos(angle),
+                                                                math.sin(angle)])
+        state = make_state(position, np.zeros(3), initial.quaternion, np.zeros(3))
+        moved = dataclasses.replace(loop, plant=dataclasses.replace(loop.plant,
+                                                                    initial_state=state))
+        last = core.segment_entries(moved).entries[-1]
+        result.append((f"{math.degrees(angle):.0f}°", np.array(last.position), last.inside))
+    return result
+
+
+def readme_table(names: Sequence[str] = ("q1", "q1_fast", "q2", "q3")) -> str:
+    """The README's table of the presets' on-path analysis at their configured dt."""
+    from trajstab_ros.app.overrides import build_setup
+
+    header = ["preset", "loop", "stable at the preset's rate", "spectral radius",
+              "largest stable dt (rate needed)", "slowest / fastest pole [1/s]",
+              "settle (1 %)", "steady offset, speed"]
+    rows = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for name in names:
+        result = analysis_dict(build_setup(name), full=False)
+        loops = list(result["segments"]) + ([result["attitude"]] if result["attitude"]
+                                            else [])
+        for item in loops:
+            steady = item.get("steady")
+            if steady is None:
+                offset = (f"{item['neutral_poles']} neutral poles" if item["neutral_poles"]
+                          else "—")
+            elif item.get("planar"):
+                offset = f"φ* = {steady['phi1']:.4g}, ‖v‖ = {steady['speed']:.4g} m/s"
+            else:
+                offset = f"on the path, ‖v‖ = {steady['speed']:.4g} m/s"
+            slow, fast = item["slowest_pole"], item["fastest_pole"]
+            rows.append("| " + " | ".join([
+                f"`{name}`", item["name"].replace("phi", "φ"),
+                f"{'yes' if item['stable'] else 'no'} ({result['rate']:.4g} Hz)",
+                f"{item['spectral_radius']:.4f}",
+                f"{_dt(math.inf if item['dt_max'] is None else item['dt_max'])} "
+                f"({_rate(_needed(item['dt_max']))})",
+                f"{_pole(None if slow is None else complex(*slow))} / "
+                f"{_pole(None if fast is None else complex(*fast))}",
+                "—" if item["settle_time"] is None else f"{item['settle_time']:.3g} s",
+                offset]) + " |")
+    return "\n".join(rows)
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    """``python -m trajstab_ros.app.analyze --table``: the README table;
+    ``--figure PATH``: the README's Q1 map (with the switch points of other starts)."""
+    import argparse
+
+    from trajstab_ros.app.overrides import build_setup
+
+    parser = argparse.ArgumentParser(prog="python -m trajstab_ros.app.analyze")
+    parser.add_argument("--table", action="store_true")
+    parser.add_argument("--figure", metavar="PATH")
+    parser.add_argument("--scenario", default="q1")
+    args = parser.parse_args(argv)
+    if args.table:
+        print(readme_table())
+    if args.figure:
+        setup = build_setup(args.scenario)
+        result = analysis_dict(setup)
+        stability_map(setup, result, Path(args.figure), alternative_entries(setup))
+        print(args.figure)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())
