@@ -23,6 +23,9 @@ import numpy as np
 from trajstab_ros.app.console import text_table
 from trajstab_ros.app.overrides import RunSetup
 
+#: What the analysis raises for a geometry it cannot handle (no point of a path found, a
+#: singular linearisation): ``trajstab analyze`` fails with one line, the pre-flight warns.
+ANALYSIS_ERRORS = (ValueError, ArithmeticError, np.linalg.LinAlgError)
 FIGURE_NAME = "stability_map.png"
 JSON_NAME = "stability.json"
 MAP_POINTS = 56  # grid points per axis of the planar map

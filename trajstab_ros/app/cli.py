@@ -125,9 +125,14 @@ def cmd_run(args: argparse.Namespace) -> int:
 def _preflight(setup, strict: bool) -> None:
     """``trajstab analyze``'s on-path check before a run: a warning line per loop predicted
     unstable at the configured dt; with ``strict`` a usage error instead."""
-    from trajstab_ros.app.analyze import preflight_warnings
+    from trajstab_ros.app.analyze import ANALYSIS_ERRORS, preflight_warnings
 
-    warnings = preflight_warnings(setup)
+    try:
+        warnings = preflight_warnings(setup)
+    except ANALYSIS_ERRORS as error:  # a geometry the analysis cannot handle: run anyway
+        print(f"{PROGRAM} run {setup.name}: warning: no stability pre-flight: {error}",
+              file=sys.stderr)
+        return
     for line in warnings:
         print(f"{PROGRAM} run {setup.name}: warning: {line}", file=sys.stderr)
     if warnings and strict:
@@ -138,6 +143,7 @@ def _preflight(setup, strict: bool) -> None:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from trajstab_ros.app.analyze import (
+        ANALYSIS_ERRORS,
         FIGURE_NAME,
         JSON_NAME,
         analysis_dict,
@@ -147,15 +153,18 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from trajstab_ros.app.overrides import build_setup
 
     setup = build_setup(args.scenario, args.params, args.parameter or ())
-    result = analysis_dict(setup)
-    if args.out:
-        out = Path(args.out)
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            (out / JSON_NAME).write_text(json.dumps(result, indent=2) + "\n")
-            stability_map(setup, result, out / FIGURE_NAME)
-        except OSError as error:
-            raise CliError(f"--out {out}: cannot write: {error.strerror}") from None
+    try:
+        result = analysis_dict(setup)
+        if args.out:
+            out = Path(args.out)
+            try:
+                out.mkdir(parents=True, exist_ok=True)
+                (out / JSON_NAME).write_text(json.dumps(result, indent=2) + "\n")
+                stability_map(setup, result, out / FIGURE_NAME)
+            except OSError as error:
+                raise CliError(f"--out {out}: cannot write: {error.strerror}") from None
+    except ANALYSIS_ERRORS as error:
+        raise CliError(f"cannot analyse {setup.name}: {error}") from None
     if args.json:
         print(json.dumps(result, indent=2))
     else:

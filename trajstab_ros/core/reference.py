@@ -14,10 +14,9 @@ Per step k of ``run_discrete`` (t_k = seconds(k·dt_ns)):
     state = step(state, body, F', M', dt)   # plant
 The last four lines are ``loop_step`` (``path_step`` on one path without gates is the map
 that ``core.stability`` linearises). Messages carry float64, so a node sees exactly these
-numbers; the lockstep ROS run must reproduce
-this loop to rounding. The envelope and the command gates are the plant node's
-(``core.validation``, limits from the plant's parameters), so both agree on divergence
-and on which commands are rejected.
+numbers; the lockstep ROS run must reproduce this loop to rounding. The envelope and the
+command gates are the plant node's (``core.validation``, limits from the plant's
+parameters), so both agree on divergence and on which commands are rejected.
 """
 from __future__ import annotations
 
