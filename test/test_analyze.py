@@ -14,20 +14,32 @@ def _phi3(result: dict) -> dict:
     return next(s for s in result["segments"] if s["segment"] == "phi3")
 
 
-def test_analyze_q1_names_the_500_hz_instability_of_phi3_and_its_1_khz_stability(capsys):
-    assert cli.main(["analyze", "q1"]) == EXIT_OK
-    text = capsys.readouterr().out
+@pytest.fixture(scope="module")
+def q1_result() -> dict:
+    """`trajstab analyze q1 --json` (once: it runs the reference loop to the 80 s switch)."""
+    import contextlib
+    import io
+
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert cli.main(["analyze", "q1", "--json"]) == EXIT_OK
+    return json.loads(printed.getvalue())
+
+
+def test_analyze_q1_names_the_500_hz_instability_of_phi3_and_its_1_khz_stability(q1_result):
+    from trajstab_ros.app.analyze import format_report
+
+    text = format_report(q1_result)  # what `trajstab analyze q1` prints
     line = next(li for li in text.splitlines() if li.strip().startswith("phi3: needs"))
     assert "at 1000 Hz stable" in line and "at 500 Hz UNSTABLE" in line
     assert "No warnings" in text
-    assert cli.main(["analyze", "q1", "--json"]) == EXIT_OK
-    result = json.loads(capsys.readouterr().out)
-    phi3 = _phi3(result)
+    phi3 = _phi3(q1_result)
     assert phi3["stable"] and 500.0 < phi3["rate_needed"] < 1000.0
     assert phi3["spectral_radius_at_double_dt"] > 1.0
-    assert result["warnings"] == []
-    assert [e["segment"] for e in result["entries"]] == ["phi1", "phi2", "phi3"]
-    assert all(e["inside"] for e in result["entries"])
+    assert q1_result["warnings"] == []
+    assert [e["segment"] for e in q1_result["entries"]] == ["phi1", "phi2", "phi3"]
+    assert all(e["inside"] for e in q1_result["entries"])
+    assert q1_result["entries"][-1]["time"] == 80.0
 
 
 def test_analyze_at_500_hz_warns_about_phi3_only(capsys):
