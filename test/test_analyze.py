@@ -43,14 +43,16 @@ def test_analyze_q1_names_the_500_hz_instability_of_phi3_and_its_1_khz_stability
 
 
 def test_analyze_at_500_hz_warns_about_phi3_only(capsys):
+    from trajstab_ros.app.analyze import format_report
+
     assert cli.main(["analyze", "q1", "-p", "plant.dt:=0.002", "--json"]) == EXIT_OK
     result = json.loads(capsys.readouterr().out)
     assert result["dt"] == 0.002
     unstable = [s["segment"] for s in result["segments"] if not s["stable"]]
     assert unstable == ["phi3"]
     assert any(w.startswith("segment phi3: predicted unstable") for w in result["warnings"])
-    assert cli.main(["analyze", "q1", "-p", "plant.dt:=0.002"]) == EXIT_OK
-    assert "WARNING: segment phi3: predicted unstable at dt = 0.002 s" in capsys.readouterr().out
+    assert result["entries"][-1]["segment"] == "phi3" and not result["entries"][-1]["inside"]
+    assert "WARNING: segment phi3: predicted unstable at dt = 0.002 s" in format_report(result)
 
 
 def test_analyze_out_writes_the_json_and_the_map(tmp_path, capsys):
