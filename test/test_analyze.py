@@ -39,7 +39,10 @@ def test_analyze_q1_names_the_500_hz_instability_of_phi3_and_its_1_khz_stability
     assert q1_result["warnings"] == []
     assert [e["segment"] for e in q1_result["entries"]] == ["phi1", "phi2", "phi3"]
     assert all(e["inside"] for e in q1_result["entries"])
-    assert q1_result["entries"][-1]["time"] == 80.0
+    last = q1_result["entries"][-1]
+    assert last["time"] == 80.0 and last["diverged_at"] is None
+    # the reference loop joins φ3 at path speed (1.414 m/s on φ2), no spike
+    assert last["peak_speed"] < 1.5
 
 
 def test_analyze_at_500_hz_warns_about_phi3_only(capsys):
@@ -51,7 +54,9 @@ def test_analyze_at_500_hz_warns_about_phi3_only(capsys):
     unstable = [s["segment"] for s in result["segments"] if not s["stable"]]
     assert unstable == ["phi3"]
     assert any(w.startswith("segment phi3: predicted unstable") for w in result["warnings"])
-    assert result["entries"][-1]["segment"] == "phi3" and not result["entries"][-1]["inside"]
+    last = result["entries"][-1]
+    assert last["segment"] == "phi3" and not last["inside"]
+    assert last["diverged_at"] is not None and 80.0 < last["diverged_at"] < 83.0
     assert "WARNING: segment phi3: predicted unstable at dt = 0.002 s" in format_report(result)
 
 

@@ -139,7 +139,8 @@ def analysis_dict(setup: RunSetup, full: bool = True) -> dict[str, Any]:
         result["entries"] = [{
             "segment": e.segment, "time": e.time, "position": e.position,
             "velocity": e.velocity, "distance": e.distance, "dt_max": _finite(e.dt_max),
-            "inside": bool(e.inside)} for e in entries.entries]
+            "inside": bool(e.inside), "peak_speed": e.peak_speed,
+            "diverged_at": e.diverged_at} for e in entries.entries]
         result["diverged"] = entries.diverged
         result["trajectory"] = entries.trajectory.tolist()
         for entry in entries.entries:
@@ -150,8 +151,7 @@ def analysis_dict(setup: RunSetup, full: bool = True) -> dict[str, Any]:
                     f"{entry.distance:.3g} m off its path, outside the region stable at "
                     f"dt = {dt:g} s (there it needs ≥ {_rate(1.0 / entry.dt_max)})")
         if entries.diverged:
-            warnings.append(f"the reference loop diverged before the last switch: "
-                            f"{entries.diverged}")
+            warnings.append(f"the reference loop at this dt diverged: {entries.diverged}")
         if not segments[0]["planar"]:
             approach = core.approach_profile(loop, 0, loop.plant.initial_state.position)
             result["approach"] = {"distance": approach.distance,
@@ -228,11 +228,15 @@ def format_report(result: dict[str, Any]) -> str:
                        "(" + ", ".join(f"{v:.3f}" for v in e["position"][:dim]) + ")",
                        f"{e['distance']:.3g} m",
                        _rate(_needed(e["dt_max"])),
-                       "yes" if e["inside"] else "NO"]
+                       "yes" if e["inside"] else "NO",
+                       f"{e['peak_speed']:.3g} m/s" + (
+                           f", diverged at {e['diverged_at']:g} s" if e["diverged_at"]
+                           is not None else "")]
                       for e in result["entries"]]
-        lines += ["", "Start and switches (reference loop at this dt), local stability there:",
+        lines += ["", "Start and switches (reference loop at this dt), local stability there, "
+                  "and what the reference loop did next:",
                   text_table(["segment", "entered", "position [m]", "off path", "needs",
-                              "inside"], entry_rows)]
+                              "inside", "then: peak speed"], entry_rows)]
         if "approach" in result:
             approach = result["approach"]
             lines.append(f"approach start → path: stable at this dt within "
@@ -255,7 +259,7 @@ def _box(points: Sequence[np.ndarray], margin: float) -> tuple[np.ndarray, np.nd
 
 
 def stability_map(setup: RunSetup, result: dict[str, Any], path: Path,
-                  extra_points: Sequence[tuple[str, np.ndarray, bool]] = ()) -> Path:
+                  extra_points: Sequence[tuple[str, np.ndarray, bool, bool]] = ()) -> Path:
     """``stability_map.png``: planar paths: per segment, the control rate the sampled loop
     needs (1/largest stable dt, log colour) over the plane for that segment's law, the
     contour of the configured rate (inside it: stable), every path (the segment's solid),
@@ -301,7 +305,7 @@ def stability_map(setup: RunSetup, result: dict[str, Any], path: Path,
     panels = [(index, low, high) for index in range(len(segments))]
     if len(entries) > 1:
         focus = [np.array(entries[-1]["position"][:2])[None]]
-        focus += [np.asarray(p)[None, :2] for _, p, _ in extra_points]
+        focus += [np.asarray(p)[None, :2] for _, p, _, _ in extra_points]
         panels.append((len(segments) - 1, *_square(*_box(focus, 1.5))))
     columns = 2 if len(panels) == 4 else len(panels)
     rows = math.ceil(len(panels) / columns)
@@ -335,10 +339,14 @@ def stability_map(setup: RunSetup, result: dict[str, Any], path: Path,
                     else "tab:red", ms=13, mec="k",
                     label=f"switch to {display_name(entry['segment'])} ({entry['time']:g} s)")
         if index == len(segments) - 1:
-            for k, (_label, point, inside) in enumerate(extra_points):
+            for k, (_label, point, inside, _diverged) in enumerate(extra_points):
                 ax.plot(*np.asarray(point)[:2], "x", color="w" if inside else "tab:red",
                         ms=9, mew=2.0, label=None if k else
                         "last switch from other starts (red: outside)")
+            ringed = [np.asarray(p)[:2] for _, p, _, diverged in extra_points if diverged]
+            if ringed:
+                ax.plot(*np.array(ringed).T, "o", mfc="none", mec="k", ms=15, mew=1.5,
+                        label="… after which the reference loop diverged")
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal")
@@ -346,8 +354,8 @@ def stability_map(setup: RunSetup, result: dict[str, Any], path: Path,
         ax.set_title(f"{display_name(segment.name)}'s law{zoom}; white: {rate:.4g} Hz boundary")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
-        if number == len(panels) - 1:
-            ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
+        if number == len(panels) - 1:  # below the last panel: it covers no point
+            ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize=7)
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
     fig.colorbar(image, ax=list(axes.ravel()[:len(panels)]), shrink=0.8,
@@ -369,11 +377,12 @@ def _square(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def alternative_entries(setup: RunSetup, count: int = 8, outside: float = 0.5
-                        ) -> list[tuple[str, np.ndarray, bool]]:
+                        ) -> list[tuple[str, np.ndarray, bool, bool]]:
     """For the README's map: the robot's position at the last switch from ``count`` other
     starts (at rest, ``outside`` m outside the first path's circle, evenly round it; the
     first path must be a circle), each with whether the configured dt is stable there
-    (``core.stability.segment_entries``). Returns (label, position, inside)."""
+    (``core.stability.segment_entries``) and whether the reference loop then diverged.
+    Returns (label, position, inside, diverged)."""
     import dataclasses
 
     from trajstab_ros.core import stability as core
@@ -392,7 +401,8 @@ def alternative_entries(setup: RunSetup, count: int = 8, outside: float = 0.5
         moved = dataclasses.replace(loop, plant=dataclasses.replace(loop.plant,
                                                                     initial_state=state))
         last = core.segment_entries(moved).entries[-1]
-        result.append((f"{math.degrees(angle):.0f}°", np.array(last.position), last.inside))
+        result.append((f"{math.degrees(angle):.0f}°", np.array(last.position), last.inside,
+                       last.diverged_at is not None))
     return result
 
 

@@ -71,6 +71,8 @@ NEUTRAL_FRACTION = 1e-4
 DT_PRECISION = 1e-4
 #: Largest dt searched (s): a loop stable up to here is reported as stable "for any dt".
 DT_CEILING = 10.0
+#: The reference loop of ``segment_entries`` runs this long (s) past the last switch.
+AFTER_ENTRY = 3.0
 #: Settle time: the slowest mode's error falls to this fraction of its initial size.
 SETTLE_FRACTION = 0.01
 
@@ -644,6 +646,8 @@ class Entry:
     distance: float  # m, first order, to the segment's path
     dt_max: float
     inside: bool
+    peak_speed: float = math.nan  # m/s, the reference loop's, until the next entry
+    diverged_at: float | None = None  # s, when the reference loop left the envelope on it
 
 
 @dataclass
@@ -667,40 +671,44 @@ def _last_switch_time(loop: LoopConfig) -> float | None:
 def segment_entries(loop: LoopConfig, dt: float | None = None,
                     horizon: float = 600.0) -> Entries:
     """The start and every switch of the schedule, from the reference loop at the plant's dt
-    (``horizon`` s at most when a switch is by event), each checked at dt (default: the
-    plant's)."""
+    run to ``AFTER_ENTRY`` s past the last switch (``horizon`` s at most when a switch is by
+    event), each checked at dt (default: the plant's). Each entry also says what the
+    reference loop did next: its peak speed until the next entry, and the time it left the
+    envelope if it did so on that segment (the local check is a linearisation; the run is
+    the large-signal answer)."""
     from trajstab_ros.core.reference import LoopDiverged, run_discrete
 
     dt = loop.plant.dt if dt is None else float(dt)
     segments = loop.trajectory.segments
     last = _last_switch_time(loop)
-    duration = (last + loop.plant.dt if last is not None else
+    duration = (last + AFTER_ENTRY if last is not None else
                 min(horizon, loop.plant.duration or horizon))
-    diverged = None
-    if len(segments) > 1 and duration > 0.0:
-        try:
-            run = run_discrete(loop, duration=duration)
-        except LoopDiverged as error:
-            run, diverged = error.run, str(error)
-    else:
-        run = None
-    entries = []
+    diverged = diverged_at = None
+    try:
+        run = run_discrete(loop, duration=duration)
+    except LoopDiverged as error:
+        run, diverged, diverged_at = error.run, str(error), error.t
     initial = loop.plant.initial_state
-    states = [(0, 0.0, initial.position, initial.velocity)]
-    if run is not None and len(run):
-        for index in range(1, len(segments)):
-            hits = np.flatnonzero(run.segment == index)
-            if len(hits):
-                k = int(hits[0])
-                states.append((index, float(run.t[k]), run.position[k], run.velocity[k]))
-    for index, t, position, velocity in states:
+    states = [(0, 0, initial.position, initial.velocity)]
+    for index in range(1, len(segments)):
+        hits = np.flatnonzero(run.segment == index)
+        if len(hits):
+            k = int(hits[0])
+            states.append((index, k, run.position[k], run.velocity[k]))
+    entries = []
+    speed = np.linalg.norm(run.velocity, axis=1)
+    for number, (index, k, position, velocity) in enumerate(states):
         path = segments[index].path
         local = local_dt_max(loop, path, position, velocity)
-        entries.append(Entry(segments[index].name, t, [float(v) for v in position],
-                             [float(v) for v in velocity],
-                             float(path_distance(path, position)), local, dt <= local))
-    trajectory = (run.position[::max(1, len(run) // 4000)] if run is not None and len(run)
-                  else np.zeros((0, 3)))
+        end = states[number + 1][1] if number + 1 < len(states) else len(run)
+        on_this = diverged_at is not None and number == len(states) - 1
+        entries.append(Entry(
+            segments[index].name, float(run.t[k]) if len(run) else 0.0,
+            [float(v) for v in position], [float(v) for v in velocity],
+            float(path_distance(path, position)), local, dt <= local,
+            peak_speed=float(speed[k:end].max()) if end > k else math.nan,
+            diverged_at=float(diverged_at) if on_this else None))
+    trajectory = run.position[::max(1, len(run) // 4000)]
     return Entries(entries, diverged, trajectory)
 
 
