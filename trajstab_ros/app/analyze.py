@@ -142,6 +142,9 @@ def analysis_dict(setup: RunSetup, full: bool = True) -> dict[str, Any]:
             "inside": bool(e.inside), "peak_speed": e.peak_speed,
             "diverged_at": e.diverged_at} for e in entries.entries]
         result["diverged"] = entries.diverged
+        entered = {e.segment for e in entries.entries}
+        result["not_entered"] = [s.name for s in loop.trajectory.segments
+                                 if s.name not in entered]
         result["trajectory"] = entries.trajectory.tolist()
         for entry in entries.entries:
             if not entry.inside:
@@ -237,6 +240,9 @@ def format_report(result: dict[str, Any]) -> str:
                   "and what the reference loop did next:",
                   text_table(["segment", "entered", "position [m]", "off path", "needs",
                               "inside", "then: peak speed"], entry_rows)]
+        if result.get("not_entered"):
+            lines.append("not entered by the reference loop (its run ended first): "
+                         + ", ".join(result["not_entered"]))
         if "approach" in result:
             approach = result["approach"]
             lines.append(f"approach start → path: stable at this dt within "
