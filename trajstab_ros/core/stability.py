@@ -98,8 +98,7 @@ class Coordinates:
     """How a sub-loop's coordinates x become a plant state, its commands u(x) and back.
 
     ``embed(x)`` -> RigidBodyState; ``commands(x)`` -> u; ``after(x, u, dt)`` -> the
-    coordinates of ``plant.step`` from embed(x) under u; ``tangent`` the index range of
-    position coordinates (for the along-path neutral mode)."""
+    coordinates of ``plant.step`` from embed(x) under u; ``extract(state)`` -> x."""
 
     def __init__(self, loop: LoopConfig, path: Path) -> None:
         self.loop = loop
@@ -550,12 +549,6 @@ def analyse_loop(loop: LoopConfig, dt: float | None = None) -> LoopAnalysis:
 
 
 # ---------------------------------------------------------------- off the path
-
-
-def _count_unstable_continuous(a: np.ndarray) -> tuple[int, float]:
-    poles = np.linalg.eigvals(a)
-    scale = max(1.0, float(np.abs(poles).max()))
-    return int(np.sum(poles.real > NEUTRAL_FRACTION * scale)), scale
 
 
 def local_dt_max(loop: LoopConfig, path: Path, position: np.ndarray,
