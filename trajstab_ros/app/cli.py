@@ -58,25 +58,43 @@ def cmd_run(args: argparse.Namespace) -> int:
     from trajstab_ros.app.overrides import build_setup
     from trajstab_ros.app.plot import make_figures
     from trajstab_ros.app.progress import RunProgress
-    from trajstab_ros.app.report import divergence, jsonable, read_bag, report_dict
-    from trajstab_ros.app.runbag import RUN_INFO_KEY
+    from trajstab_ros.app.provenance import read_record, record_for, setup_from_record
+    from trajstab_ros.app.report import divergence, read_bag, report_dict
     from trajstab_ros.app.rundir import BAG_DIR, prepare_output, write_summary
 
-    setup = build_setup(args.scenario, args.params, args.parameter or (), args.duration,
-                        args.rate)
-    out = Path(args.out) if args.out else Path("runs") / setup.name
+    overrides = list(args.parameter or ())
+    source = Path(args.from_bag) if args.from_bag else None
+    if (source is None) == (args.scenario is None):
+        raise CliError("give either SCENARIO or --from BAG", EXIT_USAGE)
+    if source is not None:
+        recorded = read_record(source)
+        setup = setup_from_record(recorded, str(source), args.params, overrides,
+                                  args.duration, args.rate)
+        engine = args.engine or str(recorded.get("engine") or "ros")
+        if engine not in ENGINES:
+            raise CliError(f"--from {source}: the recorded engine '{engine}' is not one of "
+                           f"{', '.join(ENGINES)}; choose one with --engine", EXIT_USAGE)
+        out = Path(args.out) if args.out else Path("runs") / f"{setup.name}-rerun"
+        if (out / BAG_DIR).resolve() == source.resolve() or \
+                source.resolve().is_relative_to((out / BAG_DIR).resolve()):
+            raise CliError(f"--out {out}: would replace the bag it runs again ({source}); "
+                           "choose another --out", EXIT_USAGE)
+    else:
+        setup = build_setup(args.scenario, args.params, overrides, args.duration, args.rate)
+        engine = args.engine or "ros"
+        out = Path(args.out) if args.out else Path("runs") / setup.name
     bag = prepare_output(out)
-    info = {"scenario": setup.name, "engine": args.engine,
-            "parameters": jsonable(setup.parameters)}
-    custom_data = {RUN_INFO_KEY: json.dumps(info, sort_keys=True)}
+    record = record_for(setup, engine, "in_process", overrides=overrides,
+                        reproduced_from=None if source is None else str(source))
     plant = setup.loop.plant
-    print(f"{PROGRAM} run {setup.name}: engine {args.engine}, {plant.duration:g} s simulated "
-          f"at dt = {plant.dt:g} s ({plant.steps} steps) -> {out}", file=sys.stderr)
+    print(f"{PROGRAM} run {setup.name}: engine {engine}, {plant.duration:g} s simulated "
+          f"at dt = {plant.dt:g} s ({plant.steps} steps) -> {out}"
+          + (f" (again, from {source})" if source is not None else ""), file=sys.stderr)
     progress = RunProgress(plant.duration)
     started = time.monotonic()
     try:
         with signals_as_interrupts():
-            result = ENGINES[args.engine](setup, bag, custom_data, progress, args.verbose)
+            result = ENGINES[engine](setup, bag, record, progress, args.verbose)
     except KeyboardInterrupt as interrupt:
         code = EXIT_TERMINATED if isinstance(interrupt, Terminated) else EXIT_INTERRUPTED
         kept = f"; {bag} holds the run up to there" if bag.exists() else ""
@@ -89,13 +107,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     run_bag = read_bag(bag)
     failure = result.failure or divergence(run_bag.series, plant.envelope)
     report = analyse(run_bag.series)
-    figures = make_figures(run_bag, out, f"{setup.name} ({args.engine})")
+    figures = make_figures(run_bag, out, f"{setup.name} ({engine})")
     total_wall = time.monotonic() - started
     simulated = float(run_bag.series.t[-1] - run_bag.series.t[0])
     rtf = simulated / loop_wall if loop_wall > 0 else None
     summary = write_summary(out, {
         "scenario": setup.name,
-        "engine": args.engine,
+        "engine": engine,
         "duration": plant.duration,
         "simulated": simulated,
         "dt": plant.dt,
@@ -105,7 +123,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         "failure": failure,
         "bag": BAG_DIR,
         "figures": [f.name for f in figures],
-        "parameters": info["parameters"],
+        "parameters": record["parameters"],
+        "source": record["source"],
+        **({"reproduced_from": str(source)} if source is not None else {}),
         "metrics": {**report_dict(run_bag, report), "bag": BAG_DIR},
     })
     print(format_table(report))
@@ -184,16 +204,21 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Examples: trajstab run q2 --out runs/q2 | trajstab run q1 --duration 100 "
                "-p speed:=5 | trajstab run q3 --engine reference -p attitude_controller."
                "k_w:=5")
-    run.add_argument("scenario", metavar="SCENARIO",
-                     help=f"one of {', '.join(SCENARIOS)} or a parameter file (.yaml)")
+    run.add_argument("scenario", metavar="SCENARIO", nargs="?",
+                     help=f"one of {', '.join(SCENARIOS)} or a parameter file (.yaml); "
+                          "not with --from")
+    run.add_argument("--from", dest="from_bag", metavar="BAG",
+                     help="run again what BAG's run record says (parameters, engine); the "
+                          "other options change it (default --out runs/NAME-rerun)")
     run.add_argument("--out", metavar="DIR", help="output directory (default runs/SCENARIO)")
     run.add_argument("--duration", type=float, metavar="S",
                      help="simulated seconds (default: the scenario's)")
     run.add_argument("--rate", type=float, metavar="HZ",
                      help="control/plant rate: the plant's dt = 1/HZ (default: scenario's)")
-    run.add_argument("--engine", choices=tuple(ENGINES), default="ros",
-                     help="ros: the four nodes + recorder in one process (default); "
-                          "reference: the core's discrete loop, same bag topics")
+    run.add_argument("--engine", choices=tuple(ENGINES), default=None,
+                     help="ros: the four nodes + recorder in one process (default; with "
+                          "--from: the recorded one); reference: the core's discrete loop, "
+                          "same bag topics")
     run.add_argument("--params", metavar="FILE",
                      help="a ROS parameter file merged over the scenario")
     run.add_argument("-p", dest="parameter", action="append", metavar="[NODE.]NAME:=VALUE",

@@ -5,6 +5,9 @@
 - ``run_reference``: ``core.reference.run_discrete`` (no middleware), its samples then
   written as the graph's topics (``app.runbag.write_run_bag``).
 
+Both write the run record (``app.provenance``, ``contract.run_record``) they are given
+into the bag, the ros engine with the parameters as its live nodes hold them.
+
 SIGINT and SIGTERM (``signals_as_interrupts``) stop either engine with KeyboardInterrupt
 (``Terminated`` for SIGTERM); the bag is then finalised up to there.
 """
@@ -12,11 +15,11 @@ from __future__ import annotations
 
 import signal
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, MutableMapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -40,7 +43,8 @@ class EngineResult:
     failure: str | None = None
 
 
-Engine = Callable[[RunSetup, Path, Mapping[str, str], RunProgress, bool], EngineResult]
+#: (set-up, bag directory, run record (the engine may complete it), progress, verbose).
+Engine = Callable[[RunSetup, Path, MutableMapping[str, Any], RunProgress, bool], EngineResult]
 
 
 # ---------------------------------------------------------------- signals
@@ -101,11 +105,12 @@ def _bag_errors_as_cli_errors(action: Callable[[], T]) -> T:
         raise CliError(str(error)) from None
 
 
-def run_reference(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
+def run_reference(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
                   progress: RunProgress, verbose: bool = False) -> EngineResult:
     """core.reference.run_discrete, then its samples as bag topics (the samples before a
     divergence if it diverged). The wall time excludes writing the bag."""
     from trajstab_ros.app.runbag import write_run_bag
+    from trajstab_ros.contract import run_record
     from trajstab_ros.core.reference import LoopDiverged, run_discrete
 
     progress.update(0.0, None, force=True)
@@ -120,15 +125,18 @@ def run_reference(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
         raise CliError(failure or "the loop produced no samples")
     progress.update(float(run.t[-1]), float(np.hypot(run.phi1[-1], run.phi2[-1])),
                     force=True)
-    _bag_errors_as_cli_errors(lambda: write_run_bag(bag, run, setup.loop, custom_data,
-                                                    target_quaternion(setup)))
+    record["graph"] = "none"
+    _bag_errors_as_cli_errors(lambda: write_run_bag(
+        bag, run, setup.loop, run_record.to_custom_data(record), target_quaternion(setup),
+        {run_record.RUN_INFO_KEY: run_record.to_mcap_metadata(record)}))
     return EngineResult(wall, failure)
 
 
-def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
+def run_ros(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
             progress: RunProgress, verbose: bool = False) -> EngineResult:
     """The four nodes and the recorder in one process, lockstep, on a Context of their own.
-    The wall time runs from the first spin to the last answer recorded."""
+    The wall time runs from the first spin to the last answer recorded. The record's
+    parameters are replaced by those the nodes hold once they are built."""
     keep_discovery_local()  # before rclpy initialises
     try:
         domain = pick_domain(RUN_DOMAINS)
@@ -142,6 +150,7 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
     from trajstab_ros.core.config import ConfigError
     from trajstab_ros.nodes.graph import build_graph
     from trajstab_ros.nodes.recorder import Recorder
+    from trajstab_ros.nodes.run_info import node_parameters
     from trajstab_ros.nodes.run_monitor import RunMonitorNode
 
     context = rclpy.Context()
@@ -155,7 +164,6 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
     try:
         recorder = _bag_errors_as_cli_errors(
             lambda: Recorder(bag, context=context, use_sim_time=True))
-        recorder.set_custom_data(custom_data)  # the run record, in metadata.yaml
         nodes.append(recorder)
         monitor = RunMonitorNode(target_quaternion(setup), context=context,
                                  frame_id=setup.loop.plant.frame_id)
@@ -172,6 +180,10 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
         except (ConfigError, ValueError) as error:
             raise CliError(str(error), EXIT_USAGE) from None
         nodes.extend(graph.nodes)
+        record["graph"] = "in_process"
+        record["parameters"] = {node.get_name(): node_parameters(node) for node in graph.nodes
+                                if node.get_name() in schema.NODE_NAMES}
+        recorder.set_run_record(record)  # custom_data from the first flush, MCAP at close
         executor = EventsExecutor(context=context)
         for node in nodes:
             executor.add_node(node)

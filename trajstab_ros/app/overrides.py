@@ -129,10 +129,18 @@ def build_setup(scenario: str, params_file: str | None = None,
     """``scenario``, then ``params_file`` over it, then each ``-p`` override, then
     ``duration`` (s simulated) and ``rate`` (Hz: dt = 1/rate), validated into a loop
     config. Every problem is a usage error naming the option, node and parameter."""
+    name, parameters = load_scenario(scenario)
+    return setup_from_parameters(name, parameters, params_file, overrides, duration, rate)
+
+
+def setup_from_parameters(name: str, parameters: Parameters, params_file: str | None = None,
+                          overrides: Sequence[str] = (), duration: float | None = None,
+                          rate: float | None = None) -> RunSetup:
+    """``build_setup`` from parameters already loaded (a scenario's, or a bag's run
+    record); ``parameters`` is changed in place."""
     from trajstab_ros.core import schema
     from trajstab_ros.core.config import ConfigError, loop_config_from_parameters
 
-    name, parameters = load_scenario(scenario)
     if params_file:
         path = Path(params_file)
         if not path.is_file():

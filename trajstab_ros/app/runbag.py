@@ -13,7 +13,6 @@ No rclpy.init is needed: messages are (de)serialised with ``rclpy.serialization`
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +25,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from trajstab_ros.app.analysis import ReferenceCurve, Series, linearized_distance
 from trajstab_ros.bag import BagReader, BagWriter
-from trajstab_ros.contract import codec, qos, topics
+from trajstab_ros.contract import codec, qos, run_record, topics
 from trajstab_ros.contract.topics import Topic
 from trajstab_ros.core import schema
 from trajstab_ros.core.config import LoopConfig, segment_path_spec
@@ -35,8 +34,9 @@ from trajstab_ros.core.plant import seconds
 from trajstab_ros.core.reference import Run
 from trajstab_ros.nodes.markers import path_markers
 
-#: rosbag2 custom_data key under which ``trajstab run`` stores scenario, engine, parameters.
-RUN_INFO_KEY = "trajstab.run"
+#: rosbag2 custom_data key of the run record (``contract.run_record``: scenario, engine,
+#: every node's resolved parameters, source revision).
+RUN_INFO_KEY = run_record.RUN_INFO_KEY
 POSE, TWIST, ERROR = topics.PLANT_POSE, topics.PLANT_TWIST, topics.PATH_ERROR
 SEGMENT, MARKERS, ATTITUDE_SETPOINT = topics.SEGMENT, topics.MARKERS, topics.ATTITUDE_SETPOINT
 REQUIRED_TOPICS = (POSE, TWIST, ERROR)
@@ -49,7 +49,8 @@ class RunBagError(ValueError):
 # ---------------------------------------------------------------- writing
 
 def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[str, str],
-                  target_quaternion: np.ndarray | None = None) -> int:
+                  target_quaternion: np.ndarray | None = None,
+                  metadata_records: Mapping[str, Mapping[str, str]] | None = None) -> int:
     """Write ``run`` as the graph's topics into the new bag directory ``path``.
 
     Per sample k with stamp t_k (log time t_k), in the order the graph publishes them:
@@ -57,7 +58,8 @@ def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[s
     trajectory/segment (when the active segment changes), control/force, control/torque
     (when the loop has an attitude controller); trajectory/markers and attitude/setpoint
     once at t_0. The values are those the nodes would publish (angular velocity in world,
-    error x = φ1, y = φ2, z = ṡ_des − ṡ). Returns the number of messages written.
+    error x = φ1, y = φ2, z = ṡ_des − ṡ). ``metadata_records``: MCAP Metadata records
+    ({name: string map}) written at the end. Returns the number of messages written.
     """
     for name in ("position", "quaternion", "velocity", "angular_velocity", "phi1", "phi2",
                  "speed_error", "velocity_setpoint", "accel_setpoint", "force", "torque"):
@@ -93,6 +95,8 @@ def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[s
     if loop.attitude is not None:
         written.append(ATTITUDE_SETPOINT)
     with BagWriter(path, custom_data=custom_data) as writer:
+        for name, record in (metadata_records or {}).items():
+            writer.set_metadata_record(name, record)
         names = {topic: topic.resolved() for topic in written}
         for topic in written:
             writer.add_topic(names[topic], topic.type, [qos.offered(topic)])
@@ -236,11 +240,12 @@ def read_run_bag(path: str | Path) -> RunBag:
 
     info = None
     custom = reader.metadata.custom_data if reader.metadata is not None else {}
-    if RUN_INFO_KEY in custom:
-        try:
-            info = json.loads(custom[RUN_INFO_KEY])
-        except json.JSONDecodeError:
-            info = None
+    try:
+        info = run_record.from_custom_data(custom)
+        if info is None and reader.metadata is None:  # a bare .mcap file keeps it here
+            info = run_record.from_mcap_metadata(reader.metadata_records())
+    except run_record.RunRecordError:
+        info = None
 
     t = np.array([seconds(int(s)) for s in stamps])
     series = Series(t=t, position=pose_v[:, :3], velocity=twist_v[:, :3], error=error_v,

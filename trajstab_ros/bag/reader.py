@@ -149,6 +149,26 @@ class BagReader:
         else:
             yield from heapq.merge(*streams, key=lambda m: m.log_time)
 
+    def metadata_records(self) -> dict[str, dict[str, str]]:
+        """The MCAP Metadata records of the bag's files, by name (a later file's record of
+        the same name wins), rosbag2's own included. A truncated file is scanned; a
+        record that cannot be decoded is left out."""
+        records: dict[str, dict[str, str]] = {}
+        for index in self._indexes:
+            try:
+                if index.complete:
+                    with index.path.open("rb") as stream:
+                        reader = SeekingReader(stream, record_size_limit=_RECORD_SIZE_LIMIT)
+                        for record in reader.iter_metadata():
+                            records[record.name] = dict(record.metadata)
+                else:
+                    for record in self._scan(index.path, []):
+                        if isinstance(record, Metadata):
+                            records[record.name] = dict(record.metadata)
+            except (OSError, *_DAMAGE):
+                continue
+        return records
+
     # ------------------------------------------------------------------ opening
     def _resolve_files(self) -> list[Path]:
         path = self.path

@@ -82,6 +82,7 @@ class BagWriter:
         self._chunk_size = chunk_size
         self._flush_period = flush_period
         self._custom_data = dict(custom_data or {})
+        self._metadata_records: dict[str, dict[str, str]] = {}
         self._topics: dict[str, _Topic] = {}
         self._schema_ids: dict[str, int] = {}
         self._pending_bytes = 0
@@ -204,6 +205,9 @@ class BagWriter:
         if self._error is None:
             try:
                 self._guard("write", self.storage_file, self._flush_chunk)
+                for name, record in self._metadata_records.items():
+                    self._guard("write", self.storage_file,
+                                lambda n=name, r=record: self._mcap.add_metadata(n, r))
                 self._guard("write", self.storage_file, lambda: self._mcap.add_metadata(
                     "rosbag2", {"serialized_metadata": self.metadata().serialized()}))
                 self._guard("finish", self.storage_file, self._mcap.finish)
@@ -227,6 +231,11 @@ class BagWriter:
     def set_custom_data(self, custom_data: Mapping[str, str]) -> None:
         """Replace metadata's ``custom_data`` (string map); written at the next flush/close."""
         self._custom_data = {str(k): str(v) for k, v in custom_data.items()}
+
+    def set_metadata_record(self, name: str, metadata: Mapping[str, str]) -> None:
+        """An MCAP Metadata record ``name`` (string map) to write when the bag is closed
+        (before rosbag2's own); a second call with the same name replaces it."""
+        self._metadata_records[str(name)] = {str(k): str(v) for k, v in metadata.items()}
 
     # ------------------------------------------------------------------ state
     @property

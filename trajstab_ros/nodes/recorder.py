@@ -26,6 +26,13 @@ the graph.
   simulated log times come from ``Clock.now()``.
 - A topic enters the bag with its first message, with the QoS its publishers offer (from the
   graph; the contract's profile if the graph has not shown them yet) and its type hash.
+- The run record (``contract.run_record``: every node's resolved parameters, dt, engine,
+  package version, source revision) goes into the bag's ``custom_data`` and an MCAP
+  Metadata record. ``trajstab run`` sets it (``set_run_record``); a recorder with
+  ``run_record=True`` (the ``recorder`` executable, unless ``--no-run-record``) makes it
+  itself from the parameters it fetches from the loop's nodes in its namespace
+  (``nodes.run_info.ParameterCollector``: their parameter services, asked once as each
+  node appears, never waited on) and writes it when it finalises.
 - On SIGINT/SIGTERM/``close()``/``destroy_node()`` the bag is finalised (summary, metadata).
   A write error (disk full, unwritable directory) ends the recording with one error line;
   the bag stays readable up to the last flushed chunk.
@@ -59,8 +66,10 @@ from trajstab_ros.bag.msgdef import (
     normalize_type_name,
     type_description_hash,
 )
-from trajstab_ros.contract import codec, ports, qos, topics
+from trajstab_ros.contract import codec, ports, qos, run_record, topics
 from trajstab_ros.contract.topics import CHAIN, PLANT_POSE, PLANT_TWIST, TOPICS, Topic
+from trajstab_ros.core import schema
+from trajstab_ros.nodes.run_info import ParameterCollector
 from trajstab_ros.nodes.runner import run_node
 
 #: Depth hint of the recording subscriptions (their history is keep_all).
@@ -107,7 +116,8 @@ class Recorder(Node):
     ``output`` must not exist (default ``rosbag2_<date>-<time>`` in the working directory).
     ``use_sim_time`` (None = leave the parameter as given) makes log times follow /clock.
     ``on_failure`` is called once with the BagWriteError that ended the recording.
-    Raises BagWriteError if the bag cannot be created.
+    ``run_record``: fetch the loop nodes' parameters and write the run record at the end
+    (unless ``set_run_record`` gave one). Raises BagWriteError if the bag cannot be created.
     """
 
     def __init__(
@@ -122,6 +132,7 @@ class Recorder(Node):
         flush_period: float = 1.0,
         discovery_period: float = 0.2,
         on_failure: Callable[[BagWriteError], None] | None = None,
+        run_record: bool = False,
         **node_kwargs,
     ) -> None:
         if use_sim_time is not None:
@@ -147,6 +158,9 @@ class Recorder(Node):
             self.destroy_node()
             raise
         self.bag_path = self.writer.path
+        self._run_record_given = False
+        self.parameter_collector = (ParameterCollector(self, schema.NODE_NAMES)
+                                    if run_record else None)
 
         contract = {self.resolve_topic_name(topic.name, only_expand=True): topic
                     for topic in TOPICS}
@@ -209,6 +223,32 @@ class Recorder(Node):
         """Strings to store in the bag metadata's ``custom_data`` (at the next flush/close)."""
         self.writer.set_custom_data(custom_data)
 
+    def set_run_record(self, record: Mapping[str, object]) -> None:
+        """Store ``record`` (``contract.run_record``) in ``custom_data`` (from the next
+        flush on) and as the MCAP Metadata record (when the bag is closed); it replaces
+        the one this recorder would make itself."""
+        self._run_record_given = True
+        self.writer.set_custom_data(run_record.to_custom_data(record))
+        self.writer.set_metadata_record(run_record.RUN_INFO_KEY,
+                                        run_record.to_mcap_metadata(record))
+
+    def collected_run_record(self) -> dict[str, object] | None:
+        """The record of the parameters fetched so far (None without ``run_record``)."""
+        collector = self.parameter_collector
+        if collector is None:
+            return None
+        parameters = collector.parameters
+        expected = [schema.PLANT, schema.TRAJECTORY_MANAGER, schema.TRANSLATIONAL_CONTROLLER]
+        if parameters.get(schema.PLANT, {}).get("expect_torque", True):
+            expected.append(schema.ATTITUDE_CONTROLLER)
+        record = run_record.new_record(
+            scenario=self.bag_path.name, engine="ros", graph="processes",
+            parameters=parameters, missing=collector.missing(expected))
+        record["parameter_changes"] = [
+            {"node": c.node, "name": c.name, "value": c.value, "time_ns": c.time_ns}
+            for c in collector.changes]
+        return record
+
     # ------------------------------------------------------------------ callbacks
     def _on_message(self, topic: str, data: bytes) -> None:
         """Write one serialized message with the node clock's time as log time."""
@@ -256,6 +296,8 @@ class Recorder(Node):
         """Discover pending topics' types, adapt to publishers' offers, flush when idle."""
         if self.error is not None or self._closed:
             return
+        if self.parameter_collector is not None:
+            self.parameter_collector.poll()
         if self._pending:
             types = dict(self.get_topic_names_and_types())
             for name in list(self._pending):
@@ -363,6 +405,15 @@ class Recorder(Node):
         self._closed = True
         if self.error is None:
             try:
+                if self.parameter_collector is not None and not self._run_record_given:
+                    record = self.collected_run_record()
+                    if record["missing"]:
+                        self.get_logger().warning(
+                            "run record: no parameters of " + ", ".join(record["missing"])
+                            + " (gone before their parameter services answered)")
+                    self.set_run_record(record)
+                    self._run_record_given = False
+                    self.parameter_collector.destroy()
                 for recording in self._recordings.values():
                     if not recording.in_bag:
                         self._add_to_bag(recording)
@@ -403,6 +454,9 @@ def _parser() -> argparse.ArgumentParser:
                         help=f"bytes per chunk (default {DEFAULT_CHUNK_SIZE})")
     parser.add_argument("--flush-period", type=float, default=1.0,
                         help="flush at least every this many wall seconds (default 1)")
+    parser.add_argument("--no-run-record", dest="run_record", action="store_false",
+                        help="do not fetch the loop nodes' parameters for the run record "
+                             "(custom_data and MCAP metadata 'trajstab.run')")
     return parser
 
 
@@ -415,7 +469,8 @@ class _RecorderTool(Recorder):
         super().__init__(args.output, args.topics,
                          use_sim_time=True if args.use_sim_time else None,
                          compression=args.compression, chunk_size=args.chunk_size,
-                         flush_period=args.flush_period, on_failure=lambda _: self.done.set())
+                         flush_period=args.flush_period, on_failure=lambda _: self.done.set(),
+                         run_record=args.run_record)
 
     def finish(self) -> int:
         self.close()
