@@ -4,6 +4,10 @@
     trajstab run q1 --engine reference     # the core's discrete loop, same bag topics
     trajstab report runs/q2/bag [--json]   # per-segment tracking metrics of any bag
     trajstab plot runs/q2/bag --out figs   # the seed's figures from a bag
+    trajstab run --from runs/q2/bag [-p trajectory_manager.k_s:=20] [--engine E] [--out DIR]
+                                           # run a bag's run record again (same numbers)
+    trajstab compare runs/q2/bag runs/q2_ks20/bag [--out DIR] [--json]
+                                           # two runs side by side, figures overlaid
     trajstab bench                         # the benchmark (trajstab_ros.bench)
 
 Exit codes (``app.errors``): 0 success; 1 a runtime failure (unwritable output, damaged bag
@@ -11,9 +15,17 @@ or a bag without our topics, the run diverged); 2 a usage error (unknown scenari
 or invalid parameter, bad option, missing file); 130 interrupted (Ctrl-C), 143 terminated
 (SIGTERM), the bag then finalised up to there. Errors are one line on stderr.
 
+Every bag ``trajstab run`` writes carries a run record (``contract.run_record``: every
+node's resolved parameters, dt, engine, package version, git commit and dirty flag) in its
+metadata.yaml ``custom_data`` and an MCAP metadata record; ``run --from BAG`` runs it again,
+bit-identical without overrides, with ``-p``/``--params``/``--duration``/``--rate``/
+``--engine`` applied over it as over a scenario. A bag without a record is refused with one
+line (exit 1).
+
 This module parses the command line and puts the parts together: ``overrides`` (what to
-run), ``engines`` (how), ``rundir`` (where to), ``runbag``/``report``/``analysis`` (what the
-bag says), ``plot`` (the figures).
+run), ``provenance`` (the run record, ``--from``), ``engines`` (how), ``rundir`` (where
+to), ``runbag``/``report``/``analysis`` (what the bag says), ``plot`` (the figures),
+``compare`` (two runs).
 """
 from __future__ import annotations
 
@@ -166,6 +178,29 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from trajstab_ros.app.compare import (
+        compare,
+        comparison_dict,
+        comparison_figures,
+        format_comparison,
+        run_label,
+    )
+
+    path_a, path_b = Path(args.bag_a), Path(args.bag_b)
+    comparison = compare(path_a, path_b)
+    out = (Path(args.out) if args.out else
+           Path("runs") / f"compare_{run_label(path_a)}_vs_{run_label(path_b)}")
+    figures = comparison_figures(comparison, out)
+    if args.json:
+        print(json.dumps({**comparison_dict(comparison),
+                          "figures": [str(f) for f in figures]}, indent=2))
+    else:
+        print(format_comparison(comparison))
+        print(f"\nfigures: {', '.join(str(f) for f in figures)}")
+    return EXIT_OK
+
+
 def cmd_bench(bench_args: Sequence[str]) -> int:
     """``trajstab bench ARGS``: ``trajstab_ros.bench.main(ARGS)`` (the benchmark owns its
     options, --help included)."""
@@ -242,6 +277,19 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--out", metavar="DIR",
                       help="directory for the PNGs (default: the directory holding BAG)")
     plot.set_defaults(func=cmd_plot)
+
+    compare = sub.add_parser(
+        "compare", help="two runs side by side: metrics, parameters, topics, figures",
+        description="Compare two bags: per-segment metrics of both with B − A, the "
+                    "parameters that differ (from the run records), the largest "
+                    "difference per chain topic at common stamps, and the seed's figures "
+                    "with both runs overlaid.")
+    compare.add_argument("bag_a", metavar="BAG_A", help="rosbag2 directory or .mcap file")
+    compare.add_argument("bag_b", metavar="BAG_B", help="rosbag2 directory or .mcap file")
+    compare.add_argument("--out", metavar="DIR", help="directory for the overlaid figures "
+                         "(default runs/compare_A_vs_B)")
+    compare.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    compare.set_defaults(func=cmd_compare)
 
     # Listed for the overview only: main() hands everything after 'bench' to the benchmark.
     sub.add_parser("bench", help="benchmarks (trajstab_ros.bench; its own --help)",

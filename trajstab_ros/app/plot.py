@@ -1,7 +1,10 @@
 """The seed's figures from a run's time series (matplotlib, Agg backend, no display needed).
 
 ``make_figures(run_bag, out, title)`` draws every figure of a bag read by ``app.runbag``;
-the ``plot_*`` functions draw one each from an ``analysis.Series``.
+the ``plot_*`` functions draw one each from an ``analysis.Series``. Each takes several runs
+as well (a sequence of ``Trace``: label and series, e.g. ``trajstab compare``): they are
+drawn over each other, one line style per run (solid, dashed, ...), quantities keeping
+their colours, the run's label in the legend.
 
 Every figure is ``FIGURE_SIZE`` inches at ``DPI`` dots per inch, i.e. ``FIGURE_PIXELS``
 (800 × 600 px), saved without tight bounding boxes so the size never changes:
@@ -39,6 +42,34 @@ DPI = 100
 FIGURE_PIXELS = (int(FIGURE_SIZE[0] * DPI), int(FIGURE_SIZE[1] * DPI))  # width, height
 MAX_3D_POINTS = 4000  # 3D lines are drawn point by point; more adds time, not detail
 LOG_FLOOR = 1e-16  # exact zeros shown at this level on log axes
+
+
+@dataclass(frozen=True)
+class Trace:
+    """One run of a figure with several: its legend ``label`` and its ``series``."""
+
+    label: str
+    series: Series
+
+
+#: Line style of the first, second, ... run of a figure with several.
+RUN_STYLES = ("-", "--", ":", "-.")
+#: Trajectory colour of each run (one run: the seed's colours).
+RUN_COLORS = ("tab:red", "tab:blue", "tab:green", "tab:purple")
+
+
+def _traces(series: Series | Sequence[Trace]) -> list[Trace]:
+    """One series or several runs as a list of traces."""
+    return [Trace("", series)] if isinstance(series, Series) else list(series)
+
+
+def _style(index: int) -> str:
+    return RUN_STYLES[index % len(RUN_STYLES)]
+
+
+def _label(text: str, trace: Trace, several: bool) -> str:
+    """The legend entry of a quantity: with several runs, the run's label added."""
+    return f"{text} ({trace.label})" if several else text
 
 
 @dataclass(frozen=True)
@@ -171,20 +202,28 @@ def _positive(values: np.ndarray) -> np.ndarray:
     return np.maximum(np.abs(values), LOG_FLOOR)
 
 
-def plot_trajectory(series: Series, path: Path, curves: Sequence[ReferenceCurve] = (),
+def plot_trajectory(series: Series | Sequence[Trace], path: Path,
+                    curves: Sequence[ReferenceCurve] = (),
                     surfaces: Sequence[SurfaceMesh] = (), planar: bool | None = None,
                     title: str = "") -> Path:
-    """Robot trajectory against the reference curves (2D for planar runs, else 3D)."""
+    """Robot trajectory (of each run) against the reference curves (2D for planar runs,
+    else 3D)."""
+    traces = _traces(series)
+    several = len(traces) > 1
+    positions = np.vstack([trace.series.position for trace in traces])
     if planar is None:
-        planar = not surfaces and bool(np.all(series.position[:, 2] == 0.0))
+        planar = not surfaces and bool(np.all(positions[:, 2] == 0.0))
     if planar:
         fig, (ax,) = _new_figure()
-        ax.plot(series.position[:, 0], series.position[:, 1], linewidth=2,
-                label="Robot trajectory")
+        for index, trace in enumerate(traces):
+            ax.plot(trace.series.position[:, 0], trace.series.position[:, 1], linewidth=2,
+                    linestyle=_style(index),
+                    color=RUN_COLORS[index % len(RUN_COLORS)] if several else None,
+                    label=_label("Robot trajectory", trace, several))
         for curve in curves:
             ax.plot(curve.points[:, 0], curve.points[:, 1], "--", linewidth=1.5,
                     label=display_name(curve.name))
-        _planar_limits(ax, series.position, curves)
+        _planar_limits(ax, positions, curves)
         ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
@@ -202,15 +241,20 @@ def plot_trajectory(series: Series, path: Path, curves: Sequence[ReferenceCurve]
             points = curve.points
             ax.plot(points[:, 0], points[:, 1], points[:, 2], "--", color="k", linewidth=1.2,
                     label=f"reference path ({display_name(curve.name)})")
-        stride = max(1, len(series.t) // MAX_3D_POINTS)
-        p = series.position[::stride]
-        ax.plot(p[:, 0], p[:, 1], p[:, 2], color="tab:red", linewidth=2,
-                label="Robot trajectory")
-        ax.scatter(*series.position[0], color="tab:red", s=20, label="start")
+        for index, trace in enumerate(traces):
+            color = RUN_COLORS[index % len(RUN_COLORS)]
+            stride = max(1, len(trace.series.t) // MAX_3D_POINTS)
+            p = trace.series.position[::stride]
+            ax.plot(p[:, 0], p[:, 1], p[:, 2], color=color, linewidth=2,
+                    linestyle=_style(index), label=_label("Robot trajectory", trace, several))
+            if index == 0 or not np.array_equal(trace.series.position[0],
+                                                traces[0].series.position[0]):
+                ax.scatter(*trace.series.position[0], color=color, s=20,
+                           label=_label("start", trace, several))
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.set_zlabel("z [m]")
-        _equal_3d(ax, series.position, curves)
+        _equal_3d(ax, positions, curves)
     ax.legend(loc="upper left" if not planar else "best", fontsize=9)
     ax.set_title(title or "Robot trajectory and reference path")
     return _save(fig, path)
@@ -241,23 +285,37 @@ def _equal_3d(ax, position: np.ndarray, curves: Sequence[ReferenceCurve]) -> Non
     ax.set_box_aspect((1, 1, 1))
 
 
-def plot_error(series: Series, path: Path, tolerances: Tolerances | None = None,
-               planar: bool | None = None, title: str = "") -> Path:
-    """Tracking error over time: φ (linear, as in the seed) and |e|, d (log)."""
+def plot_error(series: Series | Sequence[Trace], path: Path,
+               tolerances: Tolerances | None = None, planar: bool | None = None,
+               title: str = "") -> Path:
+    """Tracking error over time (of each run): φ (linear, as in the seed) and |e|, d
+    (log)."""
     tolerances = tolerances or Tolerances()
+    traces = _traces(series)
+    several = len(traces) > 1
     if planar is None:
-        planar = bool(np.all(series.error[:, 1] == 0.0))
+        planar = all(bool(np.all(trace.series.error[:, 1] == 0.0)) for trace in traces)
     fig, (top, bottom) = _new_figure(2)
-    if planar:
-        top.plot(series.t, series.error[:, 0], label="e = φ")
-    else:
-        top.plot(series.t, series.error[:, 0], label="e1 = φ1")
-        top.plot(series.t, series.error[:, 1], label="e2 = φ2")
+    with_distance = False
+    for index, trace in enumerate(traces):
+        run, style = trace.series, _style(index)
+        if planar:
+            top.plot(run.t, run.error[:, 0], "C0", linestyle=style,
+                     label=_label("e = φ", trace, several))
+        else:
+            top.plot(run.t, run.error[:, 0], "C0", linestyle=style,
+                     label=_label("e1 = φ1", trace, several))
+            top.plot(run.t, run.error[:, 1], "C1", linestyle=style,
+                     label=_label("e2 = φ2", trace, several))
+        bottom.semilogy(run.t, _positive(run.path_error), "C0", linestyle=style,
+                        label=_label("|e|", trace, several))
+        if run.distance is not None and np.any(np.isfinite(run.distance)):
+            with_distance = True
+            bottom.semilogy(run.t, _positive(run.distance), "C1", linestyle=style,
+                            label=_label("distance d [m]", trace, several))
     top.set_ylabel("e [unit of φ]")
     top.set_title(title or "Tracking error")
-    bottom.semilogy(series.t, _positive(series.path_error), label="|e|")
-    if series.distance is not None and np.any(np.isfinite(series.distance)):
-        bottom.semilogy(series.t, _positive(series.distance), label="distance d [m]")
+    if with_distance:
         bottom.axhline(tolerances.distance, color="k", linestyle="--", linewidth=1,
                        label=f"settling tolerance {tolerances.distance:g} m")
     else:
@@ -265,11 +323,12 @@ def plot_error(series: Series, path: Path, tolerances: Tolerances | None = None,
                        label=f"settling tolerance {tolerances.path_error:g}")
     bottom.set_ylabel("|e|, d (log)")
     bottom.set_xlabel("t [s]")
-    return _finish_time_plots(fig, (top, bottom), series, path)
+    return _finish_time_plots(fig, (top, bottom), traces[0].series, path)
 
 
 def _finish_time_plots(fig, axes, series: Series, path: Path) -> Path:
-    """Segment marks, grid and legend on each time axis; save the figure."""
+    """Segment marks (of ``series``), grid and legend on each time axis; save the
+    figure."""
     for ax in axes:
         _mark_segments(ax, series)
         ax.grid(True, alpha=0.3)
@@ -278,31 +337,41 @@ def _finish_time_plots(fig, axes, series: Series, path: Path) -> Path:
     return _save(fig, path)
 
 
-def plot_speed(series: Series, path: Path, speed_setpoint: float | None = None,
-               title: str = "") -> Path:
-    """Speed ‖v‖ (with ṡ_des when known) and the speed error ṡ_des − ṡ over time."""
+def plot_speed(series: Series | Sequence[Trace], path: Path,
+               speed_setpoint: float | None = None, title: str = "") -> Path:
+    """Speed ‖v‖ (with ṡ_des when known) and the speed error ṡ_des − ṡ over time (of each
+    run)."""
+    traces = _traces(series)
+    several = len(traces) > 1
     fig, (top, bottom) = _new_figure(2)
-    top.plot(series.t, series.speed, label="|v|")
+    for index, trace in enumerate(traces):
+        run, style = trace.series, _style(index)
+        top.plot(run.t, run.speed, "C0", linestyle=style, label=_label("|v|", trace, several))
+        bottom.plot(run.t, run.error[:, 2], color="tab:orange", linestyle=style,
+                    label=_label("ṡ_des − ṡ", trace, several))
     if speed_setpoint is not None:
         top.axhline(speed_setpoint, color="k", linestyle="--", linewidth=1,
                     label=f"ṡ_des = {speed_setpoint:g} m/s")
     top.set_ylabel("speed [m/s]")
     top.set_title(title or "Speed along the path")
-    bottom.plot(series.t, series.error[:, 2], color="tab:orange", label="ṡ_des − ṡ")
     bottom.set_ylabel("speed error [m/s]")
     bottom.set_xlabel("t [s]")
-    return _finish_time_plots(fig, (top, bottom), series, path)
+    return _finish_time_plots(fig, (top, bottom), traces[0].series, path)
 
 
-def plot_attitude(series: Series, path: Path, tolerances: Tolerances | None = None,
-                  title: str = "") -> Path | None:
-    """Geodesic attitude error to the target (log scale); None if the run has none."""
-    angle = series.attitude_error
-    if angle is None:
+def plot_attitude(series: Series | Sequence[Trace], path: Path,
+                  tolerances: Tolerances | None = None, title: str = "") -> Path | None:
+    """Geodesic attitude error to the target (log scale) of each run that has one; None
+    if none has."""
+    traces = [trace for trace in _traces(series) if trace.series.attitude_error is not None]
+    if not traces:
         return None
+    several = len(traces) > 1
     tolerances = tolerances or Tolerances()
     fig, (ax,) = _new_figure()
-    ax.semilogy(series.t, _positive(angle), label="attitude error")
+    for index, trace in enumerate(traces):
+        ax.semilogy(trace.series.t, _positive(trace.series.attitude_error), "C0",
+                    linestyle=_style(index), label=_label("attitude error", trace, several))
     ax.axhline(tolerances.attitude, color="k", linestyle="--", linewidth=1,
                label=f"{tolerances.attitude:g} rad")
     ax.set_xlabel("t [s]")
@@ -314,14 +383,18 @@ def plot_attitude(series: Series, path: Path, tolerances: Tolerances | None = No
     return _save(fig, path)
 
 
-def plot_all(series: Series, out_dir: Path, curves: Sequence[ReferenceCurve] = (),
+def plot_all(series: Series | Sequence[Trace], out_dir: Path,
+             curves: Sequence[ReferenceCurve] = (),
              surfaces: Sequence[SurfaceMesh] = (), speed_setpoint: float | None = None,
              tolerances: Tolerances | None = None, title: str = "") -> list[Path]:
-    """Every figure into ``out_dir`` (created); returns the files written."""
+    """Every figure (of one run, or of several overlaid) into ``out_dir`` (created);
+    returns the files written."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    planar = not surfaces and bool(np.all(series.position[:, 2] == 0.0)) and bool(
-        np.all(series.error[:, 1] == 0.0))
+    runs = [trace.series for trace in _traces(series)]
+    planar = not surfaces and all(
+        bool(np.all(run.position[:, 2] == 0.0)) and bool(np.all(run.error[:, 1] == 0.0))
+        for run in runs)
     prefix = f"{title}: " if title else ""
     written = [
         plot_trajectory(series, out_dir / "trajectory.png", curves, surfaces, planar,
@@ -339,14 +412,16 @@ def plot_all(series: Series, out_dir: Path, curves: Sequence[ReferenceCurve] = (
 
 # ---------------------------------------------------------------- a run's figures
 
-def _surfaces(run_bag: RunBag) -> list[SurfaceMesh]:
-    """The meshes of the run's space-curve surfaces, around the trajectory and curves."""
+def _surfaces(run_bag: RunBag, others: Sequence[RunBag] = ()) -> list[SurfaceMesh]:
+    """The meshes of the run's space-curve surfaces, around the trajectories (of the run
+    and ``others``) and its curves."""
     from trajstab_ros.app.runbag import surface_specs
 
     specs = surface_specs(run_bag.parameters)
     if not specs:
         return []
-    points = [run_bag.series.position] + [c.points for c in run_bag.curves]
+    points = [run_bag.series.position, *(other.series.position for other in others)] + \
+        [c.points for c in run_bag.curves]
     points = np.vstack([p for p in points if len(p)])
     lo, hi = points.min(axis=0), points.max(axis=0)
     pad = 0.15 * max(float(np.max(hi - lo)), 1.0)
@@ -355,15 +430,24 @@ def _surfaces(run_bag: RunBag) -> list[SurfaceMesh]:
     return [mesh for mesh in meshes if mesh is not None]
 
 
-def make_figures(run_bag: RunBag, out: Path, title: str) -> list[Path]:
-    """Every figure of ``run_bag`` into ``out`` (created); CliError if it cannot be written."""
+def make_figures(run_bag: RunBag | Sequence[tuple[str, RunBag]], out: Path,
+                 title: str) -> list[Path]:
+    """Every figure of ``run_bag`` into ``out`` (created); CliError if it cannot be written.
+
+    Several (label, bag) pairs give the figures with the runs overlaid; the reference
+    paths, surfaces and segment marks are the first run's."""
     from trajstab_ros.core.schema import TRAJECTORY_MANAGER
 
-    values = (run_bag.parameters or {}).get(TRAJECTORY_MANAGER, {})
+    runs = [("", run_bag)] if not isinstance(run_bag, Sequence) else list(run_bag)
+    first = runs[0][1]
+    values = (first.parameters or {}).get(TRAJECTORY_MANAGER, {})
     speed = values.get("speed", 2.0 if values else None)
+    series: Series | list[Trace] = (first.series if len(runs) == 1 else
+                                    [Trace(label, bag.series) for label, bag in runs])
     try:
         out.mkdir(parents=True, exist_ok=True)
-        return plot_all(run_bag.series, out, run_bag.curves, _surfaces(run_bag),
+        return plot_all(series, out, first.curves,
+                        _surfaces(first, [bag for _, bag in runs[1:]]),
                         speed_setpoint=speed, title=title)
     except OSError as error:
         raise CliError(f"cannot write figures to {out}: {error.strerror}") from None
