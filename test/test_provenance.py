@@ -304,3 +304,59 @@ def test_overrides_over_a_record_are_validated_and_the_source_is_kept(q2_runs, t
                           env=subprocess_env, timeout=120)
     assert same.returncode == 2 and "would replace" in same.stderr, same.stderr
     assert (bag / "metadata.yaml").is_file()
+
+
+def test_a_recorder_collects_the_parameters_and_notes_a_change_during_the_run(
+        spinner, tmp_path, subprocess_env) -> None:
+    """A recorder that makes its own record (as the ``recorder`` executable does), beside
+    a graph it did not build: it has every node's parameters from their services, and a
+    parameter set while the run goes on is noted (the record keeps the values at the
+    start); ``run --from`` says so."""
+    from rclpy.parameter import Parameter
+
+    from trajstab_ros.nodes.graph import build_graph, run_lockstep
+    from trajstab_ros.nodes.recorder import Recorder
+
+    bag = tmp_path / "bag"
+    recorder = spinner.add(Recorder(bag, context=spinner.context, run_record=True))
+    parameters = {node: dict(values) for node, values in scenarios.get_scenario("q2")
+                  .with_parameters({"plant": {"duration": 3.0}}).parameters.items()}
+    graph = build_graph(spinner.context, parameters)
+    for node in graph.nodes:
+        spinner.add(node)
+    collector = recorder.parameter_collector
+    assert spinner.spin_until(lambda: set(collector.parameters) == set(schema.NODE_NAMES),
+                              timeout=60.0)
+    # Asked as the nodes appear (the recorder polls the graph every 0.2 s), not at the end.
+    assert graph.plant.step_count < 3000
+    assert graph.trajectory_manager.set_parameters([Parameter("speed", value=4.0)])[0].successful
+    assert spinner.spin_until(lambda: collector.changes, timeout=30.0)
+    run = run_lockstep(graph, spinner.executor, timeout=120.0)
+    assert run.failure is None
+    recorder.close()
+
+    record = yaml_record(bag)
+    assert json.loads(mcap_record(bag)["record"]) == record
+    assert (record["graph"], record["missing"]) == ("processes", [])
+    for node in schema.NODE_NAMES:
+        ours = {name: value for name, value in record["parameters"][node].items()
+                if not schema.is_ros_builtin(name)}
+        # The node's own values: the same as it reports itself now, but for the change.
+        node_now = next(n for n in graph.nodes if n.get_name() == node)
+        now = {name: p.value for name, p in node_now.get_parameters_by_prefix("").items()
+               if not schema.is_ros_builtin(name)}
+        now = {k: list(v) if not isinstance(v, (str, bool, int, float)) else v
+               for k, v in now.items()}
+        if node == schema.TRAJECTORY_MANAGER:
+            assert (ours.pop("speed"), now.pop("speed")) == (5.0, 4.0)
+        assert ours == now, node
+    (change,) = record["parameter_changes"]
+    assert (change["node"], change["name"], change["value"]) == \
+        ("trajectory_manager", "speed", 4.0)
+
+    again = subprocess.run([str(TRAJSTAB), "run", "--from", str(bag), "--engine", "reference",
+                            "--duration", "0.1", "--out", str(tmp_path / "again")],
+                           capture_output=True, text=True, env=subprocess_env, timeout=120)
+    assert again.returncode == 0, again.stderr
+    assert "1 parameter change(s) while the recorded run went on" in again.stderr
+    assert summary(tmp_path / "again")["parameters"]["trajectory_manager"]["speed"] == 5.0
