@@ -32,7 +32,8 @@ the graph.
   ``run_record=True`` (the ``recorder`` executable, unless ``--no-run-record``) makes it
   itself from the parameters it fetches from the loop's nodes in its namespace
   (``nodes.run_info.ParameterCollector``: their parameter services, asked once as each
-  node appears, never waited on) and writes it when it finalises.
+  node appears, never waited on) and writes it when it finalises (no record when it saw
+  none of them: a recording of something else).
 - On SIGINT/SIGTERM/``close()``/``destroy_node()`` the bag is finalised (summary, metadata).
   A write error (disk full, unwritable directory) ends the recording with one error line;
   the bag stays readable up to the last flushed chunk.
@@ -405,7 +406,8 @@ class Recorder(Node):
         self._closed = True
         if self.error is None:
             try:
-                if self.parameter_collector is not None and not self._run_record_given:
+                if (self.parameter_collector is not None and not self._run_record_given
+                        and self.parameter_collector.parameters):  # (none: not a loop run)
                     record = self.collected_run_record()
                     if record["missing"]:
                         self.get_logger().warning(
