@@ -19,7 +19,8 @@ MAY_IMPORT = {
     "bench": {"core", "bag", "contract", "nodes", "app"},
 }
 # Modules that must not import rclpy (or a message package through it).
-ROS_FREE = ("core", "bag", "contract/topics.py", "contract/codec.py", "app/analysis.py",
+ROS_FREE = ("core", "bag", "contract/topics.py", "contract/codec.py",
+            "contract/run_record.py", "app/analysis.py",
             "app/processes.py")
 
 

@@ -1,7 +1,10 @@
 """The application: the ``trajstab`` command and what it is made of (above core, contract,
 nodes and bag; nothing below imports it).
 
-- ``cli``: argument parsing, the ``run`` / ``report`` / ``plot`` / ``bench`` commands;
+- ``cli``: argument parsing, the ``run`` / ``report`` / ``plot`` / ``compare`` / ``bench``
+  commands;
+- ``provenance``: the run record a bag carries (``contract.run_record``), ``run --from``;
+  ``compare``: two runs side by side;
 - ``overrides``: scenario (preset or ROS parameter file), ``--params``, ``-p`` overrides;
 - ``engines``: ``run_ros`` (the four nodes and the recorder in one process, lockstep) and
   ``run_reference`` (``core.reference.run_discrete``), SIGINT/SIGTERM as interrupts;
