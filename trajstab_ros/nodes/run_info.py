@@ -15,17 +15,23 @@ the plant exits, and the plant is gone by then. A parameter changed while the ru
 (``ros2 param set``) arrives on ``/parameter_events``, which every node publishes anyway;
 the collector keeps those changes (stamped with the recorder's clock) beside the values it
 fetched, so a record says that the run did not use one parameter set throughout.
+
+Its endpoints (a ListParameters and a GetParameters client per node, one /parameter_events
+subscription) are created with it, i.e. when the recorder starts, not when the nodes
+appear: new endpoints announced while the graph is being matched would only add discovery
+traffic at the moment the lockstep chain waits for its matches.
 """
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from rcl_interfaces.msg import ParameterEvent
+from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
-from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import qos_profile_parameter_events
 
 from trajstab_ros.contract.run_record import json_value
 
@@ -36,11 +42,17 @@ def node_parameters(node: Node) -> dict[str, Any]:
             for name, parameter in sorted(node.get_parameters_by_prefix("").items())}
 
 
+#: The ROS 2 parameter services and topic (rclcpp/rclpy names, not our contract).
+_LIST, _GET, _EVENTS = "list_parameters", "get_parameters", "/parameter_events"
+
+
 @dataclass
 class _Remote:
-    """One node being asked: its client, the names it listed, its values once in."""
+    """One node being asked: its two clients, and its values once in."""
 
-    client: AsyncParameterClient
+    full_name: str
+    list_client: Any
+    get_client: Any
     requested: bool = False
     values: dict[str, Any] | None = None
     error: str | None = None
@@ -57,21 +69,24 @@ class ParameterChange:
     time_ns: int
 
 
-@dataclass
 class ParameterCollector:
     """Fetches the parameters of the nodes ``names`` (relative to ``owner``'s namespace)
     from their parameter services. Call ``poll()`` now and then (the recorder's graph
     timer); it never waits."""
 
-    owner: Node
-    names: Iterable[str]
-    _remotes: dict[str, _Remote] = field(default_factory=dict)
-    changes: list[ParameterChange] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        namespace = self.owner.get_namespace().rstrip("/")
-        self._full = {name: f"{namespace}/{name}" for name in self.names}
-        self._events = None
+    def __init__(self, owner: Node, names: Iterable[str]) -> None:
+        self.owner = owner
+        namespace = owner.get_namespace().rstrip("/")
+        self._remotes: dict[str, _Remote] = {}
+        for name in names:
+            full = f"{namespace}/{name}"
+            self._remotes[name] = _Remote(full, owner.create_client(ListParameters,
+                                                                    f"{full}/{_LIST}"),
+                                          owner.create_client(GetParameters, f"{full}/{_GET}"))
+        self._by_full_name = {remote.full_name: name for name, remote in self._remotes.items()}
+        self.changes: list[ParameterChange] = []
+        self._events = owner.create_subscription(ParameterEvent, _EVENTS, self._on_event,
+                                                 qos_profile_parameter_events)
 
     @property
     def parameters(self) -> dict[str, dict[str, Any]]:
@@ -85,48 +100,36 @@ class ParameterCollector:
         return [name for name in expected if name not in have]
 
     def poll(self) -> None:
-        """Start the requests of nodes that appeared and offer their services."""
-        present = None
-        for name, full in self._full.items():
-            remote = self._remotes.get(name)
-            if remote is not None and remote.requested:
-                continue
-            if present is None:
-                present = {f"{ns.rstrip('/')}/{n}"
-                           for n, ns in self.owner.get_node_names_and_namespaces()}
-            if full not in present:
-                continue
-            if remote is None:
-                remote = self._remotes[name] = _Remote(AsyncParameterClient(self.owner, full))
-            if not remote.client.services_are_ready():
+        """Send the first request to each node whose services are up (no waiting)."""
+        for remote in self._remotes.values():
+            if remote.requested or not (remote.list_client.service_is_ready()
+                                        and remote.get_client.service_is_ready()):
                 continue
             remote.requested = True
-            future = remote.client.list_parameters([], 0)
+            request = ListParameters.Request(depth=ListParameters.Request.DEPTH_RECURSIVE)
+            future = remote.list_client.call_async(request)
             future.add_done_callback(lambda f, r=remote: self._on_list(r, f))
-            if self._events is None:  # changes from now on (every node publishes them)
-                self._events = remote.client.on_parameter_event(self._on_event)
 
     def _on_list(self, remote: _Remote, future) -> None:
-        result = future.result()
-        if result is None:
+        response = future.result()
+        if response is None:
             remote.error = "ListParameters failed"
             return
-        names = sorted(result.result.names)
-        request = remote.client.get_parameters(names)
+        names = sorted(response.result.names)
+        request = remote.get_client.call_async(GetParameters.Request(names=names))
         request.add_done_callback(lambda f: self._on_get(remote, names, f))
 
     def _on_get(self, remote: _Remote, names: list[str], future) -> None:
-        result = future.result()
-        if result is None or len(result.values) != len(names):
+        response = future.result()
+        if response is None or len(response.values) != len(names):
             remote.error = "GetParameters failed"
             return
         remote.values = {name: json_value(parameter_value_to_python(value))
-                         for name, value in zip(names, result.values, strict=True)}
+                         for name, value in zip(names, response.values, strict=True)}
 
     def _on_event(self, event: ParameterEvent) -> None:
-        node = next((name for name, full in self._full.items() if full == event.node), None)
-        if node is None or self._remotes.get(node) is None \
-                or self._remotes[node].values is None:
+        node = self._by_full_name.get(event.node)
+        if node is None or self._remotes[node].values is None:
             return  # not ours, or not fetched yet (the fetch has the value)
         now = self.owner.get_clock().now().nanoseconds
         for parameter in (*event.new_parameters, *event.changed_parameters):
@@ -135,6 +138,12 @@ class ParameterCollector:
                 self.changes.append(ParameterChange(node, parameter.name, value, now))
 
     def destroy(self) -> None:
+        """Drop the clients and the subscription (idempotent)."""
+        for remote in self._remotes.values():
+            for client in (remote.list_client, remote.get_client):
+                if client is not None:
+                    self.owner.destroy_client(client)
+            remote.list_client = remote.get_client = None
         if self._events is not None:
             self.owner.destroy_subscription(self._events)
             self._events = None
