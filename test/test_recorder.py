@@ -301,7 +301,10 @@ RECORDED = ("plant/pose", "plant/twist", "trajectory/velocity_setpoint",
             "control/torque")
 
 
-@pytest.mark.parametrize("duration, stop", [(2.0, False), (6.0, True)],
+# Stopped: Fast DDS refuses a sample once 5000 wait for the recorder, so the run must still
+# have more than 5000 steps to go when the SIGSTOP lands; the spinner notices step 200 only
+# at the end of a spin slice (on a loaded machine well past it), hence 12 s, not 6.
+@pytest.mark.parametrize("duration, stop", [(2.0, False), (12.0, True)],
                          ids=["full_speed", "recorder_stopped_mid_run"])
 def test_a_recorder_process_records_every_sample_of_a_full_speed_lockstep_run(
         spinner, tmp_path, subprocess_env, processes, duration: float, stop: bool) -> None:
@@ -342,6 +345,8 @@ def test_a_recorder_process_records_every_sample_of_a_full_speed_lockstep_run(
     if stop:
         assert spinner.spin_until(lambda: graph.plant.step_count >= 200, timeout=60.0)
         recorder.popen.send_signal(signal.SIGSTOP)
+        stopped_at = graph.plant.step_count
+        assert stopped_at < duration * 1000 - 5000, f"stopped too late, at step {stopped_at}"
         try:
             assert spinner.spin_until(lambda: any(o.stalls for o in outboxes), timeout=90.0), \
                 graph.plant.step_count
