@@ -5,6 +5,9 @@
     trajstab report runs/q2/bag [--json]   # per-segment tracking metrics of any bag
     trajstab plot runs/q2/bag --out figs   # the seed's figures from a bag
     trajstab bench                         # the benchmark (trajstab_ros.bench)
+    trajstab sweep q1 -p trajectory_manager.speed:=1,2,5   # many runs on Dask (app.sweep)
+    trajstab tune q3 --param attitude_controller.k_w:=0.5:20 --objective curve.attitude_error_final
+                                           # Optuna TPE on Dask -> a params file (app.tune)
 
 Exit codes (``app.errors``): 0 success; 1 a runtime failure (unwritable output, damaged bag
 or a bag without our topics, the run diverged); 2 a usage error (unknown scenario, unknown
@@ -217,6 +220,11 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--out", metavar="DIR",
                       help="directory for the PNGs (default: the directory holding BAG)")
     plot.set_defaults(func=cmd_plot)
+
+    from trajstab_ros.app import sweep, tune
+
+    sweep.add_parser(sub)
+    tune.add_parser(sub)
 
     # Listed for the overview only: main() hands everything after 'bench' to the benchmark.
     sub.add_parser("bench", help="benchmarks (trajstab_ros.bench; its own --help)",
