@@ -30,7 +30,6 @@ import os
 import sys
 import tempfile
 import time
-import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
@@ -157,27 +156,6 @@ def execute(spec: RunSpec) -> dict[str, Any]:
 
 # ---------------------------------------------------------------- the cluster
 
-class RosDomainPlugin:
-    """A Dask worker plugin: each worker process gets a ROS domain of its own
-    (``first + i mod count``, i = the worker's name in a LocalCluster, else a hash of its
-    address) and localhost discovery, before any run starts rclpy there."""
-
-    def __init__(self, first: int, count: int) -> None:
-        self.first, self.count = first, count
-        self.name = "trajstab-ros-domain"
-
-    def setup(self, worker) -> None:
-        from trajstab_ros.app.processes import DOMAIN_ID, keep_discovery_local
-
-        index = worker.name if isinstance(worker.name, int) else \
-            zlib.crc32(str(worker.address).encode())
-        keep_discovery_local()
-        os.environ[DOMAIN_ID] = str(self.first + index % self.count)
-
-    def teardown(self, worker) -> None:
-        pass
-
-
 def default_domains() -> tuple[int, int]:
     """(first, count) of the workers' ROS domains: the 20 after $ROS_DOMAIN_ID (or after
     the run engine's first domain), so that they never take the caller's own."""
@@ -194,7 +172,7 @@ def dask_client(workers: int | None, scheduler: str | None,
                 domains: tuple[int, int] | None = None) -> Iterator[Client]:
     """A Dask client: on ``scheduler`` (an existing cluster) or on a new LocalCluster of
     ``workers`` processes (default: the core count), one thread each. With ``domains``
-    (first, count) every worker takes a ROS domain of its own (``RosDomainPlugin``)."""
+    (first, count) every worker takes a ROS domain of its own (``sweep_worker.RosDomainPlugin``)."""
     from distributed import Client, LocalCluster
 
     cluster = None
@@ -208,10 +186,12 @@ def dask_client(workers: int | None, scheduler: str | None,
         if n < 1:
             raise CliError("--workers: must be >= 1", EXIT_USAGE)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+                               dashboard_address=":0", silence_logs=logging.ERROR)
         client = Client(cluster)
     try:
         if domains is not None:
+            from trajstab_ros.app.sweep_worker import RosDomainPlugin
+
             client.register_plugin(RosDomainPlugin(*domains))
         yield client
     finally:
@@ -307,9 +287,14 @@ def write_table(frame: pd.DataFrame, path: Path) -> None:
         raise CliError(f"cannot write {path}: {error.strerror}") from None
 
 
-def _frame(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> pd.DataFrame:
+def _frame(rows: Sequence[Mapping[str, Any]], columns: Sequence[str],
+           order: Mapping[str, int] | None = None) -> pd.DataFrame:
+    """The rows as a table, ``columns`` first; rows of earlier sweeps first, then in the
+    design order ``order`` (key -> index) when given."""
     import pandas as pd
 
+    if order is not None:
+        rows = sorted(rows, key=lambda row: order.get(row["key"], -1))
     frame = pd.DataFrame(list(rows))
     first = [c for c in columns if c in frame.columns]
     return frame[first + [c for c in frame.columns if c not in first]]
@@ -377,6 +362,7 @@ def sweep(plan_: Sweep, client: Client, out: Path, csv: bool = False,
     every ``save_period`` s) and at the end, also when interrupted."""
     import pandas as pd
 
+    prepare_directory(out)
     path = table_path(out, csv)
     earlier = read_table(path)
     rows: dict[str, dict[str, Any]] = {}
@@ -389,6 +375,7 @@ def sweep(plan_: Sweep, client: Client, out: Path, csv: bool = False,
     values = {spec.key: point for spec, point in zip(plan_.specs, plan_.points, strict=True)}
     columns = ["key", "status", "reason", *(a.name for a in plan_.axes), "wall_time",
                "loop_wall_time"]
+    order = {spec.key: i for i, spec in reversed(list(enumerate(plan_.specs)))}
     last_save = time.monotonic()
 
     def on_row(row: dict[str, Any]) -> None:
@@ -398,19 +385,19 @@ def sweep(plan_: Sweep, client: Client, out: Path, csv: bool = False,
         if progress is not None:
             progress.advance(row["status"])
         if time.monotonic() - last_save >= save_period:
-            write_table(_frame(list(rows.values()), columns), path)
+            write_table(_frame(list(rows.values()), columns, order), path)
             last_save = time.monotonic()
 
     try:
         run_all(client, list(todo.values()), on_row)
     except KeyboardInterrupt:
-        write_table(_frame(list(rows.values()), columns), path)
+        write_table(_frame(list(rows.values()), columns, order), path)
         raise CliError(f"interrupted; {path} holds the runs done (re-run to go on)",
                        EXIT_INTERRUPTED) from None
     finally:
         if progress is not None:
             progress.done()
-    table = _frame(list(rows.values()), columns)
+    table = _frame(list(rows.values()), columns, order)
     write_table(table, path)
     mine = [rows[spec.key] for spec in plan_.specs]
     return pd.DataFrame(mine).reindex(columns=table.columns), len(todo)

@@ -1,0 +1,310 @@
+"""``trajstab sweep`` and ``trajstab tune``: the SPEC grammar, the design, each row equal to
+the single ``trajstab run`` of its point, resumption, failed runs as rows, a cluster given by
+address, ROS-engine runs on a domain per worker, and the tuned params file reproducing the
+best trial."""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from trajstab_ros.app import cli
+from trajstab_ros.app.errors import EXIT_USAGE, CliError
+from trajstab_ros.app.sweep_spec import Axis, design, overrides_for, parse_axis, parse_bound
+
+SPEEDS = (1.0, 2.0, 5.0)
+SHORT = "1.5"  # simulated s per run: q1 is on φ1 and moving, q2/q3 well into their transients
+
+
+def _run_summary(tmp_path: Path, scenario: str, overrides: list[str], duration: str,
+                 name: str) -> dict:
+    out = tmp_path / name
+    argv = ["run", scenario, "--engine", "reference", "--duration", duration, "--out",
+            str(out)]
+    for text in overrides:
+        argv += ["-p", text]
+    assert cli.main(argv) == 0
+    return json.loads((out / "summary.json").read_text())
+
+
+def _metrics(summary: dict) -> dict[str, float]:
+    """summary.json's per-segment metrics, flattened as the sweep table's columns."""
+    out = {}
+    for segment in summary["metrics"]["segments"]:
+        for name, value in segment.items():
+            if name != "name":
+                out[f"{segment['name']}.{name}"] = math.nan if value is None else value
+    return out
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+# ---------------------------------------------------------------- SPEC and design
+
+def test_specs_give_the_values_they_name():
+    assert parse_axis("trajectory_manager.speed:=1,2,5").values == (1, 2, 5)
+    assert parse_axis("trajectory_manager.normalized:=true,false").values == (True, False)
+    lin = parse_axis("a.b:=linspace(0.5, 5, 10)").values
+    assert lin[0] == 0.5 and lin[-1] == 5.0 and len(lin) == 10
+    assert np.allclose(np.diff(lin), 0.5)
+    log = parse_axis("a.b:=logspace(0,2,3)").values
+    assert np.allclose(log, (1.0, 10.0, 100.0))
+    axis = parse_axis("plant.initial_position[1]:=uniform(-5,5)")
+    assert (axis.target, axis.index, axis.bounds) == ("plant.initial_position", 1, (-5.0, 5.0))
+    assert parse_bound("attitude_controller.k_omega:=1:100:log").log
+
+
+def test_the_design_is_the_grid_times_the_same_draws():
+    axes = [parse_axis("a.x:=1,2"), parse_axis("a.y:=uniform(10,20)"),
+            parse_axis("a.z:=uniform(-1,0)")]
+    points = design(axes, samples=4, seed=7)
+    assert len(points) == 8
+    for point in points:
+        assert 10 <= point["a.y"] < 20 and -1 <= point["a.z"] < 0
+    first = [(p["a.y"], p["a.z"]) for p in points if p["a.x"] == 1]
+    second = [(p["a.y"], p["a.z"]) for p in points if p["a.x"] == 2]
+    assert first == second and len(set(first)) == 4  # common random numbers
+    assert design(axes, 4, 7) == points and design(axes, 4, 8) != points
+
+
+def test_an_indexed_axis_replaces_one_element_of_the_scenario_array():
+    axes = [Axis("p.v[0]", "p.v", 0, bounds=(0, 1)), Axis("p.v[2]", "p.v", 2, bounds=(0, 1))]
+    texts = overrides_for({"p.v[0]": 0.25, "p.v[2]": 0.5}, axes, {"p": {"v": [7.0, 8.0, 9.0]}})
+    assert texts == ["p.v:=[0.25,8.0,0.5]"]
+    with pytest.raises(CliError):
+        overrides_for({"p.v[0]": 1.0}, axes[:1], {"p": {"v": 3.0}})
+
+
+@pytest.mark.parametrize("arguments, words", [
+    (["-p", "trajectory_manager.speed:=linspace(1,2)"], "expected 3 finite numbers"),
+    (["-p", "trajectory_manager.speed:=gauss(0,1)"], "unknown SPEC"),
+    (["-p", "trajectory_manager.speed:=1,,2"], "empty item"),
+    (["-p", "trajectory_manager.speed:=uniform(1,2)"], "needs --samples"),
+    (["-p", "trajectory_manager.speed:=1,2", "--samples", "3"], "no -p is a random draw"),
+    (["-p", "trajectory_manager.nonsense:=1,2"], "nonsense"),
+    (["-p", "trajectory_manager.speed:=1,2000"], "speed"),  # outside the schema's range
+    (["-p", "plant.mass:=1[0]"], "plant"),
+    (["-p", "plant.initial_position[5]:=1,2"], "index 5"),
+])
+def test_a_bad_spec_is_one_line_and_exit_2_before_anything_runs(arguments, words, tmp_path,
+                                                                capsys):
+    out = tmp_path / "sweep"
+    code = cli.main(["sweep", "q1", "--duration", "1", "--out", str(out), *arguments])
+    err = capsys.readouterr().err.strip()
+    assert code == EXIT_USAGE
+    assert len(err.splitlines()) == 1 and words in err, err
+    assert not out.exists()
+
+
+def test_a_bad_objective_or_range_is_one_line_and_exit_2(tmp_path, capsys):
+    for arguments, words in (
+            (["--param", "attitude_controller.k_w:=1:30", "--objective", "curve.nope"],
+             "not a metric"),
+            (["--param", "attitude_controller.k_w:=30:1", "--objective",
+              "curve.attitude_error_final"], "LOW < HIGH"),
+            (["--param", "attitude_controller.k_w:=-5:1", "--objective",
+              "curve.attitude_error_final"], "k_w"),  # the low end is not a valid gain
+            (["--param", "attitude_controller.k_w:=1:3", "--objective",
+              "curve.attitude_error_final", "--constraint", "curve.speed_mean<"],
+             "--constraint")):
+        code = cli.main(["tune", "q3", "--duration", "1", "--out", str(tmp_path / "t"),
+                         *arguments])
+        err = capsys.readouterr().err.strip()
+        assert code == EXIT_USAGE and len(err.splitlines()) == 1 and words in err, err
+    assert not (tmp_path / "t").exists()
+
+
+# ---------------------------------------------------------------- the sweep
+
+@pytest.fixture(scope="module")
+def q1_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("q1_sweep")
+    argv = ["sweep", "q1", "-p", "trajectory_manager.speed:=" + ",".join(map(str, SPEEDS)),
+            "--workers", "2", "--duration", SHORT, "--out", str(out)]
+    assert cli.main(argv) == 0
+    return argv, out
+
+
+def test_each_row_equals_the_single_run_of_its_point(q1_sweep, tmp_path):
+    _, out = q1_sweep
+    table = pd.read_parquet(out / "sweep.parquet")
+    assert list(table["trajectory_manager.speed"]) == list(SPEEDS)
+    assert set(table["status"]) == {"ok"}
+    for row in table.to_dict("records"):
+        speed = row["trajectory_manager.speed"]
+        single = _metrics(_run_summary(tmp_path, "q1", [f"trajectory_manager.speed:={speed}"],
+                                       SHORT, f"run_{speed}"))
+        assert single, "the run has metrics"
+        for name, value in single.items():
+            assert _same(row[name], value), (speed, name, row[name], value)
+    # and the rows differ: the speed reached each run (ṡ = ṡ_d cos θ along φ1 at most)
+    assert table["phi1.speed_mean"].is_monotonic_increasing
+    assert len(set(table["key"])) == len(SPEEDS)
+
+
+def test_the_sweep_draws_a_figure_per_metric(q1_sweep):
+    _, out = q1_sweep
+    figures = {p.name for p in (out / "figures").glob("*.png")}
+    for metric in ("phi1.path_error_mean", "phi1.speed_error_mean", "phi1.speed_mean"):
+        assert f"{metric}.png" in figures
+        assert (out / "figures" / f"{metric}.png").read_bytes()[:4] == b"\x89PNG"
+    assert not any("attitude" in f for f in figures)  # q1 has no attitude: no empty plots
+
+
+def test_rerunning_into_the_same_directory_runs_nothing_again(q1_sweep, capsys):
+    argv, out = q1_sweep
+    before = pd.read_parquet(out / "sweep.parquet")
+    capsys.readouterr()
+    assert cli.main(argv) == 0
+    assert "0 runs now, 3 from the earlier table" in capsys.readouterr().out
+    after = pd.read_parquet(out / "sweep.parquet")
+    # a run again would have a wall time of its own
+    assert list(after["wall_time"]) == list(before["wall_time"])
+    # a grown sweep runs only the new point
+    assert cli.main([*argv[:3], argv[3] + ",3", *argv[4:]]) == 0
+    assert "1 runs now, 3 from the earlier table" in capsys.readouterr().out
+    grown = pd.read_parquet(out / "sweep.parquet")
+    assert len(grown) == 4
+    kept = grown.set_index("key").loc[before["key"], "wall_time"]
+    assert list(kept) == list(before["wall_time"])
+
+
+def test_a_diverged_run_is_a_row_with_its_reason_and_the_sweep_goes_on(tmp_path):
+    out = tmp_path / "s"
+    # q1 starts at rest and reaches ≈ 0.28 m/s on φ1: an envelope of 0.05 m/s is left
+    assert cli.main(["sweep", "q1", "-p", "plant.envelope_speed:=0.05,1000", "--workers", "1",
+                     "--duration", "1", "--out", str(out), "--csv"]) == 0
+    table = pd.read_csv(out / "sweep.csv").set_index("plant.envelope_speed")
+    assert table.loc[0.05, "status"] == "diverged"
+    assert "diverged" in table.loc[0.05, "reason"] and "speed" in table.loc[0.05, "reason"]
+    assert table.loc[1000.0, "status"] == "ok"
+
+
+def test_a_random_design_runs_its_draws_and_keeps_their_bags(tmp_path):
+    from trajstab_ros.app.runbag import read_run_bag
+
+    out = tmp_path / "mc"
+    assert cli.main(["sweep", "q2", "-p", "plant.initial_position[0]:=uniform(17,19)",
+                     "-p", "plant.initial_position[2]:=uniform(-1,1)", "--samples", "3",
+                     "--seed", "5", "--workers", "2", "--duration", "0.5", "--keep-bags",
+                     "--out", str(out)]) == 0
+    table = pd.read_parquet(out / "sweep.parquet")
+    assert len(table) == 3 and set(table["status"]) == {"ok"}
+    for row in table.to_dict("records"):
+        bag = read_run_bag(out / "bags" / row["key"] / "bag")
+        x, y, z = bag.parameters["plant"]["initial_position"]
+        assert (x, y, z) == (row["plant.initial_position[0]"], 0.0,
+                             row["plant.initial_position[2]"])
+        assert np.allclose(bag.series.position[0], (x, y, z))  # the run started there
+
+
+# ---------------------------------------------------------------- a cluster by address
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A LocalCluster started here, as `dask scheduler` + `dask worker` would give."""
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=":0") as local:  # a free port: machine is shared
+        yield local
+
+
+def test_a_local_cluster_started_explicitly_runs_a_planned_sweep(cluster, tmp_path):
+    from distributed import Client
+
+    from trajstab_ros.app import sweep
+
+    plan = sweep.plan("q2", ["trajectory_manager.k_s:=20,50"], "reference", None, None,
+                      duration=0.5)
+    with Client(cluster) as client:
+        assert sweep.slots(client) == 2
+        frame, ran = sweep.sweep(plan, client, tmp_path)
+    assert ran == 2 and list(frame["status"]) == ["ok", "ok"]
+    assert frame["curve.speed_error_mean"].iloc[0] != frame["curve.speed_error_mean"].iloc[1]
+
+
+def test_sweep_and_tune_connect_to_a_cluster_by_address(cluster, tmp_path, capsys):
+    address = cluster.scheduler_address
+    assert address.startswith("tcp://")
+    out = tmp_path / "s"
+    assert cli.main(["sweep", "q2", "-p", "trajectory_manager.speed:=4,5", "--scheduler",
+                     address, "--duration", "0.5", "--out", str(out)]) == 0
+    assert f"on {address}" in capsys.readouterr().err
+    assert set(pd.read_parquet(out / "sweep.parquet")["status"]) == {"ok"}
+    assert cli.main(["tune", "q2", "--param", "trajectory_manager.k_s:=5:80", "--objective",
+                     "curve.speed_error_mean", "--trials", "3", "--scheduler", address,
+                     "--duration", "0.5", "--out", str(tmp_path / "t")]) == 0
+    assert (tmp_path / "t" / "best.yaml").is_file()
+
+
+def test_ros_engine_runs_take_a_domain_per_worker_and_agree_with_the_reference(tmp_path):
+    from trajstab_ros.app import sweep
+    from trajstab_ros.app.processes import DomainRange
+
+    domains = DomainRange.parse(os.environ.get("TRAJSTAB_TEST_DOMAINS", "101:100"))
+    first = min(domains.next(), domains.first + domains.count - 2)  # two, in our range
+    with sweep.dask_client(2, None, (first, 2)) as client:
+        seen = client.run(lambda: os.environ["ROS_DOMAIN_ID"])
+        assert sorted(seen.values()) == [str(first), str(first + 1)]
+        plans = {engine: sweep.plan("q2", ["trajectory_manager.speed:=4,5"], engine, None,
+                                    None, duration=0.4) for engine in ("ros", "reference")}
+        frames = {engine: sweep.sweep(p, client, tmp_path / engine)[0]
+                  for engine, p in plans.items()}
+    ros, reference = frames["ros"], frames["reference"]
+    assert list(ros["status"]) == ["ok", "ok"], list(ros["reason"])
+    for column in ("curve.path_error_mean", "curve.speed_error_mean",
+                   "curve.attitude_error_final", "curve.final_path_error"):
+        assert np.allclose(ros[column], reference[column], rtol=1e-9, atol=1e-12), column
+    assert not np.allclose(ros["curve.speed_error_mean"].iloc[0],
+                           ros["curve.speed_error_mean"].iloc[1])
+
+
+# ---------------------------------------------------------------- tune
+
+def test_the_tuned_params_file_reproduces_the_best_trial(tmp_path):
+    out = tmp_path / "t"
+    assert cli.main(["tune", "q3", "--param", "attitude_controller.k_w:=0.5:30",
+                     "--param", "attitude_controller.k_omega:=1:100:log", "--objective",
+                     "curve.attitude_error_final", "--trials", "6", "--seed", "3",
+                     "--workers", "2", "--duration", SHORT, "--out", str(out)]) == 0
+    study = pd.read_parquet(out / "study.parquet")
+    assert len(study) == 6 and set(study["state"]) == {"COMPLETE"}
+    best = study.loc[study["objective"].idxmin()]
+    document = yaml.safe_load((out / "best.yaml").read_text())
+    gains = document["/**/attitude_controller"]["ros__parameters"]
+    assert (gains["k_w"], gains["k_omega"]) == (best["attitude_controller.k_w"],
+                                                best["attitude_controller.k_omega"])
+    summary = _run_summary(tmp_path, str(out / "best.yaml"), [], SHORT, "best_run")
+    assert _metrics(summary)["curve.attitude_error_final"] == best["objective"]
+    for figure in ("objective.png", "importance.png"):
+        assert (out / figure).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_diverged_trials_are_pruned_and_never_chosen(tmp_path):
+    out = tmp_path / "t"
+    # Minimising the mean speed: a run stopped early by a tight speed envelope looks best,
+    # so only pruning keeps it out. q1 reaches ≈ 0.28 m/s; envelopes below that diverge.
+    assert cli.main(["tune", "q1", "--param", "plant.envelope_speed:=0.01:1000:log",
+                     "--objective", "phi1.speed_mean", "--trials", "8", "--seed", "2",
+                     "--workers", "2", "--duration", "1", "--out", str(out)]) == 0
+    study = pd.read_parquet(out / "study.parquet")
+    pruned = study[study["state"] == "PRUNED"]
+    complete = study[study["state"] == "COMPLETE"]
+    assert len(pruned) and len(complete)
+    assert set(pruned["status"]) == {"diverged"}
+    assert set(complete["status"]) == {"ok"}
+    assert pruned["objective"].min() < complete["objective"].min()  # would have won
+    chosen = yaml.safe_load((out / "best.yaml").read_text())
+    envelope = chosen["/**/plant"]["ros__parameters"]["envelope_speed"]
+    assert envelope in set(complete["plant.envelope_speed"])
