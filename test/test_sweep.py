@@ -272,23 +272,51 @@ def test_ros_engine_runs_take_a_domain_per_worker_and_agree_with_the_reference(t
 
 # ---------------------------------------------------------------- tune
 
-def test_the_tuned_params_file_reproduces_the_best_trial(tmp_path):
-    out = tmp_path / "t"
+@pytest.fixture(scope="module")
+def q3_tune(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("q3_tune")
     assert cli.main(["tune", "q3", "--param", "attitude_controller.k_w:=0.5:30",
                      "--param", "attitude_controller.k_omega:=1:100:log", "--objective",
                      "curve.attitude_error_final", "--trials", "6", "--seed", "3",
                      "--workers", "2", "--duration", SHORT, "--out", str(out)]) == 0
-    study = pd.read_parquet(out / "study.parquet")
+    return out
+
+
+def test_the_tuned_params_file_reproduces_the_best_trial(q3_tune, tmp_path):
+    study = pd.read_parquet(q3_tune / "study.parquet")
     assert len(study) == 6 and set(study["state"]) == {"COMPLETE"}
+    assert study["objective"].nunique() == 6  # the gains reached the runs
     best = study.loc[study["objective"].idxmin()]
-    document = yaml.safe_load((out / "best.yaml").read_text())
+    document = yaml.safe_load((q3_tune / "best.yaml").read_text())
     gains = document["/**/attitude_controller"]["ros__parameters"]
     assert (gains["k_w"], gains["k_omega"]) == (best["attitude_controller.k_w"],
                                                 best["attitude_controller.k_omega"])
-    summary = _run_summary(tmp_path, str(out / "best.yaml"), [], SHORT, "best_run")
+    summary = _run_summary(tmp_path, str(q3_tune / "best.yaml"), [], SHORT, "best_run")
     assert _metrics(summary)["curve.attitude_error_final"] == best["objective"]
     for figure in ("objective.png", "importance.png"):
-        assert (out / figure).read_bytes()[:4] == b"\x89PNG"
+        assert (q3_tune / figure).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_tuned_file_is_what_launch_gives_every_node(q3_tune):
+    """sim.launch.py scenario:=FILE passes the file to each node as --params-file (the
+    launch plan); the file holds every parameter each node of the run had."""
+    from trajstab_ros.app.launch_plan import sim_plan
+    from trajstab_ros.app.overrides import build_setup
+    from trajstab_ros.core.scenarios import load_params_file
+
+    best = q3_tune / "best.yaml"
+    root = Path(__file__).resolve().parents[1]
+    plan = sim_plan(str(best), root / "config", record=False)
+    loaded = load_params_file(best)
+    assert {n.executable for n in plan.nodes} == set(loaded)
+    for node in plan.nodes:
+        assert node.parameters[0] == str(best.resolve())
+    tuned = build_setup(str(best)).parameters
+    preset = build_setup("q3", overrides=[
+        f"attitude_controller.k_w:={loaded['attitude_controller']['k_w']!r}",
+        f"attitude_controller.k_omega:={loaded['attitude_controller']['k_omega']!r}"],
+        duration=float(SHORT)).parameters
+    assert tuned == preset
 
 
 def test_diverged_trials_are_pruned_and_never_chosen(tmp_path):
