@@ -95,6 +95,7 @@ def test_an_indexed_axis_replaces_one_element_of_the_scenario_array():
     (["-p", "trajectory_manager.speed:=1,2000"], "speed"),  # outside the schema's range
     (["-p", "plant.mass:=1[0]"], "plant"),
     (["-p", "plant.initial_position[5]:=1,2"], "index 5"),
+    (["-p", "trajectory_manager.speed:=1,2", "--workers", "0"], "--workers 0"),
 ])
 def test_a_bad_spec_is_one_line_and_exit_2_before_anything_runs(arguments, words, tmp_path,
                                                                 capsys):
@@ -246,6 +247,19 @@ def test_sweep_and_tune_connect_to_a_cluster_by_address(cluster, tmp_path, capsy
                      "curve.speed_error_mean", "--trials", "3", "--scheduler", address,
                      "--duration", "0.5", "--out", str(tmp_path / "t")]) == 0
     assert (tmp_path / "t" / "best.yaml").is_file()
+
+
+def test_an_unreachable_scheduler_is_one_line_and_exit_1(tmp_path, capsys):
+    import socket
+
+    with socket.socket() as probe:  # a port nobody listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    code = cli.main(["sweep", "q2", "-p", "trajectory_manager.speed:=4", "--scheduler",
+                     f"tcp://127.0.0.1:{port}", "--duration", "0.5", "--out",
+                     str(tmp_path / "s")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and "cannot connect" in err[-1], err
 
 
 def test_ros_engine_runs_take_a_domain_per_worker_and_agree_with_the_reference(tmp_path):

@@ -180,11 +180,12 @@ def dask_client(workers: int | None, scheduler: str | None,
         try:
             client = Client(scheduler, timeout="10s")
         except (OSError, TimeoutError) as error:
-            raise CliError(f"--scheduler {scheduler}: cannot connect: {error}") from None
+            reason = (str(error).splitlines() or [type(error).__name__])[0]
+            raise CliError(f"--scheduler {scheduler}: cannot connect: {reason}") from None
     else:
+        if workers is not None and workers < 1:
+            raise CliError(f"--workers {workers}: must be >= 1", EXIT_USAGE)
         n = workers or os.cpu_count() or 1
-        if n < 1:
-            raise CliError("--workers: must be >= 1", EXIT_USAGE)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=":0", silence_logs=logging.ERROR)
         client = Client(cluster)
@@ -355,11 +356,12 @@ def plan(scenario: str, parameters: Sequence[str], engine: str, samples: int | N
 
 
 def sweep(plan_: Sweep, client: Client, out: Path, csv: bool = False,
-          progress: SweepProgress | None = None, save_period: float = 2.0
+          show_progress: bool = False, save_period: float = 2.0
           ) -> tuple[pd.DataFrame, int]:
     """Run the plan's runs not already in ``out``'s table; returns (the rows of this plan,
     in design order, and how many ran now). The table is saved as rows arrive (at most
-    every ``save_period`` s) and at the end, also when interrupted."""
+    every ``save_period`` s) and at the end, also when interrupted. ``show_progress``: a
+    ``SweepProgress`` of the runs to do on stderr."""
     import pandas as pd
 
     prepare_directory(out)
@@ -375,6 +377,7 @@ def sweep(plan_: Sweep, client: Client, out: Path, csv: bool = False,
     values = {spec.key: point for spec, point in zip(plan_.specs, plan_.points, strict=True)}
     columns = ["key", "status", "reason", *(a.name for a in plan_.axes), "wall_time",
                "loop_wall_time"]
+    progress = SweepProgress(len(todo)) if show_progress else None
     order = {spec.key: i for i, spec in reversed(list(enumerate(plan_.specs)))}
     last_save = time.monotonic()
 
@@ -530,6 +533,8 @@ def cmd_sweep(args) -> int:
     """``trajstab sweep``: plan (validated), run on the cluster, table, figures, summary."""
     from trajstab_ros.app.console import text_table
 
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers {args.workers}: must be >= 1", EXIT_USAGE)
     out = Path(args.out) if args.out else Path("sweeps") / Path(args.scenario).stem
     keep = out / BAGS_DIR if args.keep_bags else None
     plan_ = plan(args.scenario, args.parameter, args.engine, args.samples, args.seed,
@@ -542,8 +547,7 @@ def cmd_sweep(args) -> int:
         print(f"trajstab sweep {plan_.scenario}: {len(plan_.specs)} runs "
               f"(engine {args.engine}) on {where} ({slots(client)} at once) -> {out}",
               file=sys.stderr)
-        progress = SweepProgress(len({s.key for s in plan_.specs}))
-        frame, ran = sweep(plan_, client, out, args.csv, progress)
+        frame, ran = sweep(plan_, client, out, args.csv, show_progress=True)
     wall = time.monotonic() - started
     figures = make_figures(plan_, frame, out / FIGURES_DIR)
     counts = frame["status"].value_counts().to_dict()

@@ -211,10 +211,23 @@ def study_q2mc(out: Path, figures: Path, workers: int | None) -> dict:
     left.set_ylabel("y0 (m)")
     left.set_title("start points (z0 uniform in [−15, 35] m)")
     left.legend(fontsize="small", loc="upper right")
-    right.hist(settle, bins=20)
-    right.set_xlabel("settling time (s): d < 0.01 m from then on")
-    right.set_ylabel("runs")
-    right.set_title(f"{converged.sum()} of {len(table)} converged")
+    # The plane error e2 = z + y − 10 obeys ë2 + √2 ė2 + 10√2 e2 = 0 from rest: its
+    # envelope |e2_0| √(1 + (σ/ω)²) e^(−σt) falls below √2 · 0.01 (d < 0.01 m from the
+    # plane) at the time drawn; the cylinder's double pole at −20 s⁻¹ is done long before.
+    z = table["plant.initial_position[2]"].to_numpy(dtype=float)
+    e2 = np.abs(z + y - 10.0)
+    sigma, omega = math.sqrt(2) / 2, math.sqrt(10 * math.sqrt(2) - 0.5)
+    bound = np.log(e2 * math.sqrt(1 + (sigma / omega) ** 2) / (math.sqrt(2) * 0.01)) / sigma
+    right.semilogx(e2[converged], settle, "o", label="measured")
+    order = np.argsort(e2)
+    right.semilogx(e2[order], bound[order], "k--",
+                   label="plane mode's envelope reaches 0.01 m (derived)")
+    right.set_xlabel("|e2(0)| = |z0 + y0 − 10| (m)")
+    right.set_ylabel("settling time (s): d < 0.01 m from then on")
+    right.legend(fontsize="small")
+    right.grid(True, which="both", alpha=0.3)
+    right.set_title(f"{converged.sum()} of {len(table)} converged; median settling "
+                    f"{np.median(settle):.1f} s" if len(settle) else "none converged")
     fig.suptitle(f"Monte-Carlo of q2: {Q2_SAMPLES} starts, {Q2_DURATION:g} s each")
     fig.tight_layout()
     fig.savefig(figures / "sweep_q2_montecarlo.png", dpi=90)
@@ -228,6 +241,10 @@ def study_q2mc(out: Path, figures: Path, workers: int | None) -> dict:
                               (("min", 0), ("median", 0.5), ("p90", 0.9), ("max", 1))}
             if len(settle) else None,
             "radius_of_failures": sorted(float(r) for r in radius[~converged]),
+            "settle_below_envelope": int(np.sum(settle <= bound[converged] + 1e-9)),
+            "settle_over_envelope": {
+                "min": float(np.min(settle / bound[converged])),
+                "max": float(np.max(settle / bound[converged]))} if len(settle) else None,
             "reasons": sorted(set(r.split(":")[0][:60] for r in reasons))}
 
 

@@ -325,6 +325,8 @@ def cmd_tune(args) -> int:
     """``trajstab tune``: plan (validated), the study on the cluster, the outputs."""
     import pandas as pd
 
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers {args.workers}: must be >= 1", EXIT_USAGE)
     tune_plan = plan(args)
     out = Path(args.out) if args.out else Path("tunes") / Path(args.scenario).stem
     sweep_.prepare_directory(out)
