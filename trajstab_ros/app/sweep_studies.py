@@ -24,6 +24,7 @@ import json
 import math
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -132,6 +133,30 @@ def _attitude_series(bag: Path):
     return series.t, series.attitude_error, np.abs(norm_n - norm_c), norm_n
 
 
+def _redraw_tune_figures(study, argv: list[str], figures: Path) -> None:
+    """objective.png and importance.png of the stored study (tune.make_figures on an
+    Optuna study rebuilt from study.parquet), as tune_q3_*.png."""
+    import optuna
+
+    from trajstab_ros.app import cli, tune
+
+    args = cli.build_parser().parse_args(argv)
+    tune_plan = tune.plan(args)
+    distributions = {b.name: optuna.distributions.FloatDistribution(b.low, b.high, log=b.log)
+                     for b in tune_plan.bounds}
+    rebuilt = optuna.create_study(direction=tune_plan.direction)
+    for row in study.to_dict("records"):
+        complete = row["state"] == "COMPLETE"
+        rebuilt.add_trial(optuna.trial.create_trial(
+            params={name: row[name] for name in distributions}, distributions=distributions,
+            value=row["objective"] if complete else None,
+            state=optuna.trial.TrialState.COMPLETE if complete
+            else optuna.trial.TrialState.PRUNED))
+    with tempfile.TemporaryDirectory() as scratch:
+        for path in tune.make_figures(rebuilt, study, tune_plan, Path(scratch)):
+            shutil.copy(path, figures / f"tune_q3_{path.name}")
+
+
 def study_q3(out: Path, figures: Path, workers: int | None) -> dict:
     import pandas as pd
 
@@ -140,16 +165,17 @@ def study_q3(out: Path, figures: Path, workers: int | None) -> dict:
             "--param", "attitude_controller.k_omega:=1:1000:log",
             "--objective", "curve.attitude_error_final", "--trials", str(Q3_TRIALS),
             "--seed", "1", "--out", str(directory)]
-    _cli(argv + (["--workers", str(workers)] if workers else []))
+    if not (directory / "study.parquet").exists():  # a study is not resumable: keep it
+        _cli(argv + (["--workers", str(workers)] if workers else []))
     study = pd.read_parquet(directory / "study.parquet")
-    for name in ("objective", "importance"):
-        shutil.copy(directory / f"{name}.png", figures / f"tune_q3_{name}.png")
+    _redraw_tune_figures(study, argv, figures)
     runs = {"seed (k_w = 3, k_omega = 10)": ["q3"],
             "tuned": [str(directory / "best.yaml")]}
     curves = {}
     for label, scenario in runs.items():
         run_dir = directory / ("run_seed" if label.startswith("seed") else "run_best")
-        _cli(["run", *scenario, "--engine", "reference", "--out", str(run_dir)])
+        if not (run_dir / "summary.json").exists():
+            _cli(["run", *scenario, "--engine", "reference", "--out", str(run_dir)])
         curves[label] = (_attitude_series(run_dir / "bag"),
                          json.loads((run_dir / "summary.json").read_text()))
     plt = _plt()
@@ -170,6 +196,7 @@ def study_q3(out: Path, figures: Path, workers: int | None) -> dict:
     best = study.loc[study["objective"].idxmin()]
     summary["best_trial_objective"] = float(best["objective"])
     summary["rerun_equals_best"] = summary["tuned"]["final_error"] == float(best["objective"])
+    ax.set_ylim(1e-3, 1.5)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("attitude error (rad)")
     ax.set_title("q3 attitude: seed gains against trajstab tune's best (160 s, reference)")

@@ -301,7 +301,7 @@ def make_figures(study: optuna.Study, frame: pd.DataFrame, tune_plan: TunePlan,
     fig.savefig(path, dpi=90)
     plt.close(fig)
     written.append(path)
-    fig, ax = plt.subplots(figsize=(6.0, 1.2 + 0.6 * len(tune_plan.bounds)))
+    fig, ax = plt.subplots(figsize=(7.5, 1.8 + 0.6 * len(tune_plan.bounds)))
     try:
         with warnings.catch_warnings():  # few complete trials: optuna says so, the plot too
             warnings.simplefilter("ignore", UserWarning)
@@ -311,7 +311,8 @@ def make_figures(study: optuna.Study, frame: pd.DataFrame, tune_plan: TunePlan,
         ax.text(0.5, 0.5, f"no importance: {error}", ha="center", wrap=True)
     names = list(importance)[::-1]
     ax.barh(names, [importance[n] for n in names])
-    ax.set_xlabel("importance (fANOVA, fraction of the objective's variance)")
+    ax.set_xlabel("importance (fANOVA: share of the objective's variance)")
+    ax.set_xlim(0.0, 1.0)
     ax.set_title(f"{tune_plan.scenario}: {tune_plan.objective}")
     fig.tight_layout()
     path = directory / "importance.png"
