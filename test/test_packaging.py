@@ -41,6 +41,9 @@ ROSDEP_KEYS = {
 # Imports with no rosdep key: installed with pip on a ROS machine (README says so);
 # zstandard and lz4 (MCAP chunk compression) come with `pip install mcap`.
 PIP_ONLY = {"mcap", "zstandard", "lz4"}
+# Imports of an optional feature, installed with its pip extra (not package.xml):
+# `trajstab sweep` / `tune` (app.sweep, app.tune) -> the extra `sweep`; module -> PyPI name.
+EXTRA_ONLY = {"sweep": {"distributed": "dask", "optuna": "optuna", "pandas": "pandas"}}
 
 
 def console_scripts() -> list[str]:
@@ -96,7 +99,7 @@ def test_package_xml_declares_every_import() -> None:
 
     package = parse_package(str(ROOT / "package.xml"))
     declared = {dep.name for dep in package.exec_depends}
-    imports = runtime_imports()
+    imports = runtime_imports() - {m for extra in EXTRA_ONLY.values() for m in extra}
     unknown = imports - set(ROSDEP_KEYS) - PIP_ONLY
     assert not unknown, f"imports with no known rosdep key (add to ROSDEP_KEYS): {unknown}"
     missing = {ROSDEP_KEYS[name] for name in imports - PIP_ONLY} - declared
@@ -111,6 +114,15 @@ def test_install_requires_cover_non_ros_imports() -> None:
     for module in runtime_imports():
         if ROSDEP_KEYS.get(module, "").startswith("python3-") or module in PIP_ONLY:
             assert pypi_name.get(module, module) in base, f"{module} not in install_requires"
+
+
+@pytest.mark.parametrize("extra", sorted(EXTRA_ONLY))
+def test_an_extra_covers_the_imports_of_its_feature(extra: str) -> None:
+    requires = [r for r in metadata.requires(PACKAGE) or [] if f'extra == "{extra}"' in r]
+    names = {r.split(";")[0].split("[")[0].split(">")[0].split("=")[0].strip().lower()
+             for r in requires}
+    assert set(EXTRA_ONLY[extra].values()) <= names, (extra, names)
+    assert any(r.startswith("dask[distributed]") for r in requires) or extra != "sweep"
 
 
 def test_the_distribution_holds_only_the_package(tmp_path) -> None:

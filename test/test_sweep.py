@@ -350,3 +350,20 @@ def test_diverged_trials_are_pruned_and_never_chosen(tmp_path):
     chosen = yaml.safe_load((out / "best.yaml").read_text())
     envelope = chosen["/**/plant"]["ros__parameters"]["envelope_speed"]
     assert envelope in set(complete["plant.envelope_speed"])
+
+
+def test_without_the_sweep_extra_the_commands_say_what_to_install(monkeypatch, tmp_path,
+                                                                  capsys):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "optuna" else real(name, *a))
+    for command in (["sweep", "q1", "-p", "trajectory_manager.speed:=1"],
+                    ["tune", "q1", "--param", "trajectory_manager.speed:=1:2",
+                     "--objective", "phi1.speed_mean"]):
+        code = cli.main([*command, "--out", str(tmp_path / "x")])
+        err = capsys.readouterr().err.strip()
+        assert code == EXIT_USAGE and len(err.splitlines()) == 1, err
+        assert "optuna is not installed" in err and "[sweep]" in err
+    assert not (tmp_path / "x").exists()

@@ -529,9 +529,21 @@ def parse_domains(text: str | None) -> tuple[int, int]:
     return domains.first, domains.count
 
 
+def require_extra(command: str) -> None:
+    """Usage error naming the missing package when the ``sweep`` extra is not installed."""
+    import importlib.util
+
+    for module in ("distributed", "optuna", "pandas", "pyarrow"):
+        if importlib.util.find_spec(module) is None:
+            raise CliError(f"trajstab {command} needs the 'sweep' extra ({module} is not "
+                           "installed): pip install 'trajstab_ros[sweep]'", EXIT_USAGE)
+
+
 def cmd_sweep(args) -> int:
     """``trajstab sweep``: plan (validated), run on the cluster, table, figures, summary."""
     from trajstab_ros.app.console import text_table
+
+    require_extra("sweep")
 
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers {args.workers}: must be >= 1", EXIT_USAGE)

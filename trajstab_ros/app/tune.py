@@ -326,6 +326,7 @@ def cmd_tune(args) -> int:
     """``trajstab tune``: plan (validated), the study on the cluster, the outputs."""
     import pandas as pd
 
+    sweep_.require_extra("tune")
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers {args.workers}: must be >= 1", EXIT_USAGE)
     tune_plan = plan(args)
