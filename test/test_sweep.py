@@ -226,13 +226,17 @@ def test_a_local_cluster_started_explicitly_runs_a_planned_sweep(cluster, tmp_pa
 
     from trajstab_ros.app import sweep
 
-    plan = sweep.plan("q2", ["trajectory_manager.k_s:=20,50"], "reference", None, None,
-                      duration=0.5)
+    plan = sweep.plan("q2", ["trajectory_manager.k_s:=20,50", "trajectory_manager.speed:=4,5"],
+                      "reference", None, None, duration=0.5)
     with Client(cluster) as client:
         assert sweep.slots(client) == 2
         frame, ran = sweep.sweep(plan, client, tmp_path)
-    assert ran == 2 and list(frame["status"]) == ["ok", "ok"]
-    assert frame["curve.speed_error_mean"].iloc[0] != frame["curve.speed_error_mean"].iloc[1]
+    assert ran == 4 and list(frame["status"]) == ["ok"] * 4
+    assert list(zip(frame["trajectory_manager.k_s"], frame["trajectory_manager.speed"],
+                    strict=True)) == [(20, 4), (20, 5), (50, 4), (50, 5)]
+    assert frame["curve.speed_error_mean"].nunique() == 4
+    figures = {p.name for p in sweep.make_figures(plan, frame, tmp_path / "figures")}
+    assert {"curve.speed_error_mean.png", "curve.speed_error_mean.heatmap.png"} <= figures
 
 
 def test_sweep_and_tune_connect_to_a_cluster_by_address(cluster, tmp_path, capsys):
