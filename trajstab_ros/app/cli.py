@@ -10,6 +10,9 @@
     trajstab compare runs/q2/bag runs/q2_ks20/bag [--out DIR] [--json]
                                            # two runs side by side, figures overlaid
     trajstab bench                         # the benchmark (trajstab_ros.bench)
+    trajstab sweep q1 -p trajectory_manager.speed:=1,2,5   # many runs on Dask (app.sweep)
+    trajstab tune q3 --param attitude_controller.k_w:=0.5:20 --objective curve.attitude_error_final
+                                           # Optuna TPE on Dask -> a params file (app.tune)
 
 Exit codes (``app.errors``): 0 success; 1 a runtime failure (unwritable output, damaged bag
 or a bag without our topics, the run diverged); 2 a usage error (unknown scenario, unknown
@@ -369,6 +372,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "(default runs/compare_A_vs_B)")
     compare.add_argument("--json", action="store_true", help="print JSON instead of tables")
     compare.set_defaults(func=cmd_compare)
+
+    from trajstab_ros.app import sweep, tune
+
+    sweep.add_parser(sub)
+    tune.add_parser(sub)
 
     # Listed for the overview only: main() hands everything after 'bench' to the benchmark.
     sub.add_parser("bench", help="benchmarks (trajstab_ros.bench; its own --help)",
