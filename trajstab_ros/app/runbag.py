@@ -33,7 +33,7 @@ from trajstab_ros.core.config import LoopConfig, segment_path_spec
 from trajstab_ros.core.paths import PlanarPath
 from trajstab_ros.core.plant import seconds
 from trajstab_ros.core.reference import Run
-from trajstab_ros.nodes.markers import path_markers
+from trajstab_ros.nodes.markers import path_markers, path_message
 
 #: rosbag2 custom_data key under which ``trajstab run`` stores scenario, engine, parameters.
 RUN_INFO_KEY = "trajstab.run"
@@ -54,10 +54,10 @@ def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[s
 
     Per sample k with stamp t_k (log time t_k), in the order the graph publishes them:
     plant/pose, plant/twist, /clock, trajectory/{velocity,accel}_setpoint, trajectory/error,
-    trajectory/segment (when the active segment changes), control/force, control/torque
-    (when the loop has an attitude controller); trajectory/markers and attitude/setpoint
-    once at t_0. The values are those the nodes would publish (angular velocity in world,
-    error x = φ1, y = φ2, z = ṡ_des − ṡ). Returns the number of messages written.
+    trajectory/segment and trajectory/path (when the active segment changes), control/force,
+    control/torque (when the loop has an attitude controller); trajectory/markers and
+    attitude/setpoint once at t_0. The values are those the nodes would publish (angular
+    velocity in world, error x = φ1, y = φ2, z = ṡ_des − ṡ). Returns the number of messages written.
     """
     for name in ("position", "quaternion", "velocity", "angular_velocity", "phi1", "phi2",
                  "speed_error", "velocity_setpoint", "accel_setpoint", "force", "torque"):
@@ -88,7 +88,7 @@ def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[s
             topics.TORQUE, stamps, np.hstack([zeros, run.torque]), "body")))
     switches = {k: run.segment[k] for k in range(n)
                 if k == 0 or run.segment[k] != run.segment[k - 1]}
-    written = [topic for topic, _ in per_step] + [SEGMENT, MARKERS] + \
+    written = [topic for topic, _ in per_step] + [SEGMENT, topics.PATH, MARKERS] + \
         [topic for topic, _ in commands]
     if loop.attitude is not None:
         written.append(ATTITUDE_SETPOINT)
@@ -106,8 +106,10 @@ def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[s
             for topic, datas in per_step:
                 writer.write(names[topic], datas[k], t_ns)
             if k in switches:
-                writer.write(names[SEGMENT], serialize_message(
-                    String(data=segments[int(switches[k])].name)), t_ns)
+                segment = segments[int(switches[k])]
+                writer.write(names[SEGMENT], serialize_message(String(data=segment.name)), t_ns)
+                writer.write(names[topics.PATH], serialize_message(
+                    path_message(segment.path, frame, t_ns)), t_ns)
             for topic, datas in commands:
                 writer.write(names[topic], datas[k], t_ns)
         return writer.message_count

@@ -61,6 +61,10 @@ SEGMENT = Topic(
 MARKERS = Topic(
     "trajectory/markers", "visualization_msgs/msg/MarkerArray", "trajectory_manager",
     LATCHED, "the reference paths, for RViz / Foxglove")
+PATH = Topic(
+    "trajectory/path", "nav_msgs/msg/Path", "trajectory_manager", LATCHED,
+    "the active segment's reference path (poses along it, x axis on the tangent; frame "
+    "world), re-published on each switch, for RViz's and Foxglove's path displays")
 ATTITUDE_SETPOINT = Topic(
     "attitude/setpoint", "geometry_msgs/msg/QuaternionStamped", "anyone", SETPOINT,
     "desired attitude (body→world); the attitude controller's parameter is the default")
@@ -70,6 +74,10 @@ FORCE = Topic(
 TORQUE = Topic(
     "control/torque", "geometry_msgs/msg/WrenchStamped", "attitude_controller", CHAIN,
     "torque (N·m, body) in wrench.torque")
+ODOMETRY = Topic(
+    "plant/odometry", "nav_msgs/msg/Odometry", "plant", CHAIN,
+    "only with the plant's publish_odometry: pose in world, twist in the body frame "
+    "(child_frame_id base_link, the ROS convention), stamped t_k")
 CLOCK_TOPIC = Topic(
     "/clock", "rosgraph_msgs/msg/Clock", "plant", CLOCK, "simulated time")
 DIAGNOSTICS_TOPIC = Topic(
@@ -79,7 +87,7 @@ DIAGNOSTICS_TOPIC = Topic(
 #: Every topic of the contract, in the order of the table above.
 TOPICS: tuple[Topic, ...] = (
     PLANT_POSE, PLANT_TWIST, VELOCITY_SETPOINT, ACCEL_SETPOINT, PATH_ERROR, SEGMENT,
-    MARKERS, ATTITUDE_SETPOINT, FORCE, TORQUE, CLOCK_TOPIC, DIAGNOSTICS_TOPIC)
+    MARKERS, PATH, ATTITUDE_SETPOINT, FORCE, TORQUE, ODOMETRY, CLOCK_TOPIC, DIAGNOSTICS_TOPIC)
 
 #: The topics that carry one message per lockstep step (and answer its stamp).
 STEP_TOPICS: tuple[Topic, ...] = (

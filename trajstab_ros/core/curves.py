@@ -101,3 +101,29 @@ def sample_path(path: Path, step: float = 0.25, extent: float = 100.0,
         backward, _ = _walk(path, start, -1.0, step, extent, max_points)
         return np.array(backward[::-1] + forward[1:])
     return np.zeros((0, 3))
+
+
+def tangent_orientations(points: np.ndarray) -> np.ndarray:
+    """Quaternions (n, 4; x, y, z, w) that turn the x axis onto the direction of travel at
+    each of ``points`` (n, 3): towards the next point, the last one keeping the one before.
+
+    The shortest rotation from x = (1, 0, 0) to the unit direction d: q ∝ (x × d, 1 + x·d)
+    = (0, −d_z, d_y, 1 + d_x); for d = −x (no unique shortest rotation) half a turn about z.
+    A repeated point keeps the previous orientation (identity at the start)."""
+    count = len(points)
+    result = np.tile([0.0, 0.0, 0.0, 1.0], (count, 1))
+    if count < 2:
+        return result
+    steps = np.diff(np.asarray(points, dtype=float), axis=0)
+    steps = np.vstack([steps, steps[-1:]])
+    for index, step in enumerate(steps):
+        norm = float(np.linalg.norm(step))
+        if norm < 1e-12:
+            if index:
+                result[index] = result[index - 1]
+            continue
+        dx, dy, dz = step / norm
+        quaternion = np.array([0.0, -dz, dy, 1.0 + dx])
+        size = float(np.linalg.norm(quaternion))
+        result[index] = quaternion / size if size > 1e-9 else (0.0, 0.0, 1.0, 0.0)
+    return result

@@ -248,6 +248,12 @@ def measure(state: RigidBodyState) -> Measurement:
     )
 
 
+def body_twist(state: RigidBodyState) -> tuple[np.ndarray, np.ndarray]:
+    """(linear velocity Rᵀ v, angular velocity ω), both in the body frame (m/s, rad/s):
+    what nav_msgs/Odometry's twist carries (it is expressed in ``child_frame_id``)."""
+    return rotate_inverse(state.quaternion, state.velocity), state.angular_velocity.copy()
+
+
 def make_state(position, velocity, quaternion, angular_velocity_body) -> RigidBodyState:
     """A state from array-likes (float64 copies; quaternion normalised, must be non-zero)."""
     q = np.array(quaternion, dtype=float).reshape(4)

@@ -262,6 +262,10 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
               "have at least this many subscriptions", low=0, high=1000, read_only=True),
     ParamSpec("frame_id", "string", "world", "frame of pose and twist", check=_non_empty,
               read_only=True),
+    ParamSpec("publish_odometry", "bool", False,
+              "also publish the state as nav_msgs/Odometry on plant/odometry (pose in "
+              "frame_id, twist in the body frame base_link), for odometry displays; off: no "
+              "publisher, no cost", read_only=True),
     # Command limits and the envelope: sanity bounds, not actuator models. The defaults are
     # >= 30x above the peaks of every preset's full run (measured at 1 kHz: force 2.9e4 N
     # in q1_fast, torque 39 N*m, |p| 64 m in q1_fast, speed 21 m/s in q2, rate 1.5 rad/s

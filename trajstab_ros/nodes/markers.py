@@ -1,11 +1,15 @@
-"""The reference paths as a visualization_msgs/MarkerArray (for RViz / Foxglove): one
-LINE_STRIP per segment, its points traced by ``core.curves.sample_path``."""
+"""The reference paths for RViz / Foxglove, traced by ``core.curves.sample_path``: every
+segment as a visualization_msgs/MarkerArray (one LINE_STRIP each), and one segment as a
+nav_msgs/Path (poses along it, each one's x axis on the tangent)."""
 from __future__ import annotations
 
-from geometry_msgs.msg import Point
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, PoseStamped
+from nav_msgs.msg import Path as PathMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
-from trajstab_ros.core.curves import Path, sample_path
+from trajstab_ros.contract.codec import NS_PER_S
+from trajstab_ros.core.curves import Path, sample_path, tangent_orientations
 
 # A colour per segment (RGBA), cycled.
 _COLOURS = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16),
@@ -34,3 +38,25 @@ def path_markers(paths: list[tuple[str, Path]], frame_id: str, namespace: str = 
                          for x, y, z in sample_path(path)]
         array.markers.append(marker)
     return array
+
+
+def path_message(path: Path, frame_id: str, stamp_ns: int = 0) -> PathMessage:
+    """``path`` as a nav_msgs/Path in ``frame_id``: the traced points in order (a closed
+    curve ends on its first point), each pose oriented along the direction of travel, every
+    header stamped ``stamp_ns``."""
+    sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+    message = PathMessage()
+    message.header.frame_id = frame_id
+    message.header.stamp = Time(sec=sec, nanosec=nanosec)
+    points = sample_path(path)
+    for (x, y, z), (qx, qy, qz, qw) in zip(points, tangent_orientations(points),
+                                              strict=True):
+        pose = PoseStamped()
+        pose.header = message.header
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (
+            float(x), float(y), float(z))
+        orientation = pose.pose.orientation
+        orientation.x, orientation.y, orientation.z, orientation.w = (
+            float(qx), float(qy), float(qz), float(qw))
+        message.poses.append(pose)
+    return message

@@ -2,8 +2,10 @@
 
 Subscribes ``control/force`` (WrenchStamped, world) and ``control/torque`` (WrenchStamped,
 body); publishes, for each state t_k, ``/clock`` then ``plant/pose`` and ``plant/twist``
-(angular velocity in world), and ``/diagnostics``. Stamps are t_k = k·dt_ns (integer ns),
-so the graph is deterministic.
+(angular velocity in world), and ``/diagnostics``; with ``publish_odometry`` also
+``plant/odometry`` (nav_msgs/Odometry: pose in ``frame_id``, twist in the body frame
+``base_link``; without it no publisher exists, so the step costs nothing more). Stamps are
+t_k = k·dt_ns (integer ns), so the graph is deterministic.
 
 Modes (parameter ``mode``, read-only):
 - lockstep: publish the state at t_k, wait until every expected command carrying stamp t_k
@@ -76,6 +78,8 @@ from trajstab_ros.nodes.runner import run_node
 
 COMMAND_TOPICS = {FORCE: topics.FORCE, TORQUE: topics.TORQUE}
 
+# child_frame_id of plant/odometry: the body frame, by its ROS name (REP 105).
+ODOMETRY_CHILD_FRAME = "base_link"
 # Wall period (s) of the lockstep watchdog: start-up gating and command timeouts.
 WATCHDOG_PERIOD = 0.01
 # Wall period (s) of the realtime timing report.
@@ -138,6 +142,8 @@ class PlantNode(Node):
         self._pose_pub = ports.publisher(self, topics.PLANT_POSE)
         self._twist_pub = ports.publisher(self, topics.PLANT_TWIST)
         self._clock_pub = ports.publisher(self, topics.CLOCK_TOPIC)
+        self._odometry_pub = (ports.publisher(self, topics.ODOMETRY)
+                              if self._node_parameters.values["publish_odometry"] else None)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
         self.outbox = Outbox(self, self.diagnostics, on_drained=self._on_state_out)
         # Raw (CDR bytes, decoded by contract.codec): no typed message objects on the
@@ -438,8 +444,31 @@ class PlantNode(Node):
             self._publish_times.append((t_ns, self._published_at))
         # /clock first: a recorder logging in sim time then logs the pose and twist of t_k
         # at t_k (after them it would log them at t_{k-1}).
-        self.outbox.send((self._clock_pub, codec.encode_clock(t_ns)), (self._pose_pub, pose),
-                          (self._twist_pub, twist))
+        samples = [(self._clock_pub, codec.encode_clock(t_ns)), (self._pose_pub, pose),
+                   (self._twist_pub, twist)]
+        if self._odometry_pub is not None:
+            samples.append((self._odometry_pub, self._odometry(t_ns)))
+        self.outbox.send(*samples)
+
+    def _odometry(self, t_ns: int) -> bytes:
+        """The state t_k as nav_msgs/Odometry CDR (typed message: an opt-in extra)."""
+        from nav_msgs.msg import Odometry
+        from rclpy.serialization import serialize_message
+
+        state = self._state
+        message = Odometry()
+        message.header.stamp.sec, message.header.stamp.nanosec = divmod(t_ns, codec.NS_PER_S)
+        message.header.frame_id = self._config.frame_id
+        message.child_frame_id = ODOMETRY_CHILD_FRAME
+        pose = message.pose.pose
+        pose.position.x, pose.position.y, pose.position.z = state.position.tolist()
+        (pose.orientation.x, pose.orientation.y, pose.orientation.z,
+         pose.orientation.w) = state.quaternion.tolist()
+        linear, angular = rigid_body.body_twist(state)
+        twist = message.twist.twist
+        twist.linear.x, twist.linear.y, twist.linear.z = linear.tolist()
+        twist.angular.x, twist.angular.y, twist.angular.z = angular.tolist()
+        return serialize_message(message)
 
     def _on_state_out(self) -> None:
         """A state held back by a lagging reader went out: its commands are due from now."""

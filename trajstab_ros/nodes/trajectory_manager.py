@@ -5,8 +5,10 @@ For every (plant/pose, plant/twist) pair with the same stamp it runs
 ``trajectory/velocity_setpoint`` (TwistStamped, v_d, world), ``trajectory/accel_setpoint``
 (AccelStamped, feed-forward acceleration, world) and ``trajectory/error`` (Vector3Stamped:
 x = φ1, y = φ2, z = ṡ_des − ṡ). Latched: ``trajectory/segment`` (std_msgs/String, on change)
-and ``trajectory/markers`` (MarkerArray: each segment's path as a LINE_STRIP, re-published
-when the geometry changes).
+``trajectory/markers`` (MarkerArray: each segment's path as a LINE_STRIP, re-published
+when the geometry changes) and ``trajectory/path`` (nav_msgs/Path of the active segment,
+stamped with the state that entered it, published with each switch and when the active
+path's geometry changes).
 
 On ``/diagnostics`` (once per episode, cleared when it ends):
 - ``invalid_state`` ERROR: a pose/twist pair that is not finite or has a non-unit
@@ -32,7 +34,7 @@ from trajstab_ros.core.controllers import TrajectoryLogic
 from trajstab_ros.core.plant import seconds
 from trajstab_ros.nodes.diagnostics import ERROR, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import ChainInputs, Outbox, OutputGate
-from trajstab_ros.nodes.markers import path_markers
+from trajstab_ros.nodes.markers import path_markers, path_message
 from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -55,6 +57,8 @@ class TrajectoryManagerNode(Node):
         self._error_pub = ports.publisher(self, topics.PATH_ERROR)
         self._segment_pub = ports.publisher(self, topics.SEGMENT)
         self._markers_pub = ports.publisher(self, topics.MARKERS)
+        self._path_pub = ports.publisher(self, topics.PATH)
+        self._path_stamp_ns = 0  # stamp of the state that entered the active segment
         self.diagnostics = DiagnosticsReporter(self, self._logic.config.diagnostics_period)
         self.outbox = Outbox(self, self.diagnostics)
         self._output_gate = OutputGate(
@@ -83,6 +87,8 @@ class TrajectoryManagerNode(Node):
         self.diagnostics.throttle = config.diagnostics_period
         if [(s.name, s.path) for s in config.segments] != old_paths:
             self._publish_markers()
+            if self._active_name is not None:
+                self._publish_path(self._path_stamp_ns)
 
     # ------------------------------------------------------------------ states
 
@@ -123,12 +129,22 @@ class TrajectoryManagerNode(Node):
         if name != self._active_name:
             self._active_name = name
             self._segment_pub.publish(String(data=name))
+            self._path_stamp_ns = t_ns
+            self._publish_path(t_ns)
             self.get_logger().info(f"segment '{name}' from t = {seconds(t_ns):g} s")
 
     def _publish_markers(self) -> None:
         segments = self._logic.config.segments
         self._markers_pub.publish(
             path_markers([(s.name, s.path) for s in segments], self._frame_id))
+
+
+    def _publish_path(self, stamp_ns: int) -> None:
+        """The active segment's path (frame of the latest state), latched."""
+        for segment in self._logic.config.segments:
+            if segment.name == self._active_name:
+                self._path_pub.publish(path_message(segment.path, self._frame_id, stamp_ns))
+                return
 
 
 def main(args: list[str] | None = None) -> int:
