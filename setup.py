@@ -19,6 +19,7 @@ CONSOLE_SCRIPTS = [
     "attitude_controller = trajstab_ros.nodes.runner:attitude_controller",
     "recorder = trajstab_ros.nodes.runner:recorder",
     "player = trajstab_ros.nodes.runner:player",
+    "live_view = trajstab_ros.nodes.runner:live_view",
     "trajstab = trajstab_ros.app.cli:main",
 ]
 
@@ -74,6 +75,7 @@ setup(
             "mcap-ros2-support>=0.5",
             "rosbags>=0.10",
             "py-spy>=0.3.14",  # python -m trajstab_ros.bench.profile_step
+            "websockets>=12",  # a real Foxglove WebSocket client in test_live_view.py
         ],
     },
     zip_safe=True,

@@ -50,6 +50,17 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
+def _port(text: str) -> int:
+    """A TCP port for --live (0 = any free one)."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"port {port} is not in 0..65535")
+    return port
+
+
 # ---------------------------------------------------------------- commands
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -62,6 +73,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from trajstab_ros.app.runbag import RUN_INFO_KEY
     from trajstab_ros.app.rundir import BAG_DIR, prepare_output, write_summary
 
+    if args.live is not None and args.engine != "ros":
+        raise CliError("--live needs --engine ros (the reference engine has no topics to "
+                       "serve while it runs)", EXIT_USAGE)
     setup = build_setup(args.scenario, args.params, args.parameter or (), args.duration,
                         args.rate)
     out = Path(args.out) if args.out else Path("runs") / setup.name
@@ -76,7 +90,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         with signals_as_interrupts():
-            result = ENGINES[args.engine](setup, bag, custom_data, progress, args.verbose)
+            live = {} if args.live is None else {"live": args.live}
+            result = ENGINES[args.engine](setup, bag, custom_data, progress, args.verbose,
+                                          **live)
     except KeyboardInterrupt as interrupt:
         code = EXIT_TERMINATED if isinstance(interrupt, Terminated) else EXIT_INTERRUPTED
         kept = f"; {bag} holds the run up to there" if bag.exists() else ""
@@ -201,6 +217,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "declares NAME gets it (e.g. mass)")
     run.add_argument("-v", "--verbose", action="store_true",
                      help="show the nodes' log output (engine ros)")
+    run.add_argument("--live", type=_port, nargs="?", const=8765, metavar="PORT",
+                     help="serve every topic over the Foxglove WebSocket protocol on "
+                          "localhost:PORT while it runs (default 8765; 0 = any free port; "
+                          "engine ros)")
     run.set_defaults(func=cmd_run)
 
     report = sub.add_parser("report", help="tracking metrics of a bag",

@@ -1,7 +1,8 @@
 """The two engines of ``trajstab run``; both write the same bag topics.
 
 - ``run_ros``: the four nodes and the recorder in one process, lockstep
-  (``nodes.graph.spin_lockstep``), on an rclpy Context and ROS domain of their own.
+  (``nodes.graph.spin_lockstep``), on an rclpy Context and ROS domain of their own; with
+  ``live=PORT`` also the live view (``nodes.live_view``: the Foxglove WebSocket server).
 - ``run_reference``: ``core.reference.run_discrete`` (no middleware), its samples then
   written as the graph's topics (``app.runbag.write_run_bag``).
 
@@ -126,9 +127,11 @@ def run_reference(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
 
 
 def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
-            progress: RunProgress, verbose: bool = False) -> EngineResult:
+            progress: RunProgress, verbose: bool = False, live: int | None = None
+            ) -> EngineResult:
     """The four nodes and the recorder in one process, lockstep, on a Context of their own.
-    The wall time runs from the first spin to the last answer recorded."""
+    The wall time runs from the first spin to the last answer recorded. ``live``: serve the
+    topics on this port over the Foxglove WebSocket protocol (0 = any free port)."""
     keep_discovery_local()  # before rclpy initialises
     try:
         domain = pick_domain(RUN_DOMAINS)
@@ -160,6 +163,8 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
         monitor = RunMonitorNode(target_quaternion(setup), context=context,
                                  frame_id=setup.loop.plant.frame_id)
         nodes.append(monitor)
+        if live is not None:
+            nodes.append(_live_view(context, live))
         parameters = {node: dict(values) for node, values in setup.parameters.items()}
         # The plant starts when every plant/pose listener is matched: the graph's own and
         # the recorder.
@@ -191,6 +196,24 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
         for node in reversed(nodes):
             node.destroy_node()
         context.try_shutdown()
+
+
+def _live_view(context, port: int):
+    """The live view node on ``port``, its address on stderr; CliError if it cannot start."""
+    import sys
+
+    try:
+        from trajstab_ros.nodes.live_view import LiveViewNode
+    except ImportError as error:
+        raise CliError(f"--live needs foxglove-sdk (pip install 'trajstab_ros[live]'): "
+                       f"{error}", EXIT_USAGE) from None
+    try:
+        node = LiveViewNode(context=context, port=port)
+    except RuntimeError as error:  # the SDK's error when the port cannot be bound
+        raise CliError(f"--live {port}: cannot serve: {error}") from None
+    print(f"live view: ws://{node.get_parameter('host').value}:{node.port} (Foxglove: Open "
+          "connection, Foxglove WebSocket; layout foxglove/trajstab.json)", file=sys.stderr)
+    return node
 
 
 def _spin(graph, recorder, monitor, executor, progress: RunProgress,

@@ -12,7 +12,8 @@ REALTIME_RATE = 500.0  # Hz
 EVENTS = "EventsExecutor"
 SINGLE_THREADED = "SingleThreadedExecutor"
 EXECUTORS = (EVENTS, SINGLE_THREADED)
-CASES = ("monolithic", "floor", "inprocess", "recording", "multiprocess", "realtime", "bag")
+CASES = ("monolithic", "floor", "inprocess", "recording", "live", "multiprocess", "realtime",
+         "bag")
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,7 @@ METRICS: tuple[Metric, ...] = (
     Metric("lockstep_inprocess_steps_per_s", "steps/s", 3000.0),
     Metric("lockstep_multiprocess_steps_per_s", "steps/s", 1500.0),
     Metric("recording_overhead", "x", 1.15, higher_is_better=False),
+    Metric("live_overhead", "x", 1.10, higher_is_better=False),
     Metric("realtime_latency_p99_ms", "ms", 2.0, higher_is_better=False),
     Metric("realtime_missed_deadline_ratio", "", 0.001, higher_is_better=False),
     Metric("bag_write_msgs_per_s", "msgs/s", 100_000.0),
@@ -51,6 +53,7 @@ INFO_METRICS: tuple[Metric, ...] = (
     Metric("floor_multiprocess_steps_per_s", "steps/s"),
     Metric("multiprocess_over_inprocess", "x"),
     Metric("recording_steps_per_s", "steps/s"),
+    Metric("live_steps_per_s", "steps/s"),
     Metric("realtime_latency_median_ms", "ms"),
 )
 #: Figures measured per executor (in-process cases).

@@ -69,7 +69,7 @@ def run_benchmark(options: BenchOptions) -> dict[str, Any]:
     realtime_domain = domain_after(options.domain_id, 2)
     started = time.monotonic()
     load_before = os.getloadavg()
-    in_process = {"floor", "inprocess", "recording"} & set(options.cases)
+    in_process = {"floor", "inprocess", "recording", "live"} & set(options.cases)
     used = [domain for domain, needed in ((options.domain_id, in_process),
                                           (multiprocess_domain, "multiprocess" in options.cases),
                                           (realtime_domain, "realtime" in options.cases))
@@ -115,7 +115,8 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
                 measure("floor_raw_steps_per_s", lambda: bench_floor(
                     EVENTS, sizes.floor_steps[EVENTS], options.domain_id, raw=True),
                     "steps/s")
-        if "inprocess" in cases or ("recording" in cases and executor == EVENTS):
+        paired = {"recording", "live"} & set(cases)  # overheads against the plain graph
+        if "inprocess" in cases or (paired and executor == EVENTS):
             measure(prefix + "lockstep_inprocess_steps_per_s",
                     lambda e=executor: bench_inprocess(e, sizes.inprocess_steps[e],
                                                        options.domain_id), "steps/s")
@@ -126,6 +127,13 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
                     bag_directory=work / "recording"), "steps/s")
             without = samples.last(prefix + "lockstep_inprocess_steps_per_s")
             samples.add("recording_overhead", without / with_recorder)
+        if "live" in cases and executor == EVENTS:
+            from trajstab_ros.bench.live import bench_live
+
+            with_live = measure("live_steps_per_s", lambda: bench_live(
+                EVENTS, sizes.inprocess_steps[EVENTS], options.domain_id), "steps/s")
+            samples.add("live_overhead",
+                        samples.last(prefix + "lockstep_inprocess_steps_per_s") / with_live)
         floor = samples.last(prefix + "floor_steps_per_s")
         inprocess = samples.last(prefix + "lockstep_inprocess_steps_per_s")
         if "floor" in cases and "inprocess" in cases:
