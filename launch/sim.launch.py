@@ -1,10 +1,12 @@
 """A lockstep run of one scenario, each node in its own process, recorded to a bag.
 
     ros2 launch trajstab_ros sim.launch.py scenario:=q2 record:=true bag:=runs/q2_bag
+    ros2 launch trajstab_ros sim.launch.py live:=8765     # watch it in Foxglove
     ros2 launch trajstab_ros sim.launch.py --show-args      # every argument, described
 
 Starts plant, trajectory_manager, translational_controller, attitude_controller (unless the
-plant expects no torque, as in the planar q1 presets) and the recorder. What runs with which
+plant expects no torque, as in the planar q1 presets), the recorder, and with ``live:=PORT``
+the live view (Foxglove WebSocket server on localhost:PORT). What runs with which
 parameters is decided by ``trajstab_ros.app.launch_plan``; this file turns it into actions.
 
 The run ends by itself when the plant exits (duration reached: exit 0; diverged: exit 1):
@@ -64,6 +66,10 @@ ARGUMENTS = [
         description="a second params file merged on top of the scenario's (keys "
                     "/**/<node>): change gains without editing the preset"),
     DeclareLaunchArgument(
+        "live", default_value="",
+        description="a TCP port: also start live_view, the Foxglove WebSocket server on "
+                    "localhost:PORT (0 = any free port); empty = no live view"),
+    DeclareLaunchArgument(
         "overrides", default_value="",
         description="parameters on top of both files, as 'node.name:=value' items "
                     "separated by spaces, e.g. "
@@ -87,13 +93,14 @@ def _on_exit(event: ProcessExited, context: LaunchContext, *, plant: bool):
 def _setup(context: LaunchContext) -> list:
     value = {name: LaunchConfiguration(name).perform(context)
              for name in ("scenario", "duration", "record", "bag", "namespace",
-                          "use_sim_time", "params", "overrides")}
+                          "use_sim_time", "params", "overrides", "live")}
     config_dir = Path(get_package_share_directory(PACKAGE)) / "config"
     # A LaunchArgumentError raised here is logged by launch as one line; exit code 1.
     plan = sim_plan(value["scenario"], config_dir, params=value["params"],
                     overrides=value["overrides"], duration=value["duration"],
                     record=parse_bool("record", value["record"]), bag=value["bag"],
-                    use_sim_time=parse_bool("use_sim_time", value["use_sim_time"]))
+                    use_sim_time=parse_bool("use_sim_time", value["use_sim_time"]),
+                    live=value["live"])
     actions: list = []
     for spec in plan.nodes:
         node = Node(package=PACKAGE, executable=spec.executable, name=spec.executable,

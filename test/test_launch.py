@@ -64,7 +64,7 @@ def test_show_args_describes_every_argument(ros2) -> None:
     shown = ros2.run("launch", "trajstab_ros", "sim.launch.py", "--show-args")
     assert shown.returncode == 0, shown.stderr
     for argument in ("scenario", "duration", "record", "bag", "namespace", "use_sim_time",
-                     "params", "overrides"):
+                     "params", "overrides", "live"):
         block = shown.stdout.split(f"'{argument}':", 1)
         assert len(block) == 2, f"no {argument}:\n{shown.stdout}"
         description = block[1].strip().splitlines()[0]

@@ -142,3 +142,18 @@ def test_every_launched_executable_is_a_console_script() -> None:
     scripts = {entry.name for entry in metadata.distribution("trajstab_ros").entry_points
                if entry.group == "console_scripts"}
     assert set(executables(sim_plan("q2", CONFIG))) <= scripts
+
+
+def test_live_adds_the_live_view_on_its_port_and_nobody_waits_for_it() -> None:
+    plain, live = sim_plan("q2", CONFIG), sim_plan("q2", CONFIG, live="8765")
+    assert "live_view" not in executables(plain)
+    assert executables(live) == [*executables(plain), "live_view"]
+    assert live.node("live_view").parameters == [{"port": 8765}]
+    assert plant_extra(live)["wait_for_subscribers"] == plant_extra(plain)["wait_for_subscribers"]
+    assert sim_plan("q2", CONFIG, live=" 0 ").node("live_view").parameters == [{"port": 0}]
+
+
+@pytest.mark.parametrize("text", ["x", "-1", "65536", "80.5"])
+def test_bad_live_port_is_refused(text: str) -> None:
+    with pytest.raises(LaunchArgumentError, match="live"):
+        sim_plan("q2", CONFIG, live=text)

@@ -106,6 +106,20 @@ def parse_bool(name: str, text: str) -> bool:
     raise LaunchArgumentError(f"{name} '{text}': expected true or false")
 
 
+def parse_port(text: str) -> int | None:
+    """``live``: a TCP port (0 = any free one) for the live view; empty = no live view."""
+    if not text.strip():
+        return None
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise LaunchArgumentError(f"live '{text}': expected a TCP port 0..65535 (empty = no "
+                                  "live view)")
+    return port
+
+
 def _merged(files: list[Path], overrides: Mapping[str, Mapping[str, Any]]
             ) -> dict[str, dict[str, Any]]:
     """The parameters each node ends up with from ``files`` then ``overrides``."""
@@ -125,7 +139,7 @@ def _merged(files: list[Path], overrides: Mapping[str, Mapping[str, Any]]
 
 def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: str = "",
              duration: str = "", record: bool = True, bag: str = "",
-             use_sim_time: bool = False) -> SimPlan:
+             use_sim_time: bool = False, live: str = "") -> SimPlan:
     """The processes of ``sim.launch.py`` for these arguments (see its descriptions).
 
     The attitude controller runs when the plant expects torque (``expect_torque``, false in
@@ -136,6 +150,7 @@ def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: st
     controllers' ``wait_for_subscribers`` is 2 (their downstream node and the recorder):
     each holds its first answer until the recorder's subscription is matched too, or the
     volatile chain would not deliver it (t_0 waits for them: the plant times out no t_0).
+    ``live`` (a port) adds the live view, which nobody waits for (it reads best effort).
     """
     scenario_file = resolve_scenario(scenario, config_dir)
     files = [scenario_file]
@@ -146,6 +161,7 @@ def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: st
         files.append(extra.resolve())
     per_node = parse_overrides(overrides)
     seconds = parse_duration(duration)
+    live_port = parse_port(live)
     merged = _merged(files, per_node)
     plant = merged.get(schema.PLANT, {})
     attitude = bool(plant.get("expect_torque",
@@ -178,4 +194,6 @@ def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: st
     if record:
         nodes.append(NodeSpec("recorder", [sim_time], ["-o", bag.strip()] if bag.strip()
                               else []))
+    if live_port is not None:
+        nodes.append(NodeSpec("live_view", [{"port": live_port}]))
     return SimPlan(scenario_file, nodes)
