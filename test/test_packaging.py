@@ -145,6 +145,8 @@ def test_colcon_installs_config_launch_files_and_marker(colcon_workspace) -> Non
     launch_files = {p.name for p in (share / PACKAGE / "launch").glob("*.launch.py")}
     assert launch_files == {p.name for p in (ROOT / "launch").glob("*.launch.py")}
     assert "sim.launch.py" in launch_files
+    layout = share / PACKAGE / "foxglove" / "trajstab.json"
+    assert layout.read_text() == (ROOT / "foxglove" / "trajstab.json").read_text()
 
 
 RESOLVE = """
