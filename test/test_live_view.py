@@ -278,3 +278,27 @@ def test_trajstab_run_live_serves_the_run(tmp_path, subprocess_env) -> None:
         assert pose.stamp_ns == log_time and pose.frame_id == "world"
         assert abs(np.linalg.norm(pose.values[3:]) - 1.0) < 1e-12
         assert payload == recorded[log_time]  # the bytes the plant published, as recorded
+
+
+def test_the_live_view_executable_serves_and_stops_cleanly_on_sigint(
+        tmp_path, subprocess_env, processes) -> None:
+    """``ros2 run trajstab_ros live_view``: a viewer gets every contract channel; SIGINT
+    ends it with exit code 0 and no server listens on the port any more."""
+    import signal
+
+    from conftest import NodeProcess
+
+    port = _free_port()
+    process = NodeProcess("live_view", ["--ros-args", "-p", f"port:={port}", "-p",
+                                        "rate:=20.0"], subprocess_env, tmp_path)
+    processes.append(process)
+    client, info, channels = handshake(port, timeout=60.0)
+    assert set(channels) == {topic.resolved() for topic in TOPICS}
+    client.close()
+    process.popen.send_signal(signal.SIGINT)
+    assert process.wait(timeout=30.0) == 0, process.stderr
+    assert "Traceback" not in process.stderr
+    with socket.socket() as probe:  # nobody listens there (TIME_WAIT sockets aside)
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        probe.bind(("127.0.0.1", port))
+        probe.listen()
