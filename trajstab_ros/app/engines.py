@@ -150,11 +150,12 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
     if not verbose:  # node start-up chatter would break the progress line
-        for name in ("recorder", "trajstab_run", *schema.NODE_NAMES):
+        for name in ("recorder", "trajstab_run", "live_view", *schema.NODE_NAMES):
             rclpy.logging.set_logger_level(name, rclpy.logging.LoggingSeverity.WARN)
     nodes: list = []
     executor = None
     recorder = None
+    live_view = None
     try:
         recorder = _bag_errors_as_cli_errors(
             lambda: Recorder(bag, context=context, use_sim_time=True))
@@ -163,8 +164,9 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
         monitor = RunMonitorNode(target_quaternion(setup), context=context,
                                  frame_id=setup.loop.plant.frame_id)
         nodes.append(monitor)
-        if live is not None:
-            nodes.append(_live_view(context, live))
+        if live is not None:  # its own thread and executor: never the lockstep thread's
+            live_view = _live_view(context, live)
+            live_view.spin_in_background()
         parameters = {node: dict(values) for node, values in setup.parameters.items()}
         # The plant starts when every plant/pose listener is matched: the graph's own and
         # the recorder.
@@ -186,6 +188,8 @@ def run_ros(setup: RunSetup, bag: Path, custom_data: Mapping[str, str],
         recorder.close()
         return result
     finally:
+        if live_view is not None:
+            live_view.destroy_node()
         if recorder is not None:
             try:
                 recorder.close()

@@ -162,6 +162,15 @@ def layout() -> dict[str, Any]:
     }
 
 
+def layout_topics() -> list[str]:
+    """The contract topics (resolved names) the layout shows: what a viewer with it open
+    subscribes to (the user script's inputs included)."""
+    text = layout_json()
+    return [topic.resolved() for topic in topics.TOPICS
+            if f'"{topic.resolved()}"' in text or f'"{topic.resolved()}.' in text
+            or f'\\"{topic.resolved()}\\"' in text]
+
+
 def layout_json() -> str:
     """The committed file's text: the layout, indented, with a final newline."""
     return json.dumps(layout(), indent=2, ensure_ascii=False) + "\n"

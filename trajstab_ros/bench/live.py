@@ -1,12 +1,13 @@
 """The live view's cost: the four real nodes in one process with the live view node and a
-Foxglove viewer in another process that subscribes to every channel and reads what comes
-(the worst case: a viewer of the layout watches fewer topics; without a viewer the per-step
-topics are not even subscribed).
+Foxglove viewer in another process that reads what comes: subscribed to the topics the
+layout ``foxglove/trajstab.json`` shows (the ``live`` case: the Foxglove app with our
+layout), or to every channel (``live_all``, the worst case). Without a viewer the per-step
+topics are not even subscribed.
 
-The viewer is ``python -m trajstab_ros.bench.live PORT``: a WebSocket client of the
-Foxglove protocol (the ``websockets`` library) that prints ``subscribed N`` once it asked
-for every channel, then counts the message frames until the server closes, and prints
-``received M``.
+The viewer is ``python -m trajstab_ros.bench.live PORT [TOPIC ...]`` (no topic: every
+channel): a WebSocket client of the Foxglove protocol (the ``websockets`` library) that
+prints ``subscribed N`` once it asked for them, then counts the message frames until the
+server closes, and prints ``received M``.
 """
 from __future__ import annotations
 
@@ -14,17 +15,23 @@ import json
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Sequence
 
 from trajstab_ros.bench.harness import BenchError, lockstep_rate, scenario_parameters, session
 
 #: What a viewer offers: the SDK's protocol name, and the one it replaced.
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
 MESSAGE_DATA = 0x01  # binary opcode of a message frame (server to client)
+EVENTS_EXECUTOR = "EventsExecutor"
+ALL: tuple[str, ...] = ()  # ``viewed=ALL``: the viewer subscribes to every channel
 
 
 def bench_live(executor_name: str, steps: int, domain_id: int,
-               ready_timeout: float = 60.0) -> float:
-    """Steps/s of the in-process graph with the live view and one viewer on every channel."""
+               on_start: Callable[[], None] | None = None, *,
+               viewed: Sequence[str] | None = None, ready_timeout: float = 60.0) -> float:
+    """Steps/s of the in-process graph with the live view and one viewer subscribed to the
+    topics ``viewed`` (resolved names; None: the layout's; ``ALL``: every channel)."""
+    from trajstab_ros.app.layout import layout_topics
     from trajstab_ros.contract import topics
     from trajstab_ros.contract.topics import TOPICS
     from trajstab_ros.nodes.graph import build_graph
@@ -33,8 +40,10 @@ def bench_live(executor_name: str, steps: int, domain_id: int,
     with session(domain_id, executor_name) as ros:
         live = LiveViewNode(context=ros.context, port=0)
         live.spin_in_background()  # as trajstab run --live: its own thread and executor
+        chosen = layout_topics() if viewed is None else list(viewed)
         viewer = subprocess.Popen([sys.executable, "-m", "trajstab_ros.bench.live",
-                                   str(live.port)], stdout=subprocess.PIPE, text=True)
+                                   str(live.port), *chosen], stdout=subprocess.PIPE,
+                                  text=True)
         try:
             line = viewer.stdout.readline()  # "subscribed N", or "" if it failed
             if not line.startswith("subscribed"):
@@ -43,9 +52,11 @@ def bench_live(executor_name: str, steps: int, domain_id: int,
                 steps, wait_for_subscribers=2), collect=False)
             for node in graph.nodes:
                 ros.add(node)
-            wanted = [topic for topic in TOPICS if per_step(topic)]
+            wanted = [topic for topic in TOPICS if per_step(topic) and (
+                chosen == list(ALL) or topic.resolved() in chosen)]
             published = [live.resolve_topic_name(t.name) for t in (*graph.step_topics,
-                                                                    topics.CLOCK_TOPIC)]
+                                                                    topics.CLOCK_TOPIC)
+                         if t in wanted]
 
             def ready() -> bool:  # every per-step topic subscribed and matched
                 if len(live.watched) < len(wanted):
@@ -60,7 +71,7 @@ def bench_live(executor_name: str, steps: int, domain_id: int,
                 if time.monotonic() > deadline:
                     raise BenchError(f"the live view watches only {live.watched}")
                 ros.executor.spin_once(timeout_sec=0.05)
-            return lockstep_rate(ros.executor, graph.plant, steps)
+            return lockstep_rate(ros.executor, graph.plant, steps, on_start)
         finally:
             live.destroy_node()  # the server closes: the viewer reads that and exits
             try:
@@ -70,8 +81,9 @@ def bench_live(executor_name: str, steps: int, domain_id: int,
                 viewer.wait()
 
 
-def _view(port: int) -> int:
-    """The viewer process: subscribe to every channel, count message frames."""
+def _view(port: int, names: Sequence[str]) -> int:
+    """The viewer process: subscribe to ``names`` (empty: every channel), count message
+    frames."""
     from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
 
@@ -81,7 +93,8 @@ def _view(port: int) -> int:
         while True:
             frame = socket.recv()
             if isinstance(frame, str) and json.loads(frame).get("op") == "advertise":
-                channels = json.loads(frame)["channels"]
+                channels = [channel for channel in json.loads(frame)["channels"]
+                            if not names or channel["topic"] in names]
                 socket.send(json.dumps({"op": "subscribe", "subscriptions": [
                     {"id": index, "channelId": channel["id"]}
                     for index, channel in enumerate(channels)]}))
@@ -98,5 +111,63 @@ def _view(port: int) -> int:
     return 0
 
 
+def compare_cost(rounds: int, steps: int, domain_id: int) -> dict[str, list[float]]:
+    """Per round, interleaved: wall steps/s and process CPU µs per step (from t_0 out to
+    the end; the viewer's CPU is its own process's) of the graph alone, with the live view
+    and the layout's viewer, and with a viewer on every channel. CPU time per step is far
+    less sensitive than wall time to the other jobs of a shared machine."""
+    from trajstab_ros.bench.cases import bench_inprocess
+
+    def measure(run) -> tuple[float, float]:
+        mark: dict[str, float] = {}
+        rate = run(on_start=lambda: mark.setdefault("cpu", time.process_time()))
+        return rate, (time.process_time() - mark["cpu"]) / steps * 1e6
+
+    cases = {"alone": lambda **kw: bench_inprocess(EVENTS_EXECUTOR, steps, domain_id, **kw),
+             "layout": lambda **kw: bench_live(EVENTS_EXECUTOR, steps, domain_id, **kw),
+             "all": lambda **kw: bench_live(EVENTS_EXECUTOR, steps, domain_id, viewed=ALL,
+                                            **kw)}
+    result: dict[str, list[float]] = {}
+    for index in range(rounds):
+        for name, run in cases.items():
+            rate, cpu = measure(run)
+            result.setdefault(f"{name}_steps_per_s", []).append(rate)
+            result.setdefault(f"{name}_cpu_us_per_step", []).append(cpu)
+            print(f"[round {index + 1}/{rounds}] {name}: {rate:,.0f} steps/s, "
+                  f"{cpu:.0f} µs CPU per step", file=sys.stderr, flush=True)
+    return result
+
+
+def _cost_main(arguments: Sequence[str]) -> int:
+    """``python -m trajstab_ros.bench.live --cost [ROUNDS [STEPS [DOMAIN]]]``: the medians
+    of ``compare_cost`` per round, as ratios to the graph alone."""
+    import os
+    import statistics
+
+    from trajstab_ros.app.processes import keep_discovery_local
+
+    keep_discovery_local()
+    rounds = int(arguments[0]) if arguments else 8
+    steps = int(arguments[1]) if len(arguments) > 1 else 4000
+    domain = int(arguments[2]) if len(arguments) > 2 else int(
+        os.environ.get("ROS_DOMAIN_ID", "201"))
+    result = compare_cost(rounds, steps, domain)
+    for viewer in ("layout", "all"):
+        wall = [a / b for a, b in zip(result["alone_steps_per_s"],
+                                      result[f"{viewer}_steps_per_s"], strict=True)]
+        cpu = [b / a for a, b in zip(result["alone_cpu_us_per_step"],
+                                     result[f"{viewer}_cpu_us_per_step"], strict=True)]
+        print(f"viewer on {viewer} topics: wall slowdown median {statistics.median(wall):.3f} "
+              f"({min(wall):.3f} .. {max(wall):.3f}), CPU per step median "
+              f"{statistics.median(cpu):.3f} ({min(cpu):.3f} .. {max(cpu):.3f}); "
+              f"CPU µs/step alone {statistics.median(result['alone_cpu_us_per_step']):.0f}, "
+              f"with {statistics.median(result[f'{viewer}_cpu_us_per_step']):.0f}")
+    print(f"load average {os.getloadavg()[0]:.1f}, {os.cpu_count()} CPUs, {rounds} rounds of "
+          f"{steps} steps")
+    return 0
+
+
 if __name__ == "__main__":
-    sys.exit(_view(int(sys.argv[1])))
+    if sys.argv[1:2] == ["--cost"]:
+        sys.exit(_cost_main(sys.argv[2:]))
+    sys.exit(_view(int(sys.argv[1]), sys.argv[2:]))

@@ -54,6 +54,8 @@ INFO_METRICS: tuple[Metric, ...] = (
     Metric("multiprocess_over_inprocess", "x"),
     Metric("recording_steps_per_s", "steps/s"),
     Metric("live_steps_per_s", "steps/s"),
+    Metric("live_all_steps_per_s", "steps/s"),
+    Metric("live_all_overhead", "x"),
     Metric("realtime_latency_median_ms", "ms"),
 )
 #: Figures measured per executor (in-process cases).

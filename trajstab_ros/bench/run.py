@@ -128,12 +128,16 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
             without = samples.last(prefix + "lockstep_inprocess_steps_per_s")
             samples.add("recording_overhead", without / with_recorder)
         if "live" in cases and executor == EVENTS:
-            from trajstab_ros.bench.live import bench_live
+            from trajstab_ros.bench.live import ALL, bench_live
 
+            plain = samples.last(prefix + "lockstep_inprocess_steps_per_s")
             with_live = measure("live_steps_per_s", lambda: bench_live(
                 EVENTS, sizes.inprocess_steps[EVENTS], options.domain_id), "steps/s")
-            samples.add("live_overhead",
-                        samples.last(prefix + "lockstep_inprocess_steps_per_s") / with_live)
+            samples.add("live_overhead", plain / with_live)
+            with_all = measure("live_all_steps_per_s", lambda: bench_live(
+                EVENTS, sizes.inprocess_steps[EVENTS], options.domain_id, viewed=ALL),
+                "steps/s")
+            samples.add("live_all_overhead", plain / with_all)
         floor = samples.last(prefix + "floor_steps_per_s")
         inprocess = samples.last(prefix + "lockstep_inprocess_steps_per_s")
         if "floor" in cases and "inprocess" in cases:
