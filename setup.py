@@ -60,9 +60,12 @@ setup(
             "pandas>=2.2",
             "pyarrow>=16",
         ],
-        # trajstab run --live and the live_view node: the Foxglove WebSocket server.
+        # trajstab run --live and the live_view node: the Foxglove WebSocket server
+        # (foxglove-sdk 0.30 speaks subprotocol foxglove.sdk.v1); websockets: the viewer of
+        # the bench's live case (python -m trajstab_ros.bench.live).
         "live": [
-            "foxglove-sdk>=0.14",
+            "foxglove-sdk>=0.30",
+            "websockets>=12",
         ],
         "test": [
             "pytest>=8",

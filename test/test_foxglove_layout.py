@@ -213,3 +213,13 @@ console.log(JSON.stringify(angles));
     # Near the target the angle keeps its relative accuracy (2·acos(w) would give 0).
     np.testing.assert_allclose(angles[40:], np.linalg.norm(small.as_rotvec(), axis=1),
                                rtol=1e-6)
+
+
+def test_layout_topics_are_the_contract_topics_the_layout_names() -> None:
+    named = set()
+    for text, _ in strings(LAYOUT):
+        if text.startswith("/") and not text.startswith(layout_module.SCRIPT_PREFIX):
+            named.add(split_path(text)[0].resolved())
+    named |= set(json.loads(re.search(r"export const inputs = (\[[^\]]*\]);",
+                                      SCRIPT).group(1)))
+    assert sorted(layout_module.layout_topics()) == sorted(named)

@@ -29,6 +29,7 @@ ROSDEP_KEYS = {
     "std_msgs": "std_msgs",
     "rosgraph_msgs": "rosgraph_msgs",
     "visualization_msgs": "visualization_msgs",
+    "nav_msgs": "nav_msgs",
     "diagnostic_msgs": "diagnostic_msgs",
     "ament_index_python": "ament_index_python",
     "numpy": "python3-numpy",
@@ -41,6 +42,9 @@ ROSDEP_KEYS = {
 # Imports with no rosdep key: installed with pip on a ROS machine (README says so);
 # zstandard and lz4 (MCAP chunk compression) come with `pip install mcap`.
 PIP_ONLY = {"mcap", "zstandard", "lz4"}
+#: Imports of optional features, from pip, by the setup.py extra that installs them (the
+#: live view: foxglove-sdk; its bench viewer: websockets).
+EXTRA_ONLY = {"foxglove": ("live", "foxglove-sdk"), "websockets": ("live", "websockets")}
 
 
 def console_scripts() -> list[str]:
@@ -97,9 +101,9 @@ def test_package_xml_declares_every_import() -> None:
     package = parse_package(str(ROOT / "package.xml"))
     declared = {dep.name for dep in package.exec_depends}
     imports = runtime_imports()
-    unknown = imports - set(ROSDEP_KEYS) - PIP_ONLY
+    unknown = imports - set(ROSDEP_KEYS) - PIP_ONLY - set(EXTRA_ONLY)
     assert not unknown, f"imports with no known rosdep key (add to ROSDEP_KEYS): {unknown}"
-    missing = {ROSDEP_KEYS[name] for name in imports - PIP_ONLY} - declared
+    missing = {ROSDEP_KEYS[name] for name in imports - PIP_ONLY - set(EXTRA_ONLY)} - declared
     assert not missing, f"package.xml lacks exec_depend for: {sorted(missing)}"
 
 
@@ -111,6 +115,14 @@ def test_install_requires_cover_non_ros_imports() -> None:
     for module in runtime_imports():
         if ROSDEP_KEYS.get(module, "").startswith("python3-") or module in PIP_ONLY:
             assert pypi_name.get(module, module) in base, f"{module} not in install_requires"
+
+
+def test_extras_cover_the_optional_imports() -> None:
+    requires = metadata.requires(PACKAGE) or []
+    for module, (extra, pypi) in EXTRA_ONLY.items():
+        assert module in runtime_imports(), f"{module} is no longer imported: drop it here"
+        assert any(r.startswith(pypi) and f'extra == "{extra}"' in r for r in requires), (
+            f"{pypi} (imported as {module}) is not in the '{extra}' extra")
 
 
 def test_the_distribution_holds_only_the_package(tmp_path) -> None:
