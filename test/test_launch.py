@@ -139,3 +139,33 @@ def test_sigint_mid_run_ends_everything_cleanly(ros2, whole_group: bool) -> None
         np.testing.assert_array_equal(
             np.sort(values), np.arange(len(values), dtype=np.int64) * DT_NS, topic)
     assert min(len(values) for values in stamps.values()) >= MID_RUN, stamps
+
+
+def test_live_serves_the_launched_run_to_a_foxglove_viewer(ros2) -> None:
+    """live:=PORT adds live_view: a viewer receives plant/pose from the four processes as
+    the run goes; the live view ends cleanly with the run."""
+    from test_live_view import Reader, _free_port, handshake, subscribe, wait_for
+
+    from trajstab_ros.contract import codec, topics
+
+    port = _free_port()
+    process = launch(ros2, "scenario:=q2", "duration:=4", "record:=false", f"live:={port}")
+    client, _, channels = handshake(port, timeout=RUN_TIMEOUT)
+    name = topics.PLANT_POSE.resolved()
+    reader = Reader(client, subscribe(client, channels, name))
+    reader.start()
+    try:
+        assert wait_for(lambda: len(reader.frames[name]) >= 3, timeout=RUN_TIMEOUT)
+        code = process.wait(timeout=RUN_TIMEOUT)
+    finally:
+        reader.stop.set()
+        reader.join()
+        client.close()
+    output = process.output
+    assert code == 0, output
+    assert_clean(output)
+    assert output.count("process has finished cleanly") == 5, output  # 4 nodes + live_view
+    for log_time, payload in reader.frames[name]:
+        pose = codec.decode(topics.PLANT_POSE, payload)
+        assert pose.stamp_ns == log_time and pose.frame_id == "world"
+        assert abs(np.linalg.norm(pose.values[3:]) - 1.0) < 1e-12
