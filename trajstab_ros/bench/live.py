@@ -28,9 +28,11 @@ ALL: tuple[str, ...] = ()  # ``viewed=ALL``: the viewer subscribes to every chan
 
 def bench_live(executor_name: str, steps: int, domain_id: int,
                on_start: Callable[[], None] | None = None, *,
-               viewed: Sequence[str] | None = None, ready_timeout: float = 60.0) -> float:
+               viewed: Sequence[str] | None = None, rate: float | None = None,
+               ready_timeout: float = 60.0) -> float:
     """Steps/s of the in-process graph with the live view and one viewer subscribed to the
-    topics ``viewed`` (resolved names; None: the layout's; ``ALL``: every channel)."""
+    topics ``viewed`` (resolved names; None: the layout's; ``ALL``: every channel);
+    ``rate``: the live view's (None: its default)."""
     from trajstab_ros.app.layout import layout_topics
     from trajstab_ros.contract import topics
     from trajstab_ros.contract.topics import TOPICS
@@ -38,7 +40,7 @@ def bench_live(executor_name: str, steps: int, domain_id: int,
     from trajstab_ros.nodes.live_view import LiveViewNode, per_step
 
     with session(domain_id, executor_name) as ros:
-        live = LiveViewNode(context=ros.context, port=0)
+        live = LiveViewNode(context=ros.context, port=0, rate=rate)
         live.spin_in_background()  # as trajstab run --live: its own thread and executor
         chosen = layout_topics() if viewed is None else list(viewed)
         viewer = subprocess.Popen([sys.executable, "-m", "trajstab_ros.bench.live",
@@ -66,11 +68,13 @@ def bench_live(executor_name: str, steps: int, domain_id: int,
                 return all(s.get_publisher_count() >= live.count_publishers(s.topic_name)
                            for s in live.subscriptions if s.topic_name in live.watched)
 
+            # The graph's executor does not spin before the live view is ready, so the
+            # plant (its start-up check is a timer) publishes t_0 only then.
             deadline = time.monotonic() + ready_timeout
             while not ready():
                 if time.monotonic() > deadline:
                     raise BenchError(f"the live view watches only {live.watched}")
-                ros.executor.spin_once(timeout_sec=0.05)
+                time.sleep(0.05)
             return lockstep_rate(ros.executor, graph.plant, steps, on_start)
         finally:
             live.destroy_node()  # the server closes: the viewer reads that and exits

@@ -16,10 +16,10 @@
     them); the subscriptions are best effort, keep_last 1 (a best-effort reader never holds
     a reliable writer back), and each topic's latest message is sent at most ``rate``
     times per second (default 50 Hz: a display's rate; the bag has every step);
-  - next to an in-process graph (``trajstab run --live``) the node spins on its own thread
-    (``spin_in_background``) in short bursts ``rate`` times a second, so between two bursts
-    the readers keep only the latest message per topic and the lockstep thread runs a few
-    hundred of this node's callbacks per second instead of one per message;
+  - next to an in-process graph (``trajstab run --live``) the node runs on a thread of its
+    own (``spin_in_background``), with no executor: ``rate`` times a second it takes what
+    its readers hold, so between two rounds they keep only the latest message per topic,
+    and the lockstep thread runs none of this node's callbacks;
   - the latched topics (segment, markers, path), the attitude setpoint and /diagnostics are
     always subscribed (reliable, transient-local where the publisher latches): they are
     rare, and their latest message is sent again to a viewer that subscribes later (the
@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
 from functools import partial
 from typing import Any
 
@@ -272,29 +273,46 @@ class LiveViewNode(Node):
     # ------------------------------------------------------------------ spinning
 
     def spin_in_background(self) -> None:
-        """Spin this node on a thread and executor of its own, in bursts ``rate`` times a
-        second (next to an in-process graph whose executor must not run its callbacks).
-        ``destroy_node`` stops it."""
-        from rclpy.executors import SingleThreadedExecutor
+        """Serve from a thread of its own, ``rate`` times a second, without an executor
+        (next to an in-process graph whose executor must not run this node's callbacks):
+        each time it takes what its readers hold (the latest message of a per-step topic,
+        every message of a rare one) and does the timer's work. ``destroy_node`` stops it.
 
-        executor = SingleThreadedExecutor(context=self.context)
-        executor.add_node(self)
+        Taking directly costs a few µs per reader and round; an rclpy executor's spin_once
+        rebuilds its wait set on every call (≈ 100 µs here), 50 times a second per entity."""
 
         def run() -> None:
-            try:
-                while not self._stop_background.is_set() and self.context.ok():
-                    begin = time.monotonic()
-                    # One look at each entity: a reader holds its topic's latest message.
-                    for _ in range(len(list(self.subscriptions)) + len(list(self.timers)) + 1):
-                        executor.spin_once(timeout_sec=0.0)
-                    self._stop_background.wait(
-                        max(0.0, self._period - (time.monotonic() - begin)))
-            finally:
-                executor.remove_node(self)
-                executor.shutdown()
+            while not self._stop_background.is_set() and self.context.ok():
+                begin = time.monotonic()
+                for forward in list(self._forwards.values()):
+                    if forward.subscription is None:
+                        continue
+                    if per_step(forward.topic):
+                        latest = None
+                        for data in self._take(forward.subscription):
+                            latest = data
+                        if latest is not None:
+                            forward.pending = latest
+                    else:
+                        for data in self._take(forward.subscription):
+                            self._on_rare(forward, data)
+                self._on_timer()
+                self._stop_background.wait(
+                    max(0.0, self._period - (time.monotonic() - begin)))
 
         self._background = threading.Thread(target=run, name="live_view", daemon=True)
         self._background.start()
+
+    @staticmethod
+    def _take(subscription: Any) -> Iterator[bytes]:
+        """The serialized messages a reader holds, oldest first (rclpy's own take, as its
+        executors call it)."""
+        with subscription.handle:
+            while True:
+                taken = subscription.handle.take_message(subscription.msg_type, True)
+                if taken is None:
+                    return
+                yield taken[0]
 
     # ------------------------------------------------------------------ ending
 
