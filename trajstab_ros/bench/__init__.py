@@ -19,7 +19,8 @@ Cases (JSON field names):
   contract topic divided by the same run without (same round, same steps).
 - ``live_overhead``: the same ratio for the live view (``bench.live``: the live_view node
   on its own thread, a Foxglove viewer in another process subscribed to the topics of
-  ``foxglove/trajstab.json``); ``live_all_overhead`` with the viewer on every channel.
+  ``foxglove/trajstab.json``), against the same graph started the same way (after
+  discovery settled); ``live_all_overhead`` with the viewer on every channel.
 - ``realtime_latency_p99_ms``, ``realtime_missed_deadline_ratio``: the plant in realtime
   mode at 500 Hz (dt = 2 ms, so simulated time = wall time), the three controllers as
   processes; the plant runs in this process so the measurement window excludes start-up.

@@ -15,7 +15,9 @@ import json
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any
 
 from trajstab_ros.bench.harness import BenchError, lockstep_rate, scenario_parameters, session
 
@@ -23,66 +25,82 @@ from trajstab_ros.bench.harness import BenchError, lockstep_rate, scenario_param
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
 MESSAGE_DATA = 0x01  # binary opcode of a message frame (server to client)
 EVENTS_EXECUTOR = "EventsExecutor"
+SETTLE = 1.0  # s wall without spinning before t_0: discovery settles, in both cases
 ALL: tuple[str, ...] = ()  # ``viewed=ALL``: the viewer subscribes to every channel
 
 
 def bench_live(executor_name: str, steps: int, domain_id: int,
-               on_start: Callable[[], None] | None = None, *,
+               on_start: Callable[[], None] | None = None, *, live: bool = True,
                viewed: Sequence[str] | None = None, rate: float | None = None,
-               ready_timeout: float = 60.0) -> float:
+               settle: float = SETTLE, ready_timeout: float = 60.0) -> float:
     """Steps/s of the in-process graph with the live view and one viewer subscribed to the
     topics ``viewed`` (resolved names; None: the layout's; ``ALL``: every channel);
-    ``rate``: the live view's (None: its default)."""
-    from trajstab_ros.app.layout import layout_topics
-    from trajstab_ros.contract import topics
-    from trajstab_ros.contract.topics import TOPICS
+    ``rate``: the live view's (None: its default). ``live=False``: the same run without
+    them, the baseline: both start only after the graph (and the viewer) matched and
+    ``settle`` s more without spinning, so neither pays for discovery while it steps."""
     from trajstab_ros.nodes.graph import build_graph
-    from trajstab_ros.nodes.live_view import LiveViewNode, per_step
 
     with session(domain_id, executor_name) as ros:
-        live = LiveViewNode(context=ros.context, port=0, rate=rate)
-        live.spin_in_background()  # as trajstab run --live: its own thread and executor
-        chosen = layout_topics() if viewed is None else list(viewed)
-        viewer = subprocess.Popen([sys.executable, "-m", "trajstab_ros.bench.live",
-                                   str(live.port), *chosen], stdout=subprocess.PIPE,
-                                  text=True)
-        try:
-            line = viewer.stdout.readline()  # "subscribed N", or "" if it failed
-            if not line.startswith("subscribed"):
-                raise BenchError(f"the live viewer did not subscribe: {line!r}")
+        with _live_view(ros, live, viewed, rate, ready_timeout) as ready:
             graph = build_graph(ros.context, scenario_parameters(
                 steps, wait_for_subscribers=2), collect=False)
             for node in graph.nodes:
                 ros.add(node)
-            wanted = [topic for topic in TOPICS if per_step(topic) and (
-                chosen == list(ALL) or topic.resolved() in chosen)]
-            published = [live.resolve_topic_name(t.name) for t in (*graph.step_topics,
-                                                                    topics.CLOCK_TOPIC)
-                         if t in wanted]
-
-            def ready() -> bool:  # every per-step topic subscribed and matched
-                if len(live.watched) < len(wanted):
-                    return False
-                if any(live.count_publishers(name) < 1 for name in published):
-                    return False
-                return all(s.get_publisher_count() >= live.count_publishers(s.topic_name)
-                           for s in live.subscriptions if s.topic_name in live.watched)
-
-            # The graph's executor does not spin before the live view is ready, so the
-            # plant (its start-up check is a timer) publishes t_0 only then.
+            # The graph's executor does not spin before that, so the plant (its start-up
+            # check is a timer) publishes t_0 only then.
             deadline = time.monotonic() + ready_timeout
-            while not ready():
+            while not ready(graph):
                 if time.monotonic() > deadline:
-                    raise BenchError(f"the live view watches only {live.watched}")
+                    raise BenchError("the live view did not subscribe to the viewed topics")
                 time.sleep(0.05)
+            time.sleep(settle)
             return lockstep_rate(ros.executor, graph.plant, steps, on_start)
-        finally:
-            live.destroy_node()  # the server closes: the viewer reads that and exits
-            try:
-                viewer.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                viewer.kill()
-                viewer.wait()
+
+
+@contextmanager
+def _live_view(ros, live: bool, viewed: Sequence[str] | None, rate: float | None,
+               ready_timeout: float) -> Iterator[Callable[[Any], bool]]:
+    """The live view and its viewer process (nothing if not ``live``); yields ``ready(graph)``:
+    every per-step topic viewed is subscribed by the live view and matched."""
+    if not live:
+        yield lambda graph: True
+        return
+    from trajstab_ros.app.layout import layout_topics
+    from trajstab_ros.contract import topics
+    from trajstab_ros.contract.topics import TOPICS
+    from trajstab_ros.nodes.live_view import LiveViewNode, per_step
+
+    node = LiveViewNode(context=ros.context, port=0, rate=rate)
+    node.spin_in_background()  # as trajstab run --live: a thread of its own
+    chosen = layout_topics() if viewed is None else list(viewed)
+    viewer = subprocess.Popen([sys.executable, "-m", "trajstab_ros.bench.live",
+                               str(node.port), *chosen], stdout=subprocess.PIPE, text=True)
+    wanted = [topic for topic in TOPICS if per_step(topic) and (
+        chosen == list(ALL) or topic.resolved() in chosen)]
+
+    def ready(graph) -> bool:
+        published = [node.resolve_topic_name(t.name) for t in (*graph.step_topics,
+                                                                topics.CLOCK_TOPIC)
+                     if t in wanted]
+        if len(node.watched) < len(wanted):
+            return False
+        if any(node.count_publishers(name) < 1 for name in published):
+            return False
+        return all(s.get_publisher_count() >= node.count_publishers(s.topic_name)
+                   for s in node.subscriptions if s.topic_name in node.watched)
+
+    try:
+        line = viewer.stdout.readline()  # "subscribed N", or "" if it failed
+        if not line.startswith("subscribed"):
+            raise BenchError(f"the live viewer did not subscribe: {line!r}")
+        yield ready
+    finally:
+        node.destroy_node()  # the server closes: the viewer reads that and exits
+        try:
+            viewer.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            viewer.kill()
+            viewer.wait()
 
 
 def _view(port: int, names: Sequence[str]) -> int:
@@ -120,14 +138,13 @@ def compare_cost(rounds: int, steps: int, domain_id: int) -> dict[str, list[floa
     the end; the viewer's CPU is its own process's) of the graph alone, with the live view
     and the layout's viewer, and with a viewer on every channel. CPU time per step is far
     less sensitive than wall time to the other jobs of a shared machine."""
-    from trajstab_ros.bench.cases import bench_inprocess
-
     def measure(run) -> tuple[float, float]:
         mark: dict[str, float] = {}
         rate = run(on_start=lambda: mark.setdefault("cpu", time.process_time()))
         return rate, (time.process_time() - mark["cpu"]) / steps * 1e6
 
-    cases = {"alone": lambda **kw: bench_inprocess(EVENTS_EXECUTOR, steps, domain_id, **kw),
+    cases = {"alone": lambda **kw: bench_live(EVENTS_EXECUTOR, steps, domain_id, live=False,
+                                              **kw),
              "layout": lambda **kw: bench_live(EVENTS_EXECUTOR, steps, domain_id, **kw),
              "all": lambda **kw: bench_live(EVENTS_EXECUTOR, steps, domain_id, viewed=ALL,
                                             **kw)}

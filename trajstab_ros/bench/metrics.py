@@ -53,6 +53,7 @@ INFO_METRICS: tuple[Metric, ...] = (
     Metric("floor_multiprocess_steps_per_s", "steps/s"),
     Metric("multiprocess_over_inprocess", "x"),
     Metric("recording_steps_per_s", "steps/s"),
+    Metric("live_baseline_steps_per_s", "steps/s"),
     Metric("live_steps_per_s", "steps/s"),
     Metric("live_all_steps_per_s", "steps/s"),
     Metric("live_all_overhead", "x"),

@@ -115,8 +115,7 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
                 measure("floor_raw_steps_per_s", lambda: bench_floor(
                     EVENTS, sizes.floor_steps[EVENTS], options.domain_id, raw=True),
                     "steps/s")
-        paired = {"recording", "live"} & set(cases)  # overheads against the plain graph
-        if "inprocess" in cases or (paired and executor == EVENTS):
+        if "inprocess" in cases or ("recording" in cases and executor == EVENTS):
             measure(prefix + "lockstep_inprocess_steps_per_s",
                     lambda e=executor: bench_inprocess(e, sizes.inprocess_steps[e],
                                                        options.domain_id), "steps/s")
@@ -130,7 +129,9 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
         if "live" in cases and executor == EVENTS:
             from trajstab_ros.bench.live import ALL, bench_live
 
-            plain = samples.last(prefix + "lockstep_inprocess_steps_per_s")
+            plain = measure("live_baseline_steps_per_s", lambda: bench_live(
+                EVENTS, sizes.inprocess_steps[EVENTS], options.domain_id, live=False),
+                "steps/s")
             with_live = measure("live_steps_per_s", lambda: bench_live(
                 EVENTS, sizes.inprocess_steps[EVENTS], options.domain_id), "steps/s")
             samples.add("live_overhead", plain / with_live)
