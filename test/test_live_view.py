@@ -302,3 +302,19 @@ def test_the_live_view_executable_serves_and_stops_cleanly_on_sigint(
         probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         probe.bind(("127.0.0.1", port))
         probe.listen()
+
+
+def test_a_taken_port_is_one_line_and_exit_1(tmp_path, subprocess_env) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        result = subprocess.run(
+            [str(TRAJSTAB), "run", "q2", "--duration", "0.1", "--live", str(port), "--out",
+             str(tmp_path / "run")], env=subprocess_env, capture_output=True, text=True,
+            timeout=120)
+    assert result.returncode == 1, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert lines[-1].startswith(f"trajstab run: error: --live: cannot serve on "
+                                f"127.0.0.1:{port}"), result.stderr
+    assert "Traceback" not in result.stderr

@@ -214,7 +214,7 @@ def _live_view(context, port: int):
     try:
         node = LiveViewNode(context=context, port=port)
     except RuntimeError as error:  # the SDK's error when the port cannot be bound
-        raise CliError(f"--live {port}: cannot serve: {error}") from None
+        raise CliError(f"--live: {error}") from None
     print(f"live view: ws://{node.get_parameter('host').value}:{node.port} (Foxglove: Open "
           "connection, Foxglove WebSocket; layout foxglove/trajstab.json)", file=sys.stderr)
     return node

@@ -75,6 +75,10 @@ REPORTS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                      durability=DurabilityPolicy.VOLATILE)
 
 
+class LiveViewError(RuntimeError):
+    """The server could not start (the text says why: typically the port is taken)."""
+
+
 def per_step(topic: Topic) -> bool:
     """A topic that carries a message per lockstep step (subscribed on demand)."""
     return topic.role in (CHAIN, CLOCK)
@@ -155,10 +159,14 @@ class LiveViewNode(Node):
             self._forwards[channel.id()] = forward
             if not per_step(topic):
                 self._subscribe(forward)
-        self.server = foxglove.start_server(
-            name=f"trajstab_ros {self.get_fully_qualified_name()}", host=host, port=port,
-            capabilities=[Capability.Time], server_listener=_Listener(self),
-            message_backlog_size=backlog, context=self._foxglove)
+        try:
+            self.server = foxglove.start_server(
+                name=f"trajstab_ros {self.get_fully_qualified_name()}", host=host,
+                port=port, capabilities=[Capability.Time], server_listener=_Listener(self),
+                message_backlog_size=backlog, context=self._foxglove)
+        except RuntimeError as error:  # FoxgloveError: e.g. the port is taken
+            self.destroy_node()
+            raise LiveViewError(f"cannot serve on {host}:{port}: {error}") from None
         self._timer = self.create_timer(self._period, self._on_timer,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"Foxglove WebSocket server on ws://{host}:{self.port}")
@@ -341,7 +349,8 @@ def main(args: list[str] | None = None) -> int:
                          "most this often (Hz)\n"
                          f"  host (string, default {DEFAULT_HOST}): address to listen on\n"
                          f"  backlog (integer, default {DEFAULT_BACKLOG}): messages queued "
-                         "per viewer; when full the oldest is dropped"))
+                         "per viewer; when full the oldest is dropped"),
+        runtime_errors=(LiveViewError,))
 
 
 if __name__ == "__main__":
