@@ -14,8 +14,8 @@ Two promises decide them:
   losing samples.
 
 What a late joiner needs: the plant re-sends the state it waits on when a new subscription
-matches plant/pose or plant/twist (readers drop a stamp they already have), trajectory/segment
-and trajectory/markers are latched, and attitude/setpoint is read both volatile and
+matches plant/pose or plant/twist (readers drop a stamp they already have), trajectory/segment,
+trajectory/markers and trajectory/path are latched, and attitude/setpoint is read both volatile and
 transient-local, so a latched target reaches an attitude controller started after it.
 """
 from __future__ import annotations
@@ -66,7 +66,8 @@ SETPOINT_LATCHED_SUBSCRIPTION = QoSProfile(
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
-#: trajectory/segment, trajectory/markers and an announced attitude target ("latched"): rare
+#: trajectory/segment, trajectory/markers, trajectory/path and an announced attitude target
+#: ("latched"): rare
 #: messages a late subscriber (RViz, a recorder, a restarted attitude controller) needs the
 #: latest of; transient-local publishers match volatile subscriptions too.
 LATCHED = QoSProfile(
