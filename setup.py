@@ -19,6 +19,7 @@ CONSOLE_SCRIPTS = [
     "attitude_controller = trajstab_ros.nodes.runner:attitude_controller",
     "recorder = trajstab_ros.nodes.runner:recorder",
     "player = trajstab_ros.nodes.runner:player",
+    "live_view = trajstab_ros.nodes.runner:live_view",
     "trajstab = trajstab_ros.app.cli:main",
 ]
 
@@ -31,6 +32,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
         (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
+        (f"share/{PACKAGE}/foxglove", ["foxglove/trajstab.json"]),
     ],
     python_requires=">=3.11",
     install_requires=[
@@ -58,9 +60,12 @@ setup(
             "pandas>=2.2",
             "pyarrow>=16",
         ],
-        # trajstab run --live and the live_view node: the Foxglove WebSocket server.
+        # trajstab run --live and the live_view node: the Foxglove WebSocket server
+        # (foxglove-sdk 0.30 speaks subprotocol foxglove.sdk.v1); websockets: the viewer of
+        # the bench's live case (python -m trajstab_ros.bench.live).
         "live": [
-            "foxglove-sdk>=0.14",
+            "foxglove-sdk>=0.30",
+            "websockets>=12",
         ],
         "test": [
             "pytest>=8",
@@ -74,6 +79,7 @@ setup(
             "mcap-ros2-support>=0.5",
             "rosbags>=0.10",
             "py-spy>=0.3.14",  # python -m trajstab_ros.bench.profile_step
+            "websockets>=12",  # a real Foxglove WebSocket client in test_live_view.py
         ],
     },
     zip_safe=True,

@@ -64,7 +64,7 @@ def test_show_args_describes_every_argument(ros2) -> None:
     shown = ros2.run("launch", "trajstab_ros", "sim.launch.py", "--show-args")
     assert shown.returncode == 0, shown.stderr
     for argument in ("scenario", "duration", "record", "bag", "namespace", "use_sim_time",
-                     "params", "overrides"):
+                     "params", "overrides", "live"):
         block = shown.stdout.split(f"'{argument}':", 1)
         assert len(block) == 2, f"no {argument}:\n{shown.stdout}"
         description = block[1].strip().splitlines()[0]
@@ -180,3 +180,33 @@ def test_replay_launch_answers_every_recorded_state_as_the_loop_did(ros2) -> Non
     recorded, replayed = _chain_bytes(run, answers), _chain_bytes(replay, answers)
     for topic in answers:
         assert replayed[topic] == recorded[topic], topic
+
+
+def test_live_serves_the_launched_run_to_a_foxglove_viewer(ros2) -> None:
+    """live:=PORT adds live_view: a viewer receives plant/pose from the four processes as
+    the run goes; the live view ends cleanly with the run."""
+    from test_live_view import Reader, _free_port, handshake, subscribe, wait_for
+
+    from trajstab_ros.contract import codec, topics
+
+    port = _free_port()
+    process = launch(ros2, "scenario:=q2", "duration:=4", "record:=false", f"live:={port}")
+    client, _, channels = handshake(port, timeout=RUN_TIMEOUT)
+    name = topics.PLANT_POSE.resolved()
+    reader = Reader(client, subscribe(client, channels, name))
+    reader.start()
+    try:
+        assert wait_for(lambda: len(reader.frames[name]) >= 3, timeout=RUN_TIMEOUT)
+        code = process.wait(timeout=RUN_TIMEOUT)
+    finally:
+        reader.stop.set()
+        reader.join()
+        client.close()
+    output = process.output
+    assert code == 0, output
+    assert_clean(output)
+    assert output.count("process has finished cleanly") == 5, output  # 4 nodes + live_view
+    for log_time, payload in reader.frames[name]:
+        pose = codec.decode(topics.PLANT_POSE, payload)
+        assert pose.stamp_ns == log_time and pose.frame_id == "world"
+        assert abs(np.linalg.norm(pose.values[3:]) - 1.0) < 1e-12

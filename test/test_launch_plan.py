@@ -195,3 +195,18 @@ def test_bad_replay_arguments_are_refused(tmp_path, arguments, problem) -> None:
               **arguments}
     with pytest.raises(LaunchArgumentError, match=problem):
         replay_plan(values.pop("bag"), "q2", CONFIG, **values)
+
+
+def test_live_adds_the_live_view_on_its_port_and_nobody_waits_for_it() -> None:
+    plain, live = sim_plan("q2", CONFIG), sim_plan("q2", CONFIG, live="8765")
+    assert "live_view" not in executables(plain)
+    assert executables(live) == [*executables(plain), "live_view"]
+    assert live.node("live_view").parameters == [{"port": 8765}]
+    assert plant_extra(live)["wait_for_subscribers"] == plant_extra(plain)["wait_for_subscribers"]
+    assert sim_plan("q2", CONFIG, live=" 0 ").node("live_view").parameters == [{"port": 0}]
+
+
+@pytest.mark.parametrize("text", ["x", "-1", "65536", "80.5"])
+def test_bad_live_port_is_refused(text: str) -> None:
+    with pytest.raises(LaunchArgumentError, match="live"):
+        sim_plan("q2", CONFIG, live=text)

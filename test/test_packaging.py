@@ -29,6 +29,7 @@ ROSDEP_KEYS = {
     "std_msgs": "std_msgs",
     "rosgraph_msgs": "rosgraph_msgs",
     "visualization_msgs": "visualization_msgs",
+    "nav_msgs": "nav_msgs",
     "diagnostic_msgs": "diagnostic_msgs",
     "ament_index_python": "ament_index_python",
     "numpy": "python3-numpy",
@@ -41,9 +42,12 @@ ROSDEP_KEYS = {
 # Imports with no rosdep key: installed with pip on a ROS machine (README says so);
 # zstandard and lz4 (MCAP chunk compression) come with `pip install mcap`.
 PIP_ONLY = {"mcap", "zstandard", "lz4"}
-# Imports of an optional feature, installed with its pip extra (not package.xml):
-# `trajstab sweep` / `tune` (app.sweep, app.tune) -> the extra `sweep`; module -> PyPI name.
-EXTRA_ONLY = {"sweep": {"distributed": "dask", "optuna": "optuna", "pandas": "pandas"}}
+#: Imports of optional features, from pip, by the setup.py extra that installs them
+#: (`trajstab sweep` / `tune`: dask.distributed, optuna, pandas; the live view: foxglove-sdk;
+#: its bench viewer: websockets).
+EXTRA_ONLY = {"distributed": ("sweep", "dask"), "optuna": ("sweep", "optuna"),
+              "pandas": ("sweep", "pandas"), "foxglove": ("live", "foxglove-sdk"),
+              "websockets": ("live", "websockets")}
 
 
 def console_scripts() -> list[str]:
@@ -99,10 +103,10 @@ def test_package_xml_declares_every_import() -> None:
 
     package = parse_package(str(ROOT / "package.xml"))
     declared = {dep.name for dep in package.exec_depends}
-    imports = runtime_imports() - {m for extra in EXTRA_ONLY.values() for m in extra}
-    unknown = imports - set(ROSDEP_KEYS) - PIP_ONLY
+    imports = runtime_imports()
+    unknown = imports - set(ROSDEP_KEYS) - PIP_ONLY - set(EXTRA_ONLY)
     assert not unknown, f"imports with no known rosdep key (add to ROSDEP_KEYS): {unknown}"
-    missing = {ROSDEP_KEYS[name] for name in imports - PIP_ONLY} - declared
+    missing = {ROSDEP_KEYS[name] for name in imports - PIP_ONLY - set(EXTRA_ONLY)} - declared
     assert not missing, f"package.xml lacks exec_depend for: {sorted(missing)}"
 
 
@@ -116,13 +120,12 @@ def test_install_requires_cover_non_ros_imports() -> None:
             assert pypi_name.get(module, module) in base, f"{module} not in install_requires"
 
 
-@pytest.mark.parametrize("extra", sorted(EXTRA_ONLY))
-def test_an_extra_covers_the_imports_of_its_feature(extra: str) -> None:
-    requires = [r for r in metadata.requires(PACKAGE) or [] if f'extra == "{extra}"' in r]
-    names = {r.split(";")[0].split("[")[0].split(">")[0].split("=")[0].strip().lower()
-             for r in requires}
-    assert set(EXTRA_ONLY[extra].values()) <= names, (extra, names)
-    assert any(r.startswith("dask[distributed]") for r in requires) or extra != "sweep"
+def test_extras_cover_the_optional_imports() -> None:
+    requires = metadata.requires(PACKAGE) or []
+    for module, (extra, pypi) in EXTRA_ONLY.items():
+        assert module in runtime_imports(), f"{module} is no longer imported: drop it here"
+        assert any(r.startswith(pypi) and f'extra == "{extra}"' in r for r in requires), (
+            f"{pypi} (imported as {module}) is not in the '{extra}' extra")
 
 
 def test_the_distribution_holds_only_the_package(tmp_path) -> None:
@@ -157,6 +160,8 @@ def test_colcon_installs_config_launch_files_and_marker(colcon_workspace) -> Non
     launch_files = {p.name for p in (share / PACKAGE / "launch").glob("*.launch.py")}
     assert launch_files == {p.name for p in (ROOT / "launch").glob("*.launch.py")}
     assert "sim.launch.py" in launch_files
+    layout = share / PACKAGE / "foxglove" / "trajstab.json"
+    assert layout.read_text() == (ROOT / "foxglove" / "trajstab.json").read_text()
 
 
 RESOLVE = """

@@ -67,6 +67,17 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
+def _port(text: str) -> int:
+    """A TCP port for --live (0 = any free one)."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"port {port} is not in 0..65535")
+    return port
+
+
 # ---------------------------------------------------------------- commands
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -100,6 +111,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         setup = build_setup(args.scenario, args.params, overrides, args.duration, args.rate)
         engine = args.engine or "ros"
         out = Path(args.out) if args.out else Path("runs") / setup.name
+    if args.live is not None and engine != "ros":
+        raise CliError("--live needs --engine ros (the reference engine has no topics to "
+                       "serve while it runs)", EXIT_USAGE)
     _preflight(setup, args.strict)
     bag = prepare_output(out)
     record = record_for(setup, engine, "in_process", overrides=overrides,
@@ -112,7 +126,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         with signals_as_interrupts():
-            result = ENGINES[engine](setup, bag, record, progress, args.verbose)
+            live = {} if args.live is None else {"live": args.live}
+            result = ENGINES[engine](setup, bag, record, progress, args.verbose, **live)
     except KeyboardInterrupt as interrupt:
         code = EXIT_TERMINATED if isinstance(interrupt, Terminated) else EXIT_INTERRUPTED
         kept = f"; {bag} holds the run up to there" if bag.exists() else ""
@@ -322,6 +337,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--strict", action="store_true",
                      help="refuse to run (exit 2) when `trajstab analyze` predicts a loop "
                           "unstable at the configured dt (default: a warning)")
+    run.add_argument("--live", type=_port, nargs="?", const=8765, metavar="PORT",
+                     help="serve every topic over the Foxglove WebSocket protocol on "
+                          "localhost:PORT while it runs (default 8765; 0 = any free port; "
+                          "engine ros)")
     run.set_defaults(func=cmd_run)
 
     analyze = sub.add_parser(

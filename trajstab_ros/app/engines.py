@@ -1,7 +1,8 @@
 """The two engines of ``trajstab run``; both write the same bag topics.
 
 - ``run_ros``: the four nodes and the recorder in one process, lockstep
-  (``nodes.graph.spin_lockstep``), on an rclpy Context and ROS domain of their own.
+  (``nodes.graph.spin_lockstep``), on an rclpy Context and ROS domain of their own; with
+  ``live=PORT`` also the live view (``nodes.live_view``: the Foxglove WebSocket server).
 - ``run_reference``: ``core.reference.run_discrete`` (no middleware), its samples then
   written as the graph's topics (``app.runbag.write_run_bag``).
 
@@ -133,10 +134,12 @@ def run_reference(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
 
 
 def run_ros(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
-            progress: RunProgress, verbose: bool = False) -> EngineResult:
+            progress: RunProgress, verbose: bool = False, live: int | None = None
+            ) -> EngineResult:
     """The four nodes and the recorder in one process, lockstep, on a Context of their own.
     The wall time runs from the first spin to the last answer recorded. The record's
-    parameters are replaced by those the nodes hold once they are built."""
+    parameters are replaced by those the nodes hold once they are built. ``live``: serve the
+    topics on this port over the Foxglove WebSocket protocol (0 = any free port)."""
     keep_discovery_local()  # before rclpy initialises
     try:
         domain = pick_domain(RUN_DOMAINS)
@@ -156,11 +159,12 @@ def run_ros(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
     if not verbose:  # node start-up chatter would break the progress line
-        for name in ("recorder", "trajstab_run", *schema.NODE_NAMES):
+        for name in ("recorder", "trajstab_run", "live_view", *schema.NODE_NAMES):
             rclpy.logging.set_logger_level(name, rclpy.logging.LoggingSeverity.WARN)
     nodes: list = []
     executor = None
     recorder = None
+    live_view = None
     try:
         recorder = _bag_errors_as_cli_errors(
             lambda: Recorder(bag, context=context, use_sim_time=True))
@@ -168,6 +172,9 @@ def run_ros(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
         monitor = RunMonitorNode(target_quaternion(setup), context=context,
                                  frame_id=setup.loop.plant.frame_id)
         nodes.append(monitor)
+        if live is not None:  # its own thread and executor: never the lockstep thread's
+            live_view = _live_view(context, live)
+            live_view.spin_in_background()
         parameters = {node: dict(values) for node, values in setup.parameters.items()}
         # The plant starts when every plant/pose listener is matched: the graph's own and
         # the recorder.
@@ -193,6 +200,8 @@ def run_ros(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
         recorder.close()
         return result
     finally:
+        if live_view is not None:
+            live_view.destroy_node()
         if recorder is not None:
             try:
                 recorder.close()
@@ -203,6 +212,24 @@ def run_ros(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
         for node in reversed(nodes):
             node.destroy_node()
         context.try_shutdown()
+
+
+def _live_view(context, port: int):
+    """The live view node on ``port``, its address on stderr; CliError if it cannot start."""
+    import sys
+
+    try:
+        from trajstab_ros.nodes.live_view import LiveViewNode
+    except ImportError as error:
+        raise CliError(f"--live needs foxglove-sdk (pip install 'trajstab_ros[live]'): "
+                       f"{error}", EXIT_USAGE) from None
+    try:
+        node = LiveViewNode(context=context, port=port)
+    except RuntimeError as error:  # the SDK's error when the port cannot be bound
+        raise CliError(f"--live: {error}") from None
+    print(f"live view: ws://{node.get_parameter('host').value}:{node.port} (Foxglove: Open "
+          "connection, Foxglove WebSocket; layout foxglove/trajstab.json)", file=sys.stderr)
+    return node
 
 
 def _spin(graph, recorder, monitor, executor, progress: RunProgress,

@@ -74,7 +74,7 @@ def run_benchmark(options: BenchOptions) -> dict[str, Any]:
     realtime_domain = domain_after(options.domain_id, 2)
     started = time.monotonic()
     load_before = os.getloadavg()
-    in_process = {"floor", "inprocess", "recording"} & set(options.cases)
+    in_process = {"floor", "inprocess", "recording", "live"} & set(options.cases)
     used = [domain for domain, needed in ((options.domain_id, in_process),
                                           (multiprocess_domain, "multiprocess" in options.cases),
                                           (realtime_domain, "realtime" in options.cases))
@@ -132,6 +132,19 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
                     bag_directory=work / "recording"), "steps/s")
             without = samples.last(prefix + "lockstep_inprocess_steps_per_s")
             samples.add("recording_overhead", without / with_recorder)
+        if "live" in cases and executor == EVENTS:
+            from trajstab_ros.bench.live import ALL, bench_live
+
+            plain = measure("live_baseline_steps_per_s", lambda: bench_live(
+                EVENTS, sizes.inprocess_steps[EVENTS], options.domain_id, live=False),
+                "steps/s")
+            with_live = measure("live_steps_per_s", lambda: bench_live(
+                EVENTS, sizes.inprocess_steps[EVENTS], options.domain_id), "steps/s")
+            samples.add("live_overhead", plain / with_live)
+            with_all = measure("live_all_steps_per_s", lambda: bench_live(
+                EVENTS, sizes.inprocess_steps[EVENTS], options.domain_id, viewed=ALL),
+                "steps/s")
+            samples.add("live_all_overhead", plain / with_all)
         floor = samples.last(prefix + "floor_steps_per_s")
         inprocess = samples.last(prefix + "lockstep_inprocess_steps_per_s")
         if "floor" in cases and "inprocess" in cases:
