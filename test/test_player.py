@@ -242,6 +242,9 @@ deadline = time.monotonic() + 120.0
 while len(stamps) < expected and time.monotonic() < deadline:
     executor.spin_once(timeout_sec=0.1)
 print(len(stamps), stamps == [k * 1_000_000 for k in range(expected)], flush=True)
+# Stay matched until the test has the player's flush: a reader acknowledges on the writer's
+# next heartbeat, and one that exits first leaves the writer waiting for its lease to end.
+sys.stdin.read()
 """
 
 
@@ -265,8 +268,8 @@ def test_a_subscriber_in_another_process_that_lags_receives_every_message(
     # A topic of this test's own: another suite's graph on this host may share the domain.
     topic = f"/lagging_listener_{os.getpid()}/pose"
     listener = subprocess.Popen([sys.executable, str(script), str(poses), topic],
-                                env=subprocess_env, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+                                env=subprocess_env, stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         player = spinner.add(Player(bag, rate=rate, wait_for_subscribers=1,
                                     remap={"/plant/pose": topic}, context=spinner.context))
