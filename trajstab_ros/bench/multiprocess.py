@@ -172,11 +172,12 @@ def bench_realtime(warmup: float, window: float, domain_id: int,
             plant = ros.add(PlantNode(context=ros.context,
                                       parameter_overrides=to_ros_parameters(plant_parameters)))
             ros.executor.spin_until_future_complete(Future(), timeout_sec=warmup)
-            ticks0, missed0 = plant.stats.steps, plant.stats.missed
+            # per tick, not per step: a tick held back by a lagging reader takes no step
+            ticks0, missed0 = plant.stats.ticks, plant.stats.missed
             count0 = plant.stats.latency_count
             ros.executor.spin_until_future_complete(Future(), timeout_sec=window)
             _check_running(processes)
-            ticks = plant.stats.steps - ticks0
+            ticks = plant.stats.ticks - ticks0
             missed = plant.stats.missed - missed0
             fresh = plant.stats.latency_count - count0
             latencies = list(plant.stats.latencies)[-fresh:] if fresh else []

@@ -100,6 +100,7 @@ class PlantStats:
     receiving a command for it; ``latencies`` keeps the most recent ones (for percentiles)."""
 
     steps: int = 0
+    ticks: int = 0  # realtime: timer ticks (a tick a lagging reader holds back steps not)
     timeouts: int = 0
     stale: int = 0
     invalid: int = 0
@@ -349,6 +350,7 @@ class PlantNode(Node):
     def _on_tick(self) -> None:
         if self.finished:
             return
+        self.stats.ticks += 1
         if not self.outbox.empty:
             self.stats.missed += 1  # a lagging reader still holds the last state back
             return
