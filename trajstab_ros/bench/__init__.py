@@ -9,7 +9,7 @@ in-process cases and bag writing), ``multiprocess`` (the cases with node process
 
 Cases (JSON field names):
 - ``monolithic_steps_per_s``: ``core.reference.run_discrete``, no ROS (and
-  ``monolithic_cpu_steps_per_s``: the same run in the process's CPU time).
+  ``monolithic_cpu_steps_per_s``: the same run in its thread's CPU time).
 - ``floor_steps_per_s``: the same topic graph (same message types, QoS, fan-out, lockstep
   pairing by stamp) with bare nodes that compute nothing: the cost of the middleware alone.
 - ``lockstep_inprocess_steps_per_s``: the four real nodes in one process, one executor.

@@ -13,15 +13,16 @@ from trajstab_ros.bench.harness import lockstep_rate, scenario_parameters, sessi
 
 def bench_monolithic(duration: float) -> tuple[float, float]:
     """Steps/s of core.reference.run_discrete on the Q2 preset: in wall time, and in the
-    process's CPU time (what ``bench.baseline`` recorded; steadier on a shared machine)."""
+    thread's CPU time (what ``bench.baseline`` recorded; steadier on a shared machine, and
+    blind to the DDS threads that earlier cases leave running in this process)."""
     from trajstab_ros.core.config import loop_config_from_parameters
     from trajstab_ros.core.reference import run_discrete
 
     steps = int(round(duration / 0.001))
     loop = loop_config_from_parameters(scenario_parameters(steps))
-    start, start_cpu = time.perf_counter(), time.process_time()
+    start, start_cpu = time.perf_counter(), time.thread_time()
     run = run_discrete(loop, duration)
-    wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
+    wall, cpu = time.perf_counter() - start, time.thread_time() - start_cpu
     return (len(run) - 1) / wall, (len(run) - 1) / cpu
 
 

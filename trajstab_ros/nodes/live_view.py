@@ -15,7 +15,9 @@
     viewer subscribes to their channel (the graph pays nothing more while nobody watches
     them); the subscriptions are best effort, keep_last 1 (a best-effort reader never holds
     a reliable writer back), and each topic's latest message is sent at most ``rate``
-    times per second (default 50 Hz: a display's rate; the bag has every step);
+    times per second (default 10 Hz: each round wakes the server's threads, and at 50 Hz
+    that cost the in-process graph 24 % of its CPU per step, at 10 Hz 2 %; the bag has every
+    step);
   - next to an in-process graph (``trajstab run --live``) the node runs on a thread of its
     own (``spin_in_background``), with no executor: ``rate`` times a second it takes what
     its readers hold, so between two rounds they keep only the latest message per topic,
@@ -58,7 +60,7 @@ from trajstab_ros.nodes.runner import run_node
 DEFAULT_PORT = 8765  # Foxglove's default WebSocket port
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_BACKLOG = 1024  # the SDK's default message_backlog_size
-DEFAULT_RATE = 50.0  # Hz: per-step topics sent at most this often (and the node's timer)
+DEFAULT_RATE = 10.0  # Hz: per-step topics sent at most this often (and the node's timer)
 TIME_BROADCAST_PERIOD = 0.1  # s wall: how often the server time (simulated) is announced
 
 #: Per-step topics: subscribed on demand, best effort, the latest only.
