@@ -14,6 +14,7 @@ it with exit 1, as in sim.launch.py.
 """
 from __future__ import annotations
 
+import signal
 from functools import partial
 from pathlib import Path
 
@@ -86,5 +87,16 @@ def _setup(context: LaunchContext) -> list:
     return actions
 
 
+def _sigint_noted(signum, frame) -> None:
+    """SIGINT reaches launch through the wakeup fd of its signal manager; this only keeps
+    Python from also raising KeyboardInterrupt in launch's main thread."""
+
+
 def generate_launch_description() -> LaunchDescription:
+    # launch 3.4 handles SIGINT through signal.set_wakeup_fd but leaves Python's default
+    # handler in place, which raises KeyboardInterrupt wherever launch's event loop is. Raised
+    # at an unlucky moment it lost the Shutdown (ros2/launch_ros#199): a `kill -INT` to
+    # `ros2 launch` alone, mid-run, left the graph running (test_launch, about 1 run in 10).
+    # A handler that does nothing keeps the wakeup fd (and so launch's own handling).
+    signal.signal(signal.SIGINT, _sigint_noted)
     return LaunchDescription([*ARGUMENTS, OpaqueFunction(function=_setup)])
