@@ -158,3 +158,42 @@ def test_configuration_errors_give_one_line_and_exit_code_2(
         assert len(lines) == 1, (process.name, process.stderr)
         assert lines[0].startswith(f"{process.name}: error: "), lines
         assert needle in lines[0], lines
+
+
+HANGING_TEARDOWN = """
+import sys, time
+import rclpy
+from trajstab_ros.nodes import runner
+# The ROS tear-down hangs, as Fast DDS's participant deletion can.
+rclpy.try_shutdown = lambda *args, **kwargs: time.sleep(3600)
+sys.argv = ["translational_controller", "--ros-args", "--params-file", sys.argv[1]]
+sys.exit(runner.translational_controller())
+"""
+
+
+def test_a_hanging_ros_teardown_ends_the_process_with_its_code_and_the_stacks(
+        spinner, subprocess_env, tmp_path, processes) -> None:
+    """After SIGINT, a tear-down that never returns (rclpy.try_shutdown made to hang) is
+    given TEARDOWN_TIMEOUT s: then one line, every thread's stack, and exit 0 (the run's
+    code), well before launch's SIGTERM (5 s) and SIGKILL (15 s)."""
+    from trajstab_ros.nodes.runner import TEARDOWN_TIMEOUT
+
+    script = tmp_path / "hanging.py"
+    script.write_text(HANGING_TEARDOWN)
+    process = NodeProcess("translational_controller", [str(CONFIG)], subprocess_env,
+                          tmp_path, command=[sys.executable, str(script)])
+    processes.append(process)
+    client_node = spinner.add(Node("teardown_test", context=spinner.context))
+    client = AsyncParameterClient(client_node, "/translational_controller")
+    assert client.wait_for_services(timeout_sec=60.0)
+    future = client.list_parameters([], 1)
+    assert spinner.spin_until(future.done, timeout=30.0)  # spinning, handlers installed
+    signalled = time.monotonic()
+    process.popen.send_signal(signal.SIGINT)
+    code = process.wait(timeout=30.0)
+    took = time.monotonic() - signalled
+    assert code == 0, process.stderr
+    assert TEARDOWN_TIMEOUT <= took < 5.0, took
+    assert "the ROS tear-down had not returned" in process.stderr, process.stderr
+    assert "most recent call first" in process.stderr  # faulthandler's stacks
+    assert "Traceback" not in process.stderr, process.stderr

@@ -274,7 +274,7 @@ def test_ros_engine_runs_take_a_domain_per_worker_and_agree_with_the_reference(t
     first = min(domains.next(), domains.first + domains.count - 2)  # two, in our range
     with sweep.dask_client(2, None, (first, 2)) as client:
         seen = client.run(lambda: os.environ["ROS_DOMAIN_ID"])
-        assert sorted(seen.values()) == [str(first), str(first + 1)]
+        assert sorted(int(domain) for domain in seen.values()) == [first, first + 1]
         plans = {engine: sweep.plan("q2", ["trajectory_manager.speed:=4,5"], engine, None,
                                     None, duration=0.4) for engine in ("ros", "reference")}
         frames = {engine: sweep.sweep(p, client, tmp_path / engine)[0]

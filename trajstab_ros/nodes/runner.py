@@ -47,6 +47,9 @@ EXIT_CONFIG_ERROR = 2
 SPIN_SLICE = 0.1  # s wall; longest spin between two looks at the stop flag
 STOP_POLL_PERIOD = 0.02  # s wall (steady clock); how soon a signal ends a busy spin
 FLUSH_TIMEOUT = 1.0  # s wall; longest wait for the last messages to be acknowledged
+# s wall; longest the ROS tear-down (executor, node, Context) may take once the node's work
+# is done (launch sends SIGTERM 5 s after its SIGINT, SIGKILL 10 s later)
+TEARDOWN_TIMEOUT = 3.0
 
 
 class StopSignals:
@@ -177,6 +180,7 @@ def run_node(executable: str, description: str, make_node: Callable[..., Node],
     parsed = parser.parse_args(own_args)  # --help exits 0 here, before rclpy starts
 
     node = None
+    code = EXIT_RUNTIME_ERROR  # the exit code so far (the tear-down watchdog exits with it)
     try:
         try:
             rclpy.init(args=init_args, signal_handler_options=SignalHandlerOptions.NO)
@@ -186,7 +190,8 @@ def run_node(executable: str, description: str, make_node: Callable[..., Node],
             return EXIT_RUNTIME_ERROR
         except _config_exceptions() as error:
             print(f"{executable}: error: {_one_line(error)}", file=sys.stderr)
-            return EXIT_CONFIG_ERROR
+            code = EXIT_CONFIG_ERROR
+            return code
         code = EXIT_OK if STOP else _spin(node)  # STOP: a signal while the node was built
         finish = getattr(node, "finish", None)
         if finish is not None:
@@ -196,9 +201,55 @@ def run_node(executable: str, description: str, make_node: Callable[..., Node],
             print(f"{executable}: error: {failure}", file=sys.stderr)
         return code
     finally:
+        _TEARDOWN.arm(executable, code)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        _TEARDOWN.disarm()
+
+
+class _TeardownWatchdog:
+    """Ends the process if the ROS tear-down hangs after the node's work is done.
+
+    In about 1 of 10 CI runs a node stopped together with others (a launch's end, eleven
+    processes signalled at once) did not exit: launch escalated to SIGTERM and then SIGKILL
+    (exit -9). Where it hung was not captured. Armed once nothing of the node's work is left
+    (the recorder's bag is closed, the player's summary printed), it waits on a thread of
+    its own; if the executor's, the node's or the Context's shutdown has not returned after
+    ``TEARDOWN_TIMEOUT`` s it says so in one line, prints every thread's stack (faulthandler:
+    where the hang is, for the next look) and exits with the code the run had. Fast DDS is
+    known to hang in participant deletion (e.g. eProsima/Fast-DDS#1921)."""
+
+    def __init__(self) -> None:
+        self._timer = None
+
+    def arm(self, executable: str, code: int) -> None:
+        import threading
+
+        self.disarm()
+        self._timer = threading.Timer(TEARDOWN_TIMEOUT, self._expire, (executable, code))
+        self._timer.daemon = True
+        self._timer.start()
+
+    def disarm(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+    @staticmethod
+    def _expire(executable: str, code: int) -> None:
+        import faulthandler
+        import os
+
+        print(f"{executable}: the ROS tear-down had not returned {TEARDOWN_TIMEOUT:g} s after "
+              f"the node's work was done; exiting without it (stacks follow)", file=sys.stderr,
+              flush=True)
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        sys.stderr.flush()
+        os._exit(code)
+
+
+_TEARDOWN = _TeardownWatchdog()
 
 
 def _one_line(error: BaseException) -> str:
@@ -243,8 +294,12 @@ def _spin(node: Node) -> int:
     except ExternalShutdownException:  # someone else shut the Context down
         pass
     finally:
+        if getattr(node, "finish", None) is None:  # nothing of the node's left to do
+            _TEARDOWN.arm(node.get_name(), EXIT_OK if STOP and not _is_done(done)
+                          else int(getattr(node, "exit_code", EXIT_OK)))
         executor.shutdown()
         node.destroy_timer(stop_timer)
+        _TEARDOWN.disarm()
     if STOP and not _is_done(done):
         return EXIT_OK
     return int(getattr(node, "exit_code", EXIT_OK))
