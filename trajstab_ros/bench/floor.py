@@ -10,6 +10,7 @@ and out through ``contract.codec``, as the real nodes exchange them).
 """
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from builtin_interfaces.msg import Time
@@ -22,6 +23,7 @@ from trajstab_ros.contract.topics import Topic
 from trajstab_ros.nodes.lockstep import OutputGate
 
 FRAME = "world"
+START_SETTLE = 0.05  # s wall, as nodes.lockstep.OutputGate's settle
 
 
 class _Wire:
@@ -69,7 +71,7 @@ class _Outgoing:
 
     def __init__(self, node: Node, topic: Topic, wire: _Wire) -> None:
         self._publisher = ports.publisher(node, topic)
-        self._topic = topic
+        self.topic = topic
         self._raw = wire.raw
         self._msg = ports.message_class(topic.type)()
         self._clock = topic.type == codec.CLOCK_TYPE
@@ -88,7 +90,7 @@ class _Outgoing:
     def send(self, stamp: Any) -> None:
         if self._raw:
             self._publisher.publish(codec.encode_clock(stamp) if self._clock else
-                                    codec.encode(self._topic, stamp, FRAME, self._zeros))
+                                    codec.encode(self.topic, stamp, FRAME, self._zeros))
         elif self._clock:
             self._msg.clock = stamp
             self._publisher.publish(self._msg)
@@ -109,8 +111,12 @@ class _FloorNode(Node):
         self._wire = wire
         self._join = _StampJoin(len(inputs))
         self._outputs = [_Outgoing(self, topic, wire) for topic in outputs]
-        self._gate = OutputGate(self, [output.publisher for output in self._outputs], 0,
-                                self._answer)
+        # As a real node with wait_for_subscribers 1: each output read by its downstream
+        # node (trajectory/error by none here), and the gate's settle time, for a reader
+        # that matches the new publisher on its own side a moment later.
+        read = [o.publisher for o in self._outputs if o.topic is not topics.PATH_ERROR]
+        unread = [o.publisher for o in self._outputs if o.topic is topics.PATH_ERROR]
+        self._gate = OutputGate(self, read, 1, self._answer, observed=unread)
         for topic in inputs:
             ports.subscription(self, topic, self._on_input, raw=wire.raw)
 
@@ -137,6 +143,7 @@ class FloorPlant(Node):
         self.done = Future()
         self._wire, self._last, self._dt_ns = wire, steps, dt_ns
         self._join = _StampJoin(2)
+        self._matched_at: float | None = None  # wall (monotonic) s the listeners matched
         self._pose, self._twist, self._clock = (
             _Outgoing(self, topic, wire)
             for topic in (topics.PLANT_POSE, topics.PLANT_TWIST, topics.CLOCK_TOPIC))
@@ -153,9 +160,17 @@ class FloorPlant(Node):
     def _on_watchdog(self) -> None:
         if self.started:
             return
-        if (ports.count_publishers(self, topics.FORCE) >= 1
+        if not (ports.count_publishers(self, topics.FORCE) >= 1
                 and ports.count_publishers(self, topics.TORQUE) >= 1
                 and self._pose.subscriptions >= 2 and self._twist.subscriptions >= 3):
+            self._matched_at = None
+            return
+        # Matched on this side: give each reader START_SETTLE s to match on its own side,
+        # or it may drop t_0, and this plant never sends a state twice (a stall at step 0).
+        now = time.monotonic()
+        if self._matched_at is None:
+            self._matched_at = now
+        if now - self._matched_at >= START_SETTLE:
             self.started = True
             self._publish()
 
