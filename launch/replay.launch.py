@@ -14,27 +14,15 @@ it with exit 1, as in sim.launch.py.
 """
 from __future__ import annotations
 
-import signal
-from functools import partial
 from pathlib import Path
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchContext, LaunchDescription
-from launch.actions import (
-    DeclareLaunchArgument,
-    EmitEvent,
-    OpaqueFunction,
-    RegisterEventHandler,
-)
-from launch.event_handlers import OnProcessExit
-from launch.events import Shutdown
-from launch.events.process import ProcessExited
+from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
 
+from trajstab_ros.app.launch_actions import PACKAGE, launch_description, node_actions
 from trajstab_ros.app.launch_plan import PRESETS, replay_plan
-
-PACKAGE = "trajstab_ros"
 
 ARGUMENTS = [
     DeclareLaunchArgument(
@@ -62,41 +50,14 @@ ARGUMENTS = [
 ]
 
 
-def _on_exit(event: ProcessExited, context: LaunchContext, *, recorder: bool):
-    """The recorder's exit ends the replay; any non-zero exit is the launch's failure."""
-    if event.returncode != 0:
-        raise RuntimeError(f"{event.process_name} exited with code {event.returncode}")
-    if recorder and not context.is_shutdown:
-        return [EmitEvent(event=Shutdown(reason="the recorder holds every answer"))]
-    return None
-
-
 def _setup(context: LaunchContext) -> list:
     value = {name: LaunchConfiguration(name).perform(context)
              for name in ("bag", "out", "scenario", "params", "overrides", "rate")}
     config_dir = Path(get_package_share_directory(PACKAGE)) / "config"
     plan = replay_plan(value["bag"], value["scenario"], config_dir, params=value["params"],
                        overrides=value["overrides"], out=value["out"], rate=value["rate"])
-    actions: list = []
-    for spec in plan.nodes:
-        node = Node(package=PACKAGE, executable=spec.executable, name=spec.executable,
-                    parameters=spec.parameters, arguments=spec.arguments, output="screen")
-        actions += [node, RegisterEventHandler(
-            OnProcessExit(target_action=node, on_exit=partial(
-                _on_exit, recorder=spec.executable == "recorder")))]
-    return actions
-
-
-def _sigint_noted(signum, frame) -> None:
-    """SIGINT reaches launch through the wakeup fd of its signal manager; this only keeps
-    Python from also raising KeyboardInterrupt in launch's main thread."""
+    return node_actions(plan, last="recorder", reason="the recorder holds every answer")
 
 
 def generate_launch_description() -> LaunchDescription:
-    # launch 3.4 handles SIGINT through signal.set_wakeup_fd but leaves Python's default
-    # handler in place, which raises KeyboardInterrupt wherever launch's event loop is. Raised
-    # at an unlucky moment it lost the Shutdown (ros2/launch_ros#199): a `kill -INT` to
-    # `ros2 launch` alone, mid-run, left the graph running (test_launch, about 1 run in 10).
-    # A handler that does nothing keeps the wakeup fd (and so launch's own handling).
-    signal.signal(signal.SIGINT, _sigint_noted)
-    return LaunchDescription([*ARGUMENTS, OpaqueFunction(function=_setup)])
+    return launch_description(ARGUMENTS, _setup)

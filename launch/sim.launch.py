@@ -17,27 +17,15 @@ line, answers with a shutdown, and turns into its own return code 1.
 """
 from __future__ import annotations
 
-import signal
-from functools import partial
 from pathlib import Path
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchContext, LaunchDescription
-from launch.actions import (
-    DeclareLaunchArgument,
-    EmitEvent,
-    OpaqueFunction,
-    RegisterEventHandler,
-)
-from launch.event_handlers import OnProcessExit
-from launch.events import Shutdown
-from launch.events.process import ProcessExited
+from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
 
+from trajstab_ros.app.launch_actions import PACKAGE, launch_description, node_actions
 from trajstab_ros.app.launch_plan import PRESETS, parse_bool, sim_plan
-
-PACKAGE = "trajstab_ros"
 
 ARGUMENTS = [
     DeclareLaunchArgument(
@@ -78,19 +66,6 @@ ARGUMENTS = [
 ]
 
 
-def _on_exit(event: ProcessExited, context: LaunchContext, *, plant: bool):
-    """The plant's exit ends the run; any non-zero exit is the launch's failure."""
-    if event.returncode != 0:
-        # Raised from an event handler, this is what makes `ros2 launch` return 1 (it does
-        # not look at its processes' codes); launch logs this one line and shuts down.
-        raise RuntimeError(f"{event.process_name} exited with code {event.returncode}"
-                           + (" (the run diverged)" if plant and event.returncode == 1
-                              else ""))
-    if plant and not context.is_shutdown:
-        return [EmitEvent(event=Shutdown(reason="the plant finished its run"))]
-    return None
-
-
 def _setup(context: LaunchContext) -> list:
     value = {name: LaunchConfiguration(name).perform(context)
              for name in ("scenario", "duration", "record", "bag", "namespace",
@@ -102,27 +77,9 @@ def _setup(context: LaunchContext) -> list:
                     record=parse_bool("record", value["record"]), bag=value["bag"],
                     use_sim_time=parse_bool("use_sim_time", value["use_sim_time"]),
                     live=value["live"])
-    actions: list = []
-    for spec in plan.nodes:
-        node = Node(package=PACKAGE, executable=spec.executable, name=spec.executable,
-                    namespace=value["namespace"], parameters=spec.parameters,
-                    arguments=spec.arguments, output="screen")
-        actions += [node, RegisterEventHandler(
-            OnProcessExit(target_action=node, on_exit=partial(
-                _on_exit, plant=spec.executable == "plant")))]
-    return actions
-
-
-def _sigint_noted(signum, frame) -> None:
-    """SIGINT reaches launch through the wakeup fd of its signal manager; this only keeps
-    Python from also raising KeyboardInterrupt in launch's main thread."""
+    return node_actions(plan, last="plant", reason="the plant finished its run",
+                        namespace=value["namespace"], code_1="the run diverged")
 
 
 def generate_launch_description() -> LaunchDescription:
-    # launch 3.4 handles SIGINT through signal.set_wakeup_fd but leaves Python's default
-    # handler in place, which raises KeyboardInterrupt wherever launch's event loop is. Raised
-    # at an unlucky moment it lost the Shutdown (ros2/launch_ros#199): a `kill -INT` to
-    # `ros2 launch` alone, mid-run, left the graph running (test_launch, about 1 run in 10).
-    # A handler that does nothing keeps the wakeup fd (and so launch's own handling).
-    signal.signal(signal.SIGINT, _sigint_noted)
-    return LaunchDescription([*ARGUMENTS, OpaqueFunction(function=_setup)])
+    return launch_description(ARGUMENTS, _setup)

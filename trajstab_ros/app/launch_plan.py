@@ -83,17 +83,22 @@ def parse_overrides(text: str) -> dict[str, dict[str, Any]]:
     return result
 
 
-def parse_duration(text: str) -> float | None:
-    """``duration``: simulated seconds (> 0, or 0 = forever); empty = the scenario's."""
+def _number(name: str, text: str, convert: type, valid, expected: str):
+    """``text`` as a number (``convert``) for which ``valid`` holds; empty = None."""
     if not text.strip():
         return None
     try:
-        value = float(text)
+        value = convert(text)
     except ValueError:
-        value = -1.0
-    if not value >= 0.0:  # also NaN
-        raise LaunchArgumentError(f"duration '{text}': expected simulated seconds >= 0")
+        value = None
+    if value is None or not valid(value):  # (a NaN is not valid either)
+        raise LaunchArgumentError(f"{name} '{text}': expected {expected}")
     return value
+
+
+def parse_duration(text: str) -> float | None:
+    """``duration``: simulated seconds (> 0, or 0 = forever); empty = the scenario's."""
+    return _number("duration", text, float, lambda v: v >= 0.0, "simulated seconds >= 0")
 
 
 def parse_bool(name: str, text: str) -> bool:
@@ -108,16 +113,48 @@ def parse_bool(name: str, text: str) -> bool:
 
 def parse_port(text: str) -> int | None:
     """``live``: a TCP port (0 = any free one) for the live view; empty = no live view."""
-    if not text.strip():
-        return None
-    try:
-        port = int(text)
-    except ValueError:
-        port = -1
-    if not 0 <= port <= 65535:
-        raise LaunchArgumentError(f"live '{text}': expected a TCP port 0..65535 (empty = no "
-                                  "live view)")
-    return port
+    return _number("live", text, int, lambda v: 0 <= v <= 65535,
+                   "a TCP port 0..65535 (empty = no live view)")
+
+
+def parse_rate(text: str) -> float:
+    """``rate``: the player's positive playback factor."""
+    speed = _number("rate", text, float, lambda v: 0.0 < v < float("inf"),
+                    "a positive playback factor")
+    if speed is None:
+        raise LaunchArgumentError(f"rate '{text}': expected a positive playback factor")
+    return speed
+
+
+def _parameter_files(scenario: str, params: str, config_dir: Path) -> list[Path]:
+    """The scenario's params file, then ``params`` (if given) on top of it."""
+    files = [resolve_scenario(scenario, config_dir)]
+    if params.strip():
+        extra = Path(params.strip()).expanduser()
+        if not extra.is_file():
+            raise LaunchArgumentError(f"params '{params}': no such file")
+        files.append(extra.resolve())
+    return files
+
+
+def _runs_attitude(files: list[Path], per_node: Mapping[str, Mapping[str, Any]]) -> bool:
+    """Whether the attitude controller runs: the plant expects torque (false in the planar
+    presets). Overrides for an attitude controller that does not run are refused."""
+    plant = _merged(files, per_node).get(schema.PLANT, {})
+    attitude = bool(plant.get("expect_torque",
+                              schema.node_specs(schema.PLANT)["expect_torque"].default))
+    if not attitude and schema.ATTITUDE_CONTROLLER in per_node:
+        raise LaunchArgumentError("overrides: this scenario runs no attitude_controller "
+                                  "(the plant's expect_torque is false)")
+    return attitude
+
+
+def _new_bag(name: str, text: str) -> str:
+    """A bag directory the recorder is to create (empty = its default name)."""
+    if text.strip() and Path(text.strip()).expanduser().exists():
+        raise LaunchArgumentError(f"{name} '{text}': already exists (the recorder never "
+                                  "overwrites a bag)")
+    return text.strip()
 
 
 def _merged(files: list[Path], overrides: Mapping[str, Mapping[str, Any]]
@@ -152,23 +189,13 @@ def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: st
     volatile chain would not deliver it (t_0 waits for them: the plant times out no t_0).
     ``live`` (a port) adds the live view, which nobody waits for (it reads best effort).
     """
-    scenario_file = resolve_scenario(scenario, config_dir)
-    files = [scenario_file]
-    if params.strip():
-        extra = Path(params.strip()).expanduser()
-        if not extra.is_file():
-            raise LaunchArgumentError(f"params '{params}': no such file")
-        files.append(extra.resolve())
+    files = _parameter_files(scenario, params, config_dir)
     per_node = parse_overrides(overrides)
     seconds = parse_duration(duration)
     live_port = parse_port(live)
-    merged = _merged(files, per_node)
-    plant = merged.get(schema.PLANT, {})
-    attitude = bool(plant.get("expect_torque",
-                              schema.node_specs(schema.PLANT)["expect_torque"].default))
-    if bag.strip() and record and Path(bag.strip()).expanduser().exists():
-        raise LaunchArgumentError(f"bag '{bag}': already exists (the recorder never "
-                                  "overwrites a bag)")
+    plant = _merged(files, per_node).get(schema.PLANT, {})
+    attitude = _runs_attitude(files, per_node)
+    bag = _new_bag("bag", bag) if record else bag.strip()
 
     pose_listeners = 1 + attitude + record
     extra_plant: dict[str, Any] = {"wait_for_subscribers": max(
@@ -179,9 +206,6 @@ def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: st
     names = [schema.PLANT, schema.TRAJECTORY_MANAGER, schema.TRANSLATIONAL_CONTROLLER]
     if attitude:
         names.append(schema.ATTITUDE_CONTROLLER)
-    elif schema.ATTITUDE_CONTROLLER in per_node:
-        raise LaunchArgumentError("overrides: this scenario runs no attitude_controller "
-                                  "(the plant's expect_torque is false)")
     # Readers of each controller output in this launch: the downstream node, the recorder.
     extra_controller: dict[str, Any] = {"wait_for_subscribers": 1 + record}
     nodes = []
@@ -192,11 +216,10 @@ def sim_plan(scenario: str, config_dir: Path, *, params: str = "", overrides: st
             extra = {**extra_controller, **per_node.get(name, {}), **sim_time}
         nodes.append(NodeSpec(name, [*map(str, files), extra]))
     if record:
-        nodes.append(NodeSpec("recorder", [sim_time], ["-o", bag.strip()] if bag.strip()
-                              else []))
+        nodes.append(NodeSpec("recorder", [sim_time], ["-o", bag] if bag else []))
     if live_port is not None:
         nodes.append(NodeSpec("live_view", [{"port": live_port}]))
-    return SimPlan(scenario_file, nodes)
+    return SimPlan(files[0], nodes)
 
 
 def last_state_stamp(bag: str) -> int:
@@ -237,33 +260,15 @@ def replay_plan(bag: str, scenario: str, config_dir: Path, *, params: str = "",
     """
     from trajstab_ros.contract import topics
 
-    try:
-        speed = float(rate)
-    except ValueError:
-        speed = -1.0
-    if not 0.0 < speed < float("inf"):
-        raise LaunchArgumentError(f"rate '{rate}': expected a positive playback factor")
-    if out.strip() and Path(out.strip()).expanduser().exists():
-        raise LaunchArgumentError(f"out '{out}': already exists (the recorder never "
-                                  "overwrites a bag)")
+    speed = parse_rate(rate)
+    out = _new_bag("out", out)
     last = last_state_stamp(bag)
-    scenario_file = resolve_scenario(scenario, config_dir)
-    files = [scenario_file]
-    if params.strip():
-        extra = Path(params.strip()).expanduser()
-        if not extra.is_file():
-            raise LaunchArgumentError(f"params '{params}': no such file")
-        files.append(extra.resolve())
+    files = _parameter_files(scenario, params, config_dir)
     per_node = parse_overrides(overrides)
     if schema.PLANT in per_node:
         raise LaunchArgumentError("overrides: a replay runs no plant (the states come from "
                                   "the bag)")
-    plant = _merged(files, {}).get(schema.PLANT, {})
-    attitude = bool(plant.get("expect_torque",
-                              schema.node_specs(schema.PLANT)["expect_torque"].default))
-    if not attitude and schema.ATTITUDE_CONTROLLER in per_node:
-        raise LaunchArgumentError("overrides: this scenario runs no attitude_controller "
-                                  "(the plant's expect_torque is false)")
+    attitude = _runs_attitude(files, per_node)
     # Readers of each node's outputs here: the trajectory manager's setpoints go to the
     # translational controller and the recorder, the controllers' commands to the recorder.
     readers = {schema.TRAJECTORY_MANAGER: 2, schema.TRANSLATIONAL_CONTROLLER: 1,
@@ -279,12 +284,11 @@ def replay_plan(bag: str, scenario: str, config_dir: Path, *, params: str = "",
                               "answer_every_held_state": True, **per_node.get(name, {})}])
              for name in names]
     recorder = ["--topics", *(topic.resolved() for topic in answers), "--until-stamp", str(last)]
-    nodes.append(NodeSpec("recorder", [], (["-o", out.strip()] if out.strip() else [])
-                          + recorder))
+    nodes.append(NodeSpec("recorder", [], (["-o", out] if out else []) + recorder))
     # plant/pose: trajectory manager (+ attitude controller); plant/twist: and the
     # translational controller
     pose, twist = topics.PLANT_POSE.resolved(), topics.PLANT_TWIST.resolved()
     nodes.append(NodeSpec("player", [], [
         str(Path(bag.strip()).expanduser()), "--topics", pose, twist, "--rate", f"{speed:g}",
         "--wait-for", f"{pose}:={1 + attitude}", f"{twist}:={2 + attitude}"]))
-    return SimPlan(scenario_file, nodes)
+    return SimPlan(files[0], nodes)
