@@ -294,3 +294,21 @@ def ros2(ros2_executable, colcon_workspace, domain_id, tmp_path) -> Iterator[Ros
         yield tool
     finally:
         tool.close()
+
+
+def assert_one_line_failure(arguments: list, code: int, words: list[str], tmp_path: Path,
+                            env: dict[str, str]) -> None:
+    """``trajstab ARGUMENTS`` (callables in it get ``tmp_path``) in ``tmp_path`` exits with
+    ``code`` and says why in one line holding every one of ``words``, no traceback, and
+    writes no run."""
+    trajstab = Path(sys.executable).with_name("trajstab")
+    argv = [str(a(tmp_path)) if callable(a) else a for a in arguments]
+    result = subprocess.run([str(trajstab), *argv], capture_output=True, text=True, env=env,
+                            timeout=120, cwd=tmp_path)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == code, result.stderr
+    assert len(lines) == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    for word in words:
+        assert word in lines[0], lines[0]
+    assert not (tmp_path / "runs").exists()  # nothing written for a rejected run

@@ -456,16 +456,9 @@ BAD_INPUT = [
                                        for a in case[0]) for case in BAD_INPUT])
 def test_bad_input_gives_one_line_and_an_exit_code(arguments, code, words, tmp_path,
                                                    subprocess_env):
-    argv = [str(a(tmp_path)) if callable(a) else a for a in arguments]
-    result = subprocess.run([str(TRAJSTAB), *argv], capture_output=True, text=True,
-                            env=subprocess_env, timeout=120, cwd=tmp_path)
-    lines = result.stderr.strip().splitlines()
-    assert result.returncode == code, result.stderr
-    assert len(lines) == 1, result.stderr
-    assert "Traceback" not in result.stderr
-    for word in words:
-        assert word in lines[0], lines[0]
-    assert not (tmp_path / "runs").exists()  # nothing written for a rejected run
+    from conftest import assert_one_line_failure
+
+    assert_one_line_failure(arguments, code, words, tmp_path, subprocess_env)
 
 
 @pytest.mark.parametrize(("sig", "code", "word"), [(signal.SIGTERM, 143, "terminated"),

@@ -279,15 +279,9 @@ BAD = [
                                        for a in case[0]) for case in BAD])
 def test_a_bag_that_cannot_be_run_again_gives_one_line(arguments, code, words, tmp_path,
                                                        subprocess_env) -> None:
-    argv = [str(a(tmp_path)) if callable(a) else a for a in arguments]
-    result = subprocess.run([str(TRAJSTAB), *argv], capture_output=True, text=True,
-                            env=subprocess_env, timeout=120, cwd=tmp_path)
-    lines = result.stderr.strip().splitlines()
-    assert result.returncode == code, result.stderr
-    assert len(lines) == 1, result.stderr
-    for word in words:
-        assert word in lines[0], lines[0]
-    assert not (tmp_path / "runs").exists()
+    from conftest import assert_one_line_failure
+
+    assert_one_line_failure(arguments, code, words, tmp_path, subprocess_env)
 
 
 def test_overrides_over_a_record_are_validated_and_the_source_is_kept(q2_runs, tmp_path,

@@ -301,6 +301,38 @@ RECORDED = ("plant/pose", "plant/twist", "trajectory/velocity_setpoint",
             "control/torque")
 
 
+def _recorder_beside_a_graph(spinner, tmp_path, subprocess_env, processes, name: str,
+                             duration: float, options: list[str]):
+    """The ``recorder`` executable (``options``) on RECORDED in a namespace of this test's
+    own (another suite's graph on this host may share the domain), then the q2 graph of
+    ``duration`` s in this process, once the graph shows the recorder's subscriptions (the
+    controllers' first answers wait for every subscription they see). Returns (recorder
+    process, bag, graph, the absolute recorded topics, the parameters)."""
+    from conftest import NodeProcess
+
+    from trajstab_ros.core import scenarios
+    from trajstab_ros.nodes.graph import build_graph
+
+    bag = tmp_path / "bag"
+    namespace = f"/{name}_{os.getpid()}"
+    recorder = NodeProcess("recorder", ["-o", str(bag), "--topics", *RECORDED, *options,
+                                        "--ros-args", "-r", f"__ns:={namespace}"],
+                           subprocess_env, tmp_path)
+    processes.append(recorder)
+    watcher = make_node(spinner, "watcher")
+    absolute = [f"{namespace}/{topic}" for topic in RECORDED]
+    assert spinner.spin_until(lambda: all(watcher.count_subscribers(t) >= 1 for t in absolute),
+                              timeout=60.0), recorder.stderr
+    parameters = {node: dict(values) for node, values in scenarios.get_scenario("q2")
+                  .with_parameters({"plant": {"duration": duration}}).parameters.items()}
+    # plant/pose listeners: trajectory manager, attitude controller, collector, recorder.
+    parameters["plant"]["wait_for_subscribers"] = 4
+    graph = build_graph(spinner.context, parameters, namespace=namespace)
+    for node in graph.nodes:
+        spinner.add(node)
+    return recorder, bag, graph, absolute, parameters
+
+
 # Stopped: the recorder is held until a writer refuses a sample (Fast DDS usually does once
 # 5000 wait for the recorder) or the run has ended (in some runs here the writers kept all
 # 12,000 without refusing any): either way the bag must have every sample afterwards.
@@ -314,33 +346,12 @@ def test_a_recorder_process_records_every_sample_of_a_full_speed_lockstep_run(
     process is stopped (SIGSTOP: it acknowledges nothing) at step 200 until a writer is
     full and refuses a sample (the run then waits for the recorder) or the run is over:
     the bag still has everything."""
-    from conftest import NodeProcess
-
-    from trajstab_ros.core import scenarios
     from trajstab_ros.core.config import loop_config_from_parameters
     from trajstab_ros.core.reference import run_discrete
-    from trajstab_ros.nodes.graph import build_graph, run_lockstep
+    from trajstab_ros.nodes.graph import run_lockstep
 
-    bag = tmp_path / "bag"
-    # A namespace of this test's own: another suite's graph on this host may share the domain.
-    namespace = f"/recorded_{os.getpid()}"
-    recorder = NodeProcess("recorder", ["-o", str(bag), "--topics", *RECORDED, "--ros-args",
-                                        "-r", f"__ns:={namespace}"], subprocess_env, tmp_path)
-    processes.append(recorder)
-    # The controllers' first answers wait for every subscription the graph shows: let it
-    # show the recorder's before the graph exists.
-    watcher = make_node(spinner, "watcher")
-    absolute = [f"{namespace}/{topic}" for topic in RECORDED]
-    assert spinner.spin_until(lambda: all(watcher.count_subscribers(t) >= 1 for t in absolute),
-                              timeout=60.0), recorder.stderr
-
-    parameters = {node: dict(values) for node, values in scenarios.get_scenario("q2")
-                  .with_parameters({"plant": {"duration": duration}}).parameters.items()}
-    # plant/pose listeners: trajectory manager, attitude controller, collector, recorder.
-    parameters["plant"]["wait_for_subscribers"] = 4
-    graph = build_graph(spinner.context, parameters, namespace=namespace)
-    for node in graph.nodes:
-        spinner.add(node)
+    recorder, bag, graph, absolute, parameters = _recorder_beside_a_graph(
+        spinner, tmp_path, subprocess_env, processes, "recorded", duration, [])
     outboxes = [node.outbox for node in graph.nodes if hasattr(node, "outbox")]
     if stop:
         assert spinner.spin_until(lambda: graph.plant.step_count >= 200, timeout=60.0)
@@ -379,28 +390,11 @@ def test_a_recorder_process_killed_mid_run_leaves_a_readable_prefix(
     finalisation runs, yet the bag (metadata rewritten after every flushed chunk, the file
     read with ``recover``) holds, per chain topic, every stamp from 0 up to where it got,
     once each, with no gap."""
-    from conftest import NodeProcess
+    from trajstab_ros.nodes.graph import run_lockstep
 
-    from trajstab_ros.core import scenarios
-    from trajstab_ros.nodes.graph import build_graph, run_lockstep
-
-    bag = tmp_path / "bag"
-    namespace = f"/killed_{os.getpid()}"
-    recorder = NodeProcess("recorder", ["-o", str(bag), "--topics", *RECORDED,
-                                        "--flush-period", "0.1", "--chunk-size", "4096",
-                                        "--ros-args", "-r", f"__ns:={namespace}"],
-                           subprocess_env, tmp_path)
-    processes.append(recorder)
-    watcher = make_node(spinner, "watcher")
-    absolute = [f"{namespace}/{topic}" for topic in RECORDED]
-    assert spinner.spin_until(lambda: all(watcher.count_subscribers(t) >= 1 for t in absolute),
-                              timeout=60.0), recorder.stderr
-    parameters = {node: dict(values) for node, values in scenarios.get_scenario("q2")
-                  .with_parameters({"plant": {"duration": 3.0}}).parameters.items()}
-    parameters["plant"]["wait_for_subscribers"] = 4  # TM, attitude, collector, recorder
-    graph = build_graph(spinner.context, parameters, namespace=namespace)
-    for node in graph.nodes:
-        spinner.add(node)
+    recorder, bag, graph, absolute, _ = _recorder_beside_a_graph(
+        spinner, tmp_path, subprocess_env, processes, "killed", 3.0,
+        ["--flush-period", "0.1", "--chunk-size", "4096"])
     # Killed once a chunk is on disk and while the run goes on (3000 states: below the 5000
     # samples after which the writers would wait for the dead reader).
     # (step count first: reading the metadata on every spin would pace the run)
