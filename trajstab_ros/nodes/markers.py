@@ -1,8 +1,16 @@
 """The reference paths for RViz / Foxglove, traced by ``core.curves.sample_path``: every
 segment as a visualization_msgs/MarkerArray (one LINE_STRIP each), and one segment as a
-nav_msgs/Path (poses along it, each one's x axis on the tangent)."""
+nav_msgs/Path (poses along it, each one's x axis on the tangent).
+
+``TracedPaths`` traces each segment once and prebuilds its nav_msgs/Path, so that a segment
+switch only restamps it: tracing Q2's curve and building its 612 poses takes ≈ 170 ms, which
+the trajectory manager paid inside its first answer (t_0), i.e. inside the lockstep run
+(≈ 40 µs a step of a 4,000-step benchmark run)."""
 from __future__ import annotations
 
+from collections.abc import Sequence
+
+import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.msg import Path as PathMessage
@@ -20,9 +28,16 @@ def path_markers(paths: list[tuple[str, Path]], frame_id: str, namespace: str = 
                  line_width: float = 0.1) -> MarkerArray:
     """A MarkerArray with one LINE_STRIP per (segment name, path); ``ns`` = namespace,
     ``id`` = segment index, and a DELETEALL first so a re-publish replaces older markers."""
+    return _markers([(name, sample_path(path)) for name, path in paths], frame_id, namespace,
+                    line_width)
+
+
+def _markers(traced: Sequence[tuple[str, np.ndarray]], frame_id: str, namespace: str = "paths",
+             line_width: float = 0.1) -> MarkerArray:
+    """``path_markers`` of (segment name, traced points (n, 3)) pairs."""
     array = MarkerArray()
     array.markers.append(Marker(action=Marker.DELETEALL, ns=namespace))
-    for index, (name, path) in enumerate(paths):
+    for index, (name, points) in enumerate(traced):
         marker = Marker()
         marker.header.frame_id = frame_id
         marker.ns = namespace
@@ -34,8 +49,7 @@ def path_markers(paths: list[tuple[str, Path]], frame_id: str, namespace: str = 
         red, green, blue = _COLOURS[index % len(_COLOURS)]
         marker.color.r, marker.color.g, marker.color.b, marker.color.a = red, green, blue, 1.0
         marker.text = name
-        marker.points = [Point(x=float(x), y=float(y), z=float(z))
-                         for x, y, z in sample_path(path)]
+        marker.points = [Point(x=x, y=y, z=z) for x, y, z in points.tolist()]
         array.markers.append(marker)
     return array
 
@@ -44,19 +58,46 @@ def path_message(path: Path, frame_id: str, stamp_ns: int = 0) -> PathMessage:
     """``path`` as a nav_msgs/Path in ``frame_id``: the traced points in order (a closed
     curve ends on its first point), each pose oriented along the direction of travel, every
     header stamped ``stamp_ns``."""
-    sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+    return restamped(_path_message(sample_path(path)), frame_id, stamp_ns)
+
+
+def _path_message(points: np.ndarray) -> PathMessage:
+    """The nav_msgs/Path of traced ``points`` (n, 3), header not yet set (``restamped``)."""
     message = PathMessage()
-    message.header.frame_id = frame_id
-    message.header.stamp = Time(sec=sec, nanosec=nanosec)
-    points = sample_path(path)
-    for (x, y, z), (qx, qy, qz, qw) in zip(points, tangent_orientations(points),
+    for (x, y, z), (qx, qy, qz, qw) in zip(points.tolist(),
+                                              tangent_orientations(points).tolist(),
                                               strict=True):
         pose = PoseStamped()
-        pose.header = message.header
-        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (
-            float(x), float(y), float(z))
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = x, y, z
         orientation = pose.pose.orientation
-        orientation.x, orientation.y, orientation.z, orientation.w = (
-            float(qx), float(qy), float(qz), float(qw))
+        orientation.x, orientation.y, orientation.z, orientation.w = qx, qy, qz, qw
         message.poses.append(pose)
     return message
+
+
+def restamped(message: PathMessage, frame_id: str, stamp_ns: int) -> PathMessage:
+    """``message`` with its header and every pose's header set to ``frame_id`` and
+    ``stamp_ns`` (in place; returned for convenience)."""
+    sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+    message.header.frame_id = frame_id
+    message.header.stamp = Time(sec=sec, nanosec=nanosec)
+    for pose in message.poses:
+        pose.header = message.header
+    return message
+
+
+class TracedPaths:
+    """Segments' paths traced once (``sample_path``), with each one's nav_msgs/Path prebuilt:
+    ``markers`` and ``path`` then cost no tracing (see the module docstring)."""
+
+    def __init__(self, paths: Sequence[tuple[str, Path]]) -> None:
+        self._points = [(name, sample_path(path)) for name, path in paths]
+        self._messages = {name: _path_message(points) for name, points in self._points}
+
+    def markers(self, frame_id: str) -> MarkerArray:
+        """``path_markers`` of every segment."""
+        return _markers(self._points, frame_id)
+
+    def path(self, name: str, frame_id: str, stamp_ns: int) -> PathMessage:
+        """``path_message`` of segment ``name`` (the prebuilt message, restamped)."""
+        return restamped(self._messages[name], frame_id, stamp_ns)

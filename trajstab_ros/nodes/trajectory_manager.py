@@ -34,7 +34,7 @@ from trajstab_ros.core.controllers import TrajectoryLogic
 from trajstab_ros.core.plant import seconds
 from trajstab_ros.nodes.diagnostics import ERROR, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.lockstep import ChainInputs, Outbox, OutputGate
-from trajstab_ros.nodes.markers import path_markers, path_message
+from trajstab_ros.nodes.markers import TracedPaths
 from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -70,6 +70,7 @@ class TrajectoryManagerNode(Node):
         self._inputs = ChainInputs(self, (POSE, TWIST), self._output_gate.submit, self.diagnostics,
                                    "invalid_state")
         self._frame_id = "world"
+        self._traced = self._trace()
         self._publish_markers()
         config = self._logic.config
         self.get_logger().info(
@@ -87,6 +88,7 @@ class TrajectoryManagerNode(Node):
         self._logic.reconfigure(config)
         self.diagnostics.throttle = config.diagnostics_period
         if [(s.name, s.path) for s in config.segments] != old_paths:
+            self._traced = self._trace()
             self._publish_markers()
             if self._active_name is not None:
                 self._publish_path(self._path_stamp_ns)
@@ -134,18 +136,19 @@ class TrajectoryManagerNode(Node):
             self._publish_path(t_ns)
             self.get_logger().info(f"segment '{name}' from t = {seconds(t_ns):g} s")
 
-    def _publish_markers(self) -> None:
-        segments = self._logic.config.segments
-        self._markers_pub.publish(
-            path_markers([(s.name, s.path) for s in segments], self._frame_id))
+    def _trace(self) -> TracedPaths:
+        """Every segment's path traced, its nav_msgs/Path built: here, not at a switch (the
+        first one is inside the first answer, i.e. inside the lockstep run)."""
+        return TracedPaths([(s.name, s.path) for s in self._logic.config.segments])
 
+    def _publish_markers(self) -> None:
+        self._markers_pub.publish(self._traced.markers(self._frame_id))
 
     def _publish_path(self, stamp_ns: int) -> None:
         """The active segment's path (frame of the latest state), latched."""
-        for segment in self._logic.config.segments:
-            if segment.name == self._active_name:
-                self._path_pub.publish(path_message(segment.path, self._frame_id, stamp_ns))
-                return
+        if any(segment.name == self._active_name for segment in self._logic.config.segments):
+            self._path_pub.publish(self._traced.path(self._active_name, self._frame_id,
+                                                     stamp_ns))
 
 
 def main(args: list[str] | None = None) -> int:
