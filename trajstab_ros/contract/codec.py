@@ -37,7 +37,9 @@ finite (no NaN leaves a node).
 """
 from __future__ import annotations
 
+import math
 import struct
+from collections.abc import Sequence
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -46,7 +48,11 @@ import numpy as np
 from trajstab_ros.contract.topics import Topic
 from trajstab_ros.core.guidance import MotionSetpoint
 from trajstab_ros.core.plant import Measurement
-from trajstab_ros.core.validation import quaternion_problem, vector_problem
+from trajstab_ros.core.validation import (
+    QUATERNION_NORM_TOLERANCE,
+    quaternion_problem,
+    vector_problem,
+)
 
 #: Number of float64s after the header, by message type.
 LAYOUT: dict[str, int] = {
@@ -104,28 +110,63 @@ def _encode_stamped(stamp_ns: int, frame_id: str, values: tuple[float, ...] | li
 
     ``stamp_ns`` >= 0 (sec must fit int32); the bytes equal ``serialize_message``'s except
     the padding, which is zero here (rmw leaves it uninitialised)."""
-    frame = frame_id.encode("utf-8")
+    encoder = _ENCODERS.get((frame_id, len(values)))
+    if encoder is None:
+        encoder = _encoder(frame_id, len(values))
+    layout, frame, string_length = encoder
     sec, nanosec = divmod(stamp_ns, NS_PER_S)
     try:
-        return _layout(True, len(frame) + 1, len(values)).pack(
-            _LITTLE, sec, nanosec, len(frame) + 1, frame, *values)
+        return layout.pack(_LITTLE, sec, nanosec, string_length, frame, *values)
     except struct.error as error:
         raise CdrError(f"cannot encode stamp {stamp_ns} ns, frame_id {frame_id!r}: "
                        f"{error}") from None
+
+
+# (frame_id, doubles) -> (struct, frame_id bytes, L): a node encodes a handful of layouts,
+# so one dict lookup per message instead of an encode and an lru_cache call on three keys.
+_ENCODERS: dict[tuple[str, int], tuple[struct.Struct, bytes, int]] = {}
+
+
+def _encoder(frame_id: str, doubles: int) -> tuple[struct.Struct, bytes, int]:
+    frame = frame_id.encode("utf-8")
+    encoder = (_layout(True, len(frame) + 1, doubles), frame, len(frame) + 1)
+    if len(_ENCODERS) >= 256:  # a memory bound (frame ids from foreign messages)
+        _ENCODERS.clear()
+    _ENCODERS[(frame_id, doubles)] = encoder
+    return encoder
 
 
 def _decode_stamped(data: bytes, doubles: int) -> Stamped:
     """Stamp, frame_id and the ``doubles`` float64s of a Header-first CDR message."""
     if len(data) < _HEAD or data[0] != 0 or data[1] > 1:
         raise CdrError(f"not a CDR message: {len(data)} bytes starting {bytes(data[:4])!r}")
-    little = data[1] == 1
-    (string_length,) = _LENGTH[data[1]].unpack_from(data, 12)
-    if string_length == 0 or len(data) != _doubles_offset(string_length) + 8 * doubles:
+    order = data[1]
+    (string_length,) = _LENGTH[order].unpack_from(data, 12)
+    decoder = _DECODERS.get((order, string_length, doubles))
+    if decoder is None:
+        decoder = _decoder(order, string_length, doubles)
+    layout, size = decoder
+    if string_length == 0 or len(data) != size:
         raise CdrError(f"{len(data)} bytes are not a header with a {string_length}-byte "
                        f"frame_id and {doubles} doubles")
-    _, sec, nanosec, _, frame, *values = _layout(little, string_length, doubles).unpack(data)
-    return Stamped(sec * NS_PER_S + nanosec, frame[:-1].decode("utf-8", "replace"),
-                   tuple(values))
+    fields = layout.unpack(data)  # encapsulation, sec, nanosec, L, frame + NUL, doubles...
+    return Stamped(fields[1] * NS_PER_S + fields[2],
+                   fields[4][:-1].decode("utf-8", "replace"), fields[5:])
+
+
+# (byte order, L, doubles) -> (struct, message length): one dict lookup per message.
+_DECODERS: dict[tuple[int, int, int], tuple[struct.Struct, int]] = {}
+
+
+def _decoder(order: int, string_length: int, doubles: int) -> tuple[struct.Struct, int]:
+    size = _doubles_offset(string_length) + 8 * doubles
+    if string_length == 0 or size > (1 << 20):  # not a layout: nothing to cache
+        return _CLOCK, -1
+    decoder = (_layout(order == 1, string_length, doubles), size)
+    if len(_DECODERS) >= 256:  # a memory bound (frame ids from foreign messages)
+        _DECODERS.clear()
+    _DECODERS[(order, string_length, doubles)] = decoder
+    return decoder
 
 
 def decode_stamp(data: bytes) -> int:
@@ -267,51 +308,90 @@ def decode_clock(data: bytes) -> int | None:
 
 
 # ---------------------------------------------------------------- what the values mean
+# The hot path of every node: decoded values are tuples of Python floats (what struct
+# gives), handed to the core's float API as they are and encoded from tuples. A check costs
+# one sum and a comparison (a sum of floats is finite only if every term is), never an
+# array; only a failing one looks closer, with core.validation, for the message naming the
+# field. (ndarray round trips and np.isfinite were 21 % of an in-process step.)
 
-def _checked(values, field: str, problem_of) -> np.ndarray:
-    array = np.array(values, dtype=float)
-    problem = problem_of(array, field)
-    if problem:
-        raise InvalidMessage(problem)
-    return array
+def _finite(values: Sequence[float]) -> bool:
+    """True if every value is finite (one sum; the values one by one only if it is not)."""
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
+
+
+def _floats(values: np.ndarray | Sequence[float]) -> tuple[float, ...] | list[float]:
+    """``values`` (one vector) as Python floats: an array's ``tolist()``, a tuple as it is."""
+    return values.tolist() if isinstance(values, np.ndarray) else values
 
 
 def checked_vector(values, field: str) -> np.ndarray:
     """Three values (x, y, z) -> array (3,); InvalidMessage naming ``field`` if not finite."""
-    return _checked(values, field, vector_problem)
+    problem = vector_problem(values, field)
+    if problem:
+        raise InvalidMessage(problem)
+    return np.array(values, dtype=float)
 
 
 def checked_quaternion(values, field: str) -> np.ndarray:
     """Four values (x, y, z, w) -> array; InvalidMessage if not finite or not unit."""
-    return _checked(values, field, quaternion_problem)
+    problem = quaternion_problem(values, field)
+    if problem:
+        raise InvalidMessage(problem)
+    return np.array(values, dtype=float)
 
 
-def require_finite(values: np.ndarray, what: str) -> np.ndarray:
+def _checked_floats(values: tuple[float, ...], field: str) -> tuple[float, ...]:
+    """Decoded ``values`` unchanged if all finite; else InvalidMessage naming ``field``."""
+    if _finite(values):
+        return values
+    raise InvalidMessage(vector_problem(values, field))
+
+
+def require_finite(values: np.ndarray | Sequence[float], what: str
+                   ) -> np.ndarray | Sequence[float]:
     """``values`` unchanged if all finite; else InvalidMessage naming ``what``.
 
     Nodes call this on every computed output before publishing (no NaN leaves a node)."""
-    if not np.all(np.isfinite(values)):
+    if not _finite(values.ravel().tolist() if isinstance(values, np.ndarray) else values):
         raise InvalidMessage(f"{what} is not finite: {np.asarray(values).tolist()}")
     return values
+
+
+def _finite_floats(values: np.ndarray | Sequence[float], what: str) -> tuple[float, ...]:
+    """``values`` as a tuple of Python floats if all finite, else InvalidMessage (as
+    ``require_finite``): the one conversion of an outgoing vector."""
+    floats = tuple(values.tolist() if isinstance(values, np.ndarray) else values)
+    if math.isfinite(sum(floats)) or all(map(math.isfinite, floats)):
+        return floats
+    raise InvalidMessage(f"{what} is not finite: {list(floats)}")
 
 
 def measurement_to_cdr(measurement: Measurement, t_ns: int, frame_id: str
                        ) -> tuple[bytes, bytes]:
     """The state as plant/pose and plant/twist bytes (angular velocity in world)."""
-    pose = (*measurement.position.tolist(), *measurement.quaternion.tolist())
-    twist = (*measurement.linear_velocity.tolist(), *measurement.angular_velocity.tolist())
+    pose = (*_floats(measurement.position), *_floats(measurement.quaternion))
+    twist = (*_floats(measurement.linear_velocity), *_floats(measurement.angular_velocity))
     return (_encode_stamped(t_ns, frame_id, pose), _encode_stamped(t_ns, frame_id, twist))
 
 
-def checked_measurement(pose_values, twist_values) -> Measurement:
+def checked_measurement(pose_values: Sequence[float], twist_values: Sequence[float]
+                        ) -> Measurement:
     """plant/pose values (position, orientation x y z w) + plant/twist values (linear,
-    angular) -> core Measurement; InvalidMessage naming the first bad field."""
-    return Measurement(
-        position=checked_vector(pose_values[0:3], "pose.position"),
-        quaternion=checked_quaternion(pose_values[3:7], "pose.orientation"),
-        linear_velocity=checked_vector(twist_values[0:3], "twist.linear"),
-        angular_velocity=checked_vector(twist_values[3:6], "twist.angular"),
-    )
+    angular) -> core Measurement of float tuples; InvalidMessage naming the first bad field.
+    """
+    pose_values, twist_values = tuple(pose_values), tuple(twist_values)
+    quaternion = pose_values[3:7]
+    if not (math.isfinite(sum(pose_values) + sum(twist_values))
+            and abs(math.hypot(*quaternion) - 1.0) <= QUATERNION_NORM_TOLERANCE):
+        # the same checks one field at a time, in order, for the reason (or none: a sum
+        # that overflowed)
+        problem = (vector_problem(pose_values[0:3], "pose.position")
+                   or quaternion_problem(quaternion, "pose.orientation")
+                   or vector_problem(twist_values[0:3], "twist.linear")
+                   or vector_problem(twist_values[3:6], "twist.angular"))
+        if problem:
+            raise InvalidMessage(problem)
+    return Measurement(pose_values[0:3], quaternion, twist_values[0:3], twist_values[3:6])
 
 
 def measurement_from_stamped(pose: Stamped, twist: Stamped) -> Measurement:
@@ -319,13 +399,20 @@ def measurement_from_stamped(pose: Stamped, twist: Stamped) -> Measurement:
     return checked_measurement(pose.values, twist.values)
 
 
-def setpoint_errors(setpoint: MotionSetpoint) -> np.ndarray:
+def setpoint_errors(setpoint: MotionSetpoint) -> tuple[float, float, float]:
     """(φ1, φ2, ṡ_des − ṡ), the trajectory/error vector, once velocity, acceleration and
     these errors are checked finite (InvalidMessage otherwise)."""
-    require_finite(setpoint.velocity, "velocity setpoint")
-    require_finite(setpoint.acceleration, "acceleration setpoint")
-    errors = np.array((setpoint.phi1, setpoint.phi2, setpoint.speed_error))
-    return require_finite(errors, "path error")
+    return _setpoint_floats(setpoint)[2]
+
+
+def _setpoint_floats(setpoint: MotionSetpoint
+                     ) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """(velocity, acceleration, errors) as float tuples, each checked finite."""
+    velocity = _finite_floats(setpoint.velocity, "velocity setpoint")
+    acceleration = _finite_floats(setpoint.acceleration, "acceleration setpoint")
+    errors = _finite_floats((setpoint.phi1, setpoint.phi2, setpoint.speed_error),
+                            "path error")
+    return velocity, acceleration, errors
 
 
 def setpoint_to_cdr(setpoint: MotionSetpoint, t_ns: int, frame_id: str
@@ -333,38 +420,38 @@ def setpoint_to_cdr(setpoint: MotionSetpoint, t_ns: int, frame_id: str
     """trajectory/velocity_setpoint, accel_setpoint and error bytes: the linear parts carry
     the vectors, the angular parts zero, the error x = φ1, y = φ2, z = ṡ_des − ṡ
     (InvalidMessage if not finite: nothing is published then)."""
-    errors = setpoint_errors(setpoint)
-    zero = (0.0, 0.0, 0.0)
-    return (_encode_stamped(t_ns, frame_id, (*setpoint.velocity.tolist(), *zero)),
-            _encode_stamped(t_ns, frame_id, (*setpoint.acceleration.tolist(), *zero)),
-            _encode_stamped(t_ns, frame_id, errors.tolist()))
+    velocity, acceleration, errors = _setpoint_floats(setpoint)
+    return (_encode_stamped(t_ns, frame_id, velocity + _ZERO3),
+            _encode_stamped(t_ns, frame_id, acceleration + _ZERO3),
+            _encode_stamped(t_ns, frame_id, errors))
 
 
-def linear_velocity_from_stamped(twist: Stamped) -> np.ndarray:
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
+def linear_velocity_from_stamped(twist: Stamped) -> tuple[float, ...]:
     """Linear velocity (m/s, world) of decoded plant/twist."""
-    return checked_vector(twist.values[0:3], "twist.linear")
+    return _checked_floats(twist.values[0:3], "twist.linear")
 
 
-def velocity_setpoint_from_stamped(msg: Stamped) -> np.ndarray:
+def velocity_setpoint_from_stamped(msg: Stamped) -> tuple[float, ...]:
     """v_d (m/s, world) of decoded trajectory/velocity_setpoint."""
-    return checked_vector(msg.values[0:3], "velocity_setpoint.linear")
+    return _checked_floats(msg.values[0:3], "velocity_setpoint.linear")
 
 
-def accel_setpoint_from_stamped(msg: Stamped) -> np.ndarray:
+def accel_setpoint_from_stamped(msg: Stamped) -> tuple[float, ...]:
     """Feed-forward acceleration (m/s², world) of decoded trajectory/accel_setpoint."""
-    return checked_vector(msg.values[0:3], "accel_setpoint.linear")
+    return _checked_floats(msg.values[0:3], "accel_setpoint.linear")
 
 
-def force_to_cdr(force: np.ndarray, t_ns: int, frame_id: str) -> bytes:
+def force_to_cdr(force: np.ndarray | Sequence[float], t_ns: int, frame_id: str) -> bytes:
     """control/force bytes: force (N) in ``frame_id`` (world), zero torque."""
-    require_finite(force, "force")
-    return _encode_stamped(t_ns, frame_id, (*force.tolist(), 0.0, 0.0, 0.0))
+    return _encode_stamped(t_ns, frame_id, _finite_floats(force, "force") + _ZERO3)
 
 
-def torque_to_cdr(torque: np.ndarray, t_ns: int, frame_id: str) -> bytes:
+def torque_to_cdr(torque: np.ndarray | Sequence[float], t_ns: int, frame_id: str) -> bytes:
     """control/torque bytes: torque (N·m) in ``frame_id`` (body), zero force."""
-    require_finite(torque, "torque")
-    return _encode_stamped(t_ns, frame_id, (0.0, 0.0, 0.0, *torque.tolist()))
+    return _encode_stamped(t_ns, frame_id, _ZERO3 + _finite_floats(torque, "torque"))
 
 
 def force_values_of(msg: Stamped) -> np.ndarray:

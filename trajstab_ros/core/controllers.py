@@ -18,7 +18,7 @@ from trajstab_ros.core.config import AttitudeConfig, TrajectoryConfig, Translati
 from trajstab_ros.core.guidance import MotionSetpoint
 from trajstab_ros.core.plant import Measurement
 from trajstab_ros.core.schedule import Schedule, Segment
-from trajstab_ros.core.vec3 import xyz
+from trajstab_ros.core.vec3 import xyz, xyzw
 
 
 class TrajectoryLogic:
@@ -90,7 +90,7 @@ def attitude_command(cfg: AttitudeConfig, measurement: Measurement,
     """Torque (N·m, body) of the configured law towards ``target_rotation`` (3x3, body→world;
     None = the configured default). The measured angular velocity (world) is rotated into
     the body frame here: ω_b = Rᵀ ω_w."""
-    x, y, z, w = measurement.quaternion.tolist()
+    x, y, z, w = xyzw(measurement.quaternion)
     rotation = attitude.quat_rows(x, y, z, w)
     omega_body = attitude.body_rate(rotation, xyz(measurement.angular_velocity))
     if cfg.law == "q2":

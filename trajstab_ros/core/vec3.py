@@ -20,6 +20,12 @@ def xyz(v: Sequence[float] | np.ndarray) -> Vec3:
     return (float(x), float(y), float(z))
 
 
+def xyzw(q: Sequence[float] | np.ndarray) -> tuple[float, float, float, float]:
+    """The four components of a quaternion (x, y, z, w) array, tuple or list as floats."""
+    x, y, z, w = q.tolist() if isinstance(q, np.ndarray) else q
+    return (float(x), float(y), float(z), float(w))
+
+
 def dot(a: Sequence[float], b: Sequence[float]) -> float:
     """a · b."""
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]

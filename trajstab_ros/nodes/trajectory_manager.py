@@ -123,7 +123,7 @@ class TrajectoryManagerNode(Node):
                 "singular", WARN,
                 f"state at or near a singular point of segment '{name}': bounded setpoint",
                 {"segment": name, "t": seconds(t_ns),
-                 "position": measurement.position.tolist()}, stamp_ns=t_ns)
+                 "position": [float(v) for v in measurement.position]}, stamp_ns=t_ns)
         else:
             self.diagnostics.clear("singular", "away from singular points", stamp_ns=t_ns)
         self.outbox.send((self._velocity_pub, velocity), (self._accel_pub, accel),
