@@ -267,13 +267,27 @@ def encode(topic: Topic, stamp_ns: int, frame_id: str, values: tuple[float, ...]
 
 def decode(topic: Topic, data: bytes) -> Stamped:
     """Stamp, frame_id and values of one ``topic`` message; CdrError naming the topic if
-    the bytes are not its layout."""
+    the bytes are not its layout.
+
+    The last sample of each topic is remembered with what it decoded to: in one process
+    every subscription gets its own copy of a sample (plant/twist: three), and equal bytes
+    decode to the same immutable Stamped, so the copies after the first cost one compare."""
+    last = _LAST_DECODED.get(topic)
+    if last is not None and last[0] == data:
+        return last[1]
     try:
-        return _decode_stamped(data, doubles_of(topic))
+        msg = _decode_stamped(data, doubles_of(topic))
     except CdrError as error:
         if str(error).startswith(f"{topic.name}:"):
             raise
         raise CdrError(f"{topic.name}: {error}") from None
+    if type(data) is bytes:  # immutable: safe to compare against later
+        _LAST_DECODED[topic] = (data, msg)
+    return msg
+
+
+# topic -> (its last decoded sample's bytes, what they decoded to); see ``decode``
+_LAST_DECODED: dict[Topic, tuple[bytes, Stamped]] = {}
 
 
 def encode_many(topic: Topic, stamps_ns: np.ndarray, values: np.ndarray, frame_id: str

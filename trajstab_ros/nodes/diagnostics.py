@@ -82,6 +82,11 @@ class DiagnosticsReporter:
             self._publish(key, OK, message,
                           {"previous_count": episode.count, **(values or {})}, stamp_ns)
 
+    def is_open(self, key: str) -> bool:
+        """True while ``key`` has an episode (a ``clear`` would publish): a caller whose
+        clear message costs to build asks first."""
+        return key in self._episodes
+
     def level(self, key: str) -> bytes:
         """Current level of ``key`` (OK when never reported or cleared)."""
         episode = self._episodes.get(key)

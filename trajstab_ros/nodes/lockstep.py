@@ -162,6 +162,9 @@ class OutputGate:
         return self._open
 
     def submit(self, *inputs: Any) -> None:
+        if self._open and not self._held:  # the usual case once running: answer at once
+            self._answer(*inputs)
+            return
         if self.ready():
             self._answer_held()  # (the poll timer may not have run since the gate opened)
             self._answer(*inputs)

@@ -51,6 +51,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
@@ -77,6 +78,7 @@ from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
 COMMAND_TOPICS = {FORCE: topics.FORCE, TORQUE: topics.TORQUE}
+_INVALID = {FORCE: f"invalid_{FORCE}", TORQUE: f"invalid_{TORQUE}"}  # diagnostics keys
 
 # child_frame_id of plant/odometry: the body frame, by its ROS name (REP 105).
 ODOMETRY_CHILD_FRAME = "base_link"
@@ -86,6 +88,20 @@ WATCHDOG_PERIOD = 0.01
 REALTIME_REPORT_PERIOD = 1.0
 # Realtime: how many recent command latencies PlantStats keeps (for percentiles).
 LATENCY_HISTORY = 100_000
+
+
+class _HotConfig(NamedTuple):
+    """What every command and step reads of the config, derived once per config (the
+    config's ``steps`` is a property that divides, ``mode`` a string compare)."""
+
+    steps: int
+    lockstep: bool
+    expected: tuple[str, ...]  # the command kinds each step waits for
+
+    @classmethod
+    def of(cls, config: PlantConfig) -> _HotConfig:
+        return cls(config.steps, config.mode == "lockstep",
+                   (FORCE, TORQUE) if config.expect_torque else (FORCE,))
 
 
 @dataclass
@@ -123,6 +139,8 @@ class PlantNode(Node):
         self._config: PlantConfig = self._node_parameters.config
         self._state = self._config.initial_state
         self._k = 0
+        self._t_ns = 0  # stamp of t_k (ns), kept with _k: read on every command
+        self._hot = _HotConfig.of(self._config)
         self._gates = {FORCE: CommandGate(FORCE, self._config.max_force,
                                           self._config.invalid_command),
                        TORQUE: CommandGate(TORQUE, self._config.max_torque,
@@ -175,7 +193,7 @@ class PlantNode(Node):
     @property
     def stamp_ns(self) -> int:
         """Stamp (ns) of the latest published state."""
-        return rigid_body.stamp_ns(self._k, self._config.dt_ns)
+        return self._t_ns
 
     @property
     def state(self) -> rigid_body.RigidBodyState:
@@ -209,17 +227,19 @@ class PlantNode(Node):
     def _on_config(self, config: PlantConfig) -> None:
         """New mass/inertia/limits/timeout/duration: used from the next step on."""
         self._config = config
+        self._hot = _HotConfig.of(config)
+        self._t_ns = rigid_body.stamp_ns(self._k, config.dt_ns)
         for gate, limit in ((self._gates[FORCE], config.max_force),
                             (self._gates[TORQUE], config.max_torque)):
             gate.reconfigure(limit, config.invalid_command)
         self.diagnostics.throttle = config.diagnostics_period
-        if self._config.steps and self._k >= self._config.steps and not self._waiting:
+        if self._hot.steps and self._k >= self._hot.steps and not self._waiting:
             self._finish()
 
     # ------------------------------------------------------------------ commands
 
     def _expected(self) -> tuple[str, ...]:
-        return (FORCE, TORQUE) if self._config.expect_torque else (FORCE,)
+        return self._hot.expected
 
     def _on_force(self, data: bytes) -> None:
         self._on_command(FORCE, data)
@@ -238,28 +258,30 @@ class PlantNode(Node):
             return
         stamp = msg.stamp_ns
         values = codec.force_values_of(msg) if kind == FORCE else codec.torque_values_of(msg)
-        if self._config.mode == "realtime":
+        if not self._hot.lockstep:
             self._on_realtime_command(kind, stamp, values)
             return
-        if not self._waiting or stamp != self.stamp_ns or kind in self._received:
+        if not self._waiting or stamp != self._t_ns or kind in self._received:
             self.stats.stale += 1  # late (after a timeout), duplicate, or not ours
             return
         self._offer(kind, stamp, values)
         self._received.add(kind)
-        if all(name in self._received for name in self._expected()):
-            self.diagnostics.clear(
-                "command_timeout", "every command answers in time again",
-                {"timeouts": self.stats.timeouts}, stamp_ns=stamp)
+        if self._received.issuperset(self._hot.expected):
+            if self.diagnostics.is_open("command_timeout"):  # (the message costs otherwise)
+                self.diagnostics.clear(
+                    "command_timeout", "every command answers in time again",
+                    {"timeouts": self.stats.timeouts}, stamp_ns=stamp)
             self._advance()
 
     def _offer(self, kind: str, stamp: int, values: np.ndarray) -> None:
         """Pass a command through its gate: a rejected one never reaches the integrator."""
         gate = self._gates[kind]
         decision = gate.offer(values)
-        key = f"invalid_{kind}"
+        key = _INVALID[kind]
         if decision.accepted:
-            self.diagnostics.clear(key, f"{COMMAND_TOPICS[kind].name} valid again",
-                                   {"rejected": gate.rejected}, stamp_ns=stamp)
+            if self.diagnostics.is_open(key):  # (the message costs otherwise)
+                self.diagnostics.clear(key, f"{COMMAND_TOPICS[kind].name} valid again",
+                                       {"rejected": gate.rejected}, stamp_ns=stamp)
             return
         self.stats.invalid += 1
         replacement = "the last valid one" if gate.policy == HOLD else "zero"
@@ -319,7 +341,7 @@ class PlantNode(Node):
     def _advance(self) -> None:
         """All commands for t_k are in (or timed out): step, then publish t_{k+1}."""
         self._waiting = False
-        if self._config.steps and self._k >= self._config.steps:
+        if self._hot.steps and self._k >= self._hot.steps:
             self._finish()
             return
         if not self._integrate():
@@ -357,7 +379,7 @@ class PlantNode(Node):
         if self._newest_stamp[FORCE] < self.stamp_ns:
             self.stats.missed += 1  # stepping with a command computed for an older state
         self._check_staleness()
-        if self._config.steps and self._k >= self._config.steps:
+        if self._hot.steps and self._k >= self._hot.steps:
             self._finish()
             return
         if self._integrate():
@@ -419,6 +441,7 @@ class PlantNode(Node):
             return False
         self._state = state
         self._k += 1
+        self._t_ns = rigid_body.stamp_ns(self._k, config.dt_ns)
         self.stats.steps += 1
         return True
 
@@ -440,7 +463,7 @@ class PlantNode(Node):
                                                self._config.frame_id)
         self._state_cdr = (pose, twist)
         self._received.clear()
-        self._waiting = self._config.mode == "lockstep"
+        self._waiting = self._hot.lockstep
         self._published_at = time.monotonic()
         if not self._waiting:
             self._publish_times.append((t_ns, self._published_at))
