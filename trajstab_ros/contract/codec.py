@@ -150,8 +150,24 @@ def _decode_stamped(data: bytes, doubles: int) -> Stamped:
         raise CdrError(f"{len(data)} bytes are not a header with a {string_length}-byte "
                        f"frame_id and {doubles} doubles")
     fields = layout.unpack(data)  # encapsulation, sec, nanosec, L, frame + NUL, doubles...
-    return Stamped(fields[1] * NS_PER_S + fields[2],
-                   fields[4][:-1].decode("utf-8", "replace"), fields[5:])
+    frame = _FRAME_IDS.get(fields[4])
+    if frame is None:
+        frame = _frame_id(fields[4])
+    # tuple.__new__: a NamedTuple's own __new__ is a Python-level call (twice the cost)
+    return _tuple_new(Stamped, (fields[1] * NS_PER_S + fields[2], frame, fields[5:]))
+
+
+_tuple_new = tuple.__new__
+# frame_id bytes with their NUL -> str: a graph uses a handful of frames.
+_FRAME_IDS: dict[bytes, str] = {}
+
+
+def _frame_id(raw: bytes) -> str:
+    frame = raw[:-1].decode("utf-8", "replace")
+    if len(_FRAME_IDS) >= 256:  # a memory bound (frame ids from foreign messages)
+        _FRAME_IDS.clear()
+    _FRAME_IDS[raw] = frame
+    return frame
 
 
 # (byte order, L, doubles) -> (struct, message length): one dict lookup per message.

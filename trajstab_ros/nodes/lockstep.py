@@ -51,6 +51,7 @@ class StampPairer:
         if not slots:
             raise ValueError("StampPairer needs at least one slot")
         self.slots: tuple[str, ...] = tuple(slots)
+        self._slot_count = len(self.slots)
         self.max_pending = max_pending
         self.last_completed: int | None = None
         self.stats = PairingStats()
@@ -73,14 +74,15 @@ class StampPairer:
             self.stats.duplicate += 1
             return None
         entry[slot] = msg
-        if len(entry) < len(self.slots):
+        if len(entry) < self._slot_count:
             return None
         # Complete: this stamp is answered; anything older can no longer be.
         del self._pending[stamp_ns]
-        older = [stamp for stamp in self._pending if stamp < stamp_ns]
-        for stamp in older:
-            del self._pending[stamp]
-        self.stats.abandoned += len(older)
+        if self._pending:  # (usually empty in lockstep: nothing to look through)
+            older = [stamp for stamp in self._pending if stamp < stamp_ns]
+            for stamp in older:
+                del self._pending[stamp]
+            self.stats.abandoned += len(older)
         self.stats.completed += 1
         self.last_completed = stamp_ns
         return entry

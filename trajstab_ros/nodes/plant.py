@@ -428,22 +428,25 @@ class PlantNode(Node):
         """One zero-order-hold step under the gated commands; False (and the run ends,
         exit code 1) if the new state is outside the envelope: it is never published."""
         config = self._config
-        t_next = rigid_body.seconds(rigid_body.stamp_ns(self._k + 1, config.dt_ns))
         try:
             state = rigid_body.step(self._state, config.params, self._gates[FORCE].applied,
                                     self._gates[TORQUE].applied, config.dt)
         except ArithmeticError as error:  # overflow inside the integrator
-            self._diverge(t_next, f"the integrator failed ({error})")
+            self._diverge(self._t_next(), f"the integrator failed ({error})")
             return False
         divergence = check_envelope(state, config.envelope)
         if divergence is not None:
-            self._diverge(t_next, str(divergence), divergence)
+            self._diverge(self._t_next(), str(divergence), divergence)
             return False
         self._state = state
         self._k += 1
         self._t_ns = rigid_body.stamp_ns(self._k, config.dt_ns)
         self.stats.steps += 1
         return True
+
+    def _t_next(self) -> float:
+        """t_{k+1} in s (what a failed step would have reached)."""
+        return rigid_body.seconds(rigid_body.stamp_ns(self._k + 1, self._config.dt_ns))
 
     def _diverge(self, t: float, reason: str, divergence: Divergence | None = None) -> None:
         self.failure = (divergence_message(t, divergence) if divergence is not None else

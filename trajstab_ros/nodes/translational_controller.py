@@ -65,8 +65,7 @@ class TranslationalControllerNode(Node):
             return
         self.diagnostics.clear("invalid_input", "inputs valid again", stamp_ns=t_ns)
         # Only the linear velocity enters the law; the rest of Measurement is unused.
-        measurement = Measurement(position=None, quaternion=None, linear_velocity=velocity,
-                                  angular_velocity=None)
+        measurement = Measurement(None, None, velocity, None)  # (position, quaternion, v, ω)
         force = translational_command(self._config, velocity_setpoint, accel_setpoint,
                                       measurement)
         try:
