@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import next_domain_id
 
@@ -138,3 +139,38 @@ def test_profiler_categories() -> None:
         [(stack, 2) for stack in cases.values()])
     assert total == 2 * len(cases) and sum(categories.values()) == total
     assert numpy_share == {profile.CORE: 2, profile.CONVERSIONS: 2}
+
+
+@pytest.mark.parametrize("scenario", ["q1", "q2"])
+def test_node_work_loopback_is_the_real_lockstep_run(scenario, domain_id) -> None:
+    # What bench.node_work measures must be the graph's real work: its loopback delivers
+    # every sample to the nodes that subscribe to it, so the plant's states after N steps
+    # are bit-identical to the discrete reference's (as the DDS graph's are).
+    from trajstab_ros.bench.node_work import loopback_graph
+    from trajstab_ros.core.config import loop_config_from_parameters
+    from trajstab_ros.core.plant import measure
+    from trajstab_ros.core.reference import run_discrete
+
+    steps = 300
+    parameters = harness.scenario_parameters(steps, scenario)
+    ref = run_discrete(loop_config_from_parameters(parameters))
+    with loopback_graph(parameters, domain_id) as loopback:
+        loopback.run(steps)
+        plant = loopback.graph.plant
+        assert plant.step_count == steps and plant.finished is False
+        assert plant.stats.timeouts == plant.stats.stale == plant.stats.invalid == 0
+        state = measure(plant.state)
+    np.testing.assert_array_equal(state.position, ref.position[steps])
+    np.testing.assert_array_equal(state.linear_velocity, ref.velocity[steps])
+    np.testing.assert_array_equal(state.quaternion, ref.quaternion[steps])
+    np.testing.assert_array_equal(state.angular_velocity, ref.angular_velocity[steps])
+    assert ref.position[steps].tolist() != ref.position[0].tolist()  # it moved
+
+
+def test_node_work_refuses_bad_arguments(tmp_path) -> None:
+    for args, reason in ((["--steps", "0"], "at least 1"),
+                         (["--scenario", "q9"], "unknown scenario 'q9'")):
+        result = subprocess.run([sys.executable, "-m", "trajstab_ros.bench.node_work", *args],
+                                cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert result.returncode == 2, result.stderr
+        assert reason in result.stderr and "Traceback" not in result.stderr

@@ -5,7 +5,8 @@ Modules: ``metrics`` (the figures, sizes, samples), ``harness`` (Context, execut
 domain per case, the lockstep rate), ``floor`` (the bare-node graph), ``cases`` (the
 in-process cases and bag writing), ``multiprocess`` (the cases with node processes),
 ``run`` (rounds, the JSON document), ``table`` (the printed table), ``cli`` (options,
-``main``), ``profile_step`` (where a step's time goes, py-spy).
+``main``), ``profile_step`` (where a step's time goes, py-spy), ``node_work`` (the nodes'
+own CPU per step with the middleware looped out).
 
 Cases (JSON field names):
 - ``monolithic_steps_per_s``: ``core.reference.run_discrete``, no ROS (and
