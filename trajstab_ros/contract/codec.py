@@ -421,7 +421,8 @@ def checked_measurement(pose_values: Sequence[float], twist_values: Sequence[flo
                    or vector_problem(twist_values[3:6], "twist.angular"))
         if problem:
             raise InvalidMessage(problem)
-    return Measurement(pose_values[0:3], quaternion, twist_values[0:3], twist_values[3:6])
+    return _tuple_new(Measurement, (pose_values[0:3], quaternion, twist_values[0:3],
+                                    twist_values[3:6]))
 
 
 def measurement_from_stamped(pose: Stamped, twist: Stamped) -> Measurement:
@@ -484,14 +485,14 @@ def torque_to_cdr(torque: np.ndarray | Sequence[float], t_ns: int, frame_id: str
     return _encode_stamped(t_ns, frame_id, _ZERO3 + _finite_floats(torque, "torque"))
 
 
-def force_values_of(msg: Stamped) -> np.ndarray:
+def force_values_of(msg: Stamped) -> tuple[float, ...]:
     """Force (N, world) of decoded control/force, unchecked (the plant's gate judges it)."""
-    return np.array(msg.values[0:3])
+    return msg.values[0:3]
 
 
-def torque_values_of(msg: Stamped) -> np.ndarray:
+def torque_values_of(msg: Stamped) -> tuple[float, ...]:
     """Torque (N·m, body) of decoded control/torque, unchecked (the plant's gate judges it)."""
-    return np.array(msg.values[3:6])
+    return msg.values[3:6]
 
 
 def attitude_setpoint_to_cdr(quaternion: np.ndarray, t_ns: int = 0, frame_id: str = "world"

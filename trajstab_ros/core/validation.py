@@ -57,13 +57,20 @@ def _finite_values(values: Sequence[float] | np.ndarray, size: int) -> list[floa
 
 
 def _accepted_norm(values: Sequence[float] | np.ndarray, limit: float) -> bool:
-    """The hot path of a command check: True if ``values`` is a (3,) float64 array whose
-    norm is finite and ≤ ``limit`` (a finite norm means every value is finite). False means
-    'look closer' (the full check names the problem), never 'rejected'."""
-    if not (isinstance(values, np.ndarray) and values.dtype is _FLOAT64
-            and values.shape == (3,)):
+    """The hot path of a command check: True if ``values`` is a (3,) float64 array or a
+    tuple of three floats (what the codec decodes) whose norm is finite and ≤ ``limit`` (a
+    finite norm means every value is finite). False means 'look closer' (the full check
+    names the problem), never 'rejected'."""
+    if type(values) is tuple:
+        if not (len(values) == 3
+                and type(values[0]) is type(values[1]) is type(values[2]) is float):
+            return False
+        norm = math.hypot(*values)
+    elif (isinstance(values, np.ndarray) and values.dtype is _FLOAT64
+          and values.shape == (3,)):
+        norm = math.hypot(*values.tolist())
+    else:
         return False
-    norm = math.hypot(*values.tolist())
     return norm <= limit and norm != math.inf
 
 
@@ -120,10 +127,11 @@ def torque_problem(torque: Sequence[float] | np.ndarray, max_torque: float) -> s
 
 
 class CommandDecision(NamedTuple):
-    """What the plant integrates after being offered a command: ``applied`` (N or N·m) and
-    ``problem`` (None if the offered command was accepted and is ``applied``)."""
+    """What the plant integrates after being offered a command: ``applied`` (N or N·m; an
+    accepted tuple of floats stays that tuple) and ``problem`` (None if the offered command
+    was accepted and is ``applied``)."""
 
-    applied: np.ndarray
+    applied: np.ndarray | tuple[float, ...]
     problem: str | None = None
 
     @property
@@ -139,11 +147,12 @@ def _check_policy(policy: str) -> None:
 
 def decide_command(kind: str, command: Sequence[float] | np.ndarray, last_valid: np.ndarray,
                    limit: float, policy: str) -> CommandDecision:
-    """The command to integrate: ``command`` if it passes ``command_problem``, otherwise
-    ``last_valid`` (policy 'hold') or zero (policy 'zero')."""
+    """The command to integrate: ``command`` if it passes ``command_problem`` (a tuple of
+    floats as it is, an array copied), otherwise ``last_valid`` (policy 'hold') or zero
+    (policy 'zero')."""
     _check_policy(policy)
     if _accepted_norm(command, limit):
-        return CommandDecision(command.copy())
+        return CommandDecision(command if type(command) is tuple else command.copy())
     problem = command_problem(kind, command, limit)
     if problem is None:
         return CommandDecision(np.array(command, dtype=float))

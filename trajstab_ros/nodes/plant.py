@@ -204,12 +204,12 @@ class PlantNode(Node):
         return self._k > 0 or self._waiting or self.finished
 
     @property
-    def applied_force(self) -> np.ndarray:
+    def applied_force(self) -> np.ndarray | tuple[float, ...]:
         """The force (N, world) the next step integrates."""
         return self._gates[FORCE].applied
 
     @property
-    def applied_torque(self) -> np.ndarray:
+    def applied_torque(self) -> np.ndarray | tuple[float, ...]:
         """The torque (N·m, body) the next step integrates."""
         return self._gates[TORQUE].applied
 
@@ -273,7 +273,7 @@ class PlantNode(Node):
                     {"timeouts": self.stats.timeouts}, stamp_ns=stamp)
             self._advance()
 
-    def _offer(self, kind: str, stamp: int, values: np.ndarray) -> None:
+    def _offer(self, kind: str, stamp: int, values: tuple[float, ...]) -> None:
         """Pass a command through its gate: a rejected one never reaches the integrator."""
         gate = self._gates[kind]
         decision = gate.offer(values)
@@ -350,7 +350,8 @@ class PlantNode(Node):
 
     # ------------------------------------------------------------------ realtime
 
-    def _on_realtime_command(self, kind: str, stamp: int, values: np.ndarray) -> None:
+    def _on_realtime_command(self, kind: str, stamp: int, values: tuple[float, ...]
+                             ) -> None:
         # Out of order (older than the newest applied) or for a state not yet published:
         # applying it would step with a command computed for the wrong state.
         if stamp <= self._newest_stamp[kind] or stamp > self.stamp_ns:
