@@ -146,13 +146,13 @@ def test_node_work_loopback_is_the_real_lockstep_run(scenario, domain_id) -> Non
     # What bench.node_work measures must be the graph's real work: its loopback delivers
     # every sample to the nodes that subscribe to it, so the plant's states after N steps
     # are bit-identical to the discrete reference's (as the DDS graph's are).
-    from trajstab_ros.bench.node_work import loopback_graph
+    from trajstab_ros.bench.node_work import loopback_graph, preset_parameters
     from trajstab_ros.core.config import loop_config_from_parameters
     from trajstab_ros.core.plant import measure
     from trajstab_ros.core.reference import run_discrete
 
     steps = 300
-    parameters = harness.scenario_parameters(steps, scenario)
+    parameters = preset_parameters(steps, scenario)
     ref = run_discrete(loop_config_from_parameters(parameters))
     with loopback_graph(parameters, domain_id) as loopback:
         loopback.run(steps)
@@ -174,3 +174,30 @@ def test_node_work_refuses_bad_arguments(tmp_path) -> None:
                                 cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert result.returncode == 2, result.stderr
         assert reason in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.timeout(240)
+def test_ab_compares_checkouts_in_cpu_time(subprocess_env, tmp_path) -> None:
+    checkout = Path(__file__).resolve().parents[1]
+    result = subprocess.run(
+        [sys.executable, "-m", "trajstab_ros.bench.ab", f"a={checkout}", f"b={checkout}",
+         "--rounds", "1", "--steps", "100"],
+        env=subprocess_env, cwd=tmp_path, capture_output=True, text=True, timeout=230)
+    assert result.returncode == 0, result.stderr[-2000:]
+    lines = result.stdout.splitlines()
+    for name in ("a", "b"):
+        for case in ("inprocess", "floor_raw", "node_work"):
+            row = [line for line in lines if line.split(":")[0].split() == [name, case]]
+            assert len(row) == 1, (name, case, result.stdout)
+            assert float(row[0].split(":")[1].split()[0]) > 0.0
+        ratio = [line for line in lines if line.split()[:2] == [name, "floor_raw"]
+                 and "(CPU)" in line]
+        assert len(ratio) == 1 and float(ratio[0].rsplit(" ", 1)[1]) > 0.0
+
+
+def test_ab_refuses_what_is_not_a_checkout(tmp_path) -> None:
+    result = subprocess.run([sys.executable, "-m", "trajstab_ros.bench.ab", f"x={tmp_path}"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert f"not a source tree: {tmp_path}" in result.stderr
+    assert "Traceback" not in result.stderr

@@ -6,7 +6,8 @@ domain per case, the lockstep rate), ``floor`` (the bare-node graph), ``cases`` 
 in-process cases and bag writing), ``multiprocess`` (the cases with node processes),
 ``run`` (rounds, the JSON document), ``table`` (the printed table), ``cli`` (options,
 ``main``), ``profile_step`` (where a step's time goes, py-spy), ``node_work`` (the nodes'
-own CPU per step with the middleware looped out).
+own CPU per step with the middleware looped out), ``ab`` (interleaved A/B of checkouts in
+CPU µs per step).
 
 Cases (JSON field names):
 - ``monolithic_steps_per_s``: ``core.reference.run_discrete``, no ROS (and

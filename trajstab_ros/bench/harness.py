@@ -140,14 +140,8 @@ def params_file(directory: Path) -> Path:
     return scenarios.write_params_file(scenarios.get_scenario(SCENARIO), directory)
 
 
-def scenario_parameters(steps: int, scenario_name: str = SCENARIO, **plant_overrides: Any
-                        ) -> dict[str, dict[str, Any]]:
-    """The preset's parameters (Q2 unless named) with the plant running ``steps`` steps."""
-    from trajstab_ros.core import scenarios
-    from trajstab_ros.core.schema import PLANT
+def scenario_parameters(steps: int, **plant_overrides: Any) -> dict[str, dict[str, Any]]:
+    """The Q2 preset's parameters with the plant running ``steps`` steps."""
+    from trajstab_ros.bench.node_work import preset_parameters
 
-    scenario = scenarios.get_scenario(scenario_name)
-    dt = scenario.parameters[PLANT]["dt"]
-    overrides = {"duration": steps * dt, **plant_overrides}
-    return {node: dict(values) for node, values in
-            scenario.with_parameters({PLANT: overrides}).parameters.items()}
+    return preset_parameters(steps, SCENARIO, **plant_overrides)

@@ -93,12 +93,25 @@ def loopback_graph(parameters: dict[str, dict[str, Any]], domain_id: int) -> Ite
         context.try_shutdown()
 
 
+def preset_parameters(steps: int, scenario: str = SCENARIO, **plant_overrides: Any
+                      ) -> dict[str, dict[str, Any]]:
+    """The preset's parameters with the plant running ``steps`` steps (of the preset's dt).
+
+    (Here, importing only the core, so that ``bench.ab`` can run this module on an older
+    checkout of the package.)"""
+    from trajstab_ros.core import scenarios
+    from trajstab_ros.core.schema import PLANT
+
+    preset = scenarios.get_scenario(scenario)
+    overrides = {"duration": steps * preset.parameters[PLANT]["dt"], **plant_overrides}
+    return {node: dict(values) for node, values in
+            preset.with_parameters({PLANT: overrides}).parameters.items()}
+
+
 def measure(steps: int, rounds: int, domain_id: int, scenario: str = SCENARIO
             ) -> list[float]:
     """CPU µs per step of each of ``rounds`` rounds of ``steps`` steps (after a warm-up)."""
-    from trajstab_ros.bench.harness import scenario_parameters
-
-    parameters = scenario_parameters(WARM_UP + steps * rounds + 1, scenario)
+    parameters = preset_parameters(WARM_UP + steps * rounds + 1, scenario)
     with loopback_graph(parameters, domain_id) as loopback:
         loopback.run(WARM_UP)
         per_step = []
