@@ -1,5 +1,5 @@
-"""The chain codec: CDR bytes of the contract's fixed-layout messages <-> stamps and numpy,
-without ROS. The one place a chain message is encoded or decoded (nodes, recorder, run bags,
+"""The chain codec: CDR bytes of the contract's fixed-layout messages <-> stamps and float
+tuples (one message) or numpy (whole topics), without ROS. The one place a chain message is encoded or decoded (nodes, recorder, run bags,
 the monitor, the bench).
 
 Every chain message is a std_msgs/Header followed by float64s only (``LAYOUT``, keyed by
@@ -31,9 +31,16 @@ serializer (hypothesis).
 Three levels: ``encode``/``decode`` (bytes <-> ``Stamped``: stamp, frame_id, floats, keyed
 by the message type), the ``*_many`` functions (whole bag topics at once with numpy), and
 the meaning of the fields (``measurement_to_cdr``, ``setpoint_to_cdr``, ...), where incoming
-vectors are checked with ``core.validation`` (a NaN, an inf or a non-unit quaternion raises
-``InvalidMessage`` naming the field, so it never reaches a law) and outgoing ones must be
-finite (no NaN leaves a node).
+vectors are checked (a NaN, an inf or a non-unit quaternion raises ``InvalidMessage`` naming
+the field, with ``core.validation``'s reasons, so it never reaches a law) and outgoing ones
+must be finite (no NaN leaves a node).
+
+Per step the nodes' values stay Python floats from the wire to the core and back: decoded
+vectors are the tuples ``struct`` gives (the core's laws take them as they take arrays, see
+``core.vec3``), a check is one sum and a comparison (a float sum is finite only if every
+term is; ``core.validation`` looks closer only when it fails, for the message), outgoing
+arrays become floats once. Against the ndarray round trip of before, this took the nodes'
+own work per Q2 step from ≈ 138 to ≈ 104 CPU µs (``bench.node_work``, README Performance).
 """
 from __future__ import annotations
 
