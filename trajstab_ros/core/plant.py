@@ -74,12 +74,13 @@ class RigidBodyState(NamedTuple):
 class Measurement(NamedTuple):
     """The state as the topics carry it: position, quaternion (body→world), linear and
     angular velocity both in world. Controllers take this, so the reference loop and the
-    ROS graph see the same numbers."""
+    ROS graph see the same numbers: arrays here, float tuples as the codec decodes them
+    (the laws read either through ``vec3.xyz``)."""
 
-    position: np.ndarray
-    quaternion: np.ndarray
-    linear_velocity: np.ndarray
-    angular_velocity: np.ndarray
+    position: np.ndarray | tuple[float, ...]
+    quaternion: np.ndarray | tuple[float, ...]
+    linear_velocity: np.ndarray | tuple[float, ...]
+    angular_velocity: np.ndarray | tuple[float, ...]
 
 
 # --- time helpers --------------------------------------------------------------------------
