@@ -1,6 +1,6 @@
 """The chain codec: CDR bytes of the contract's fixed-layout messages <-> stamps and float
-tuples (one message) or numpy (whole topics), without ROS. The one place a chain message is encoded or decoded (nodes, recorder, run bags,
-the monitor, the bench).
+tuples (one message) or numpy (whole topics), without ROS. The one place a chain message
+is encoded or decoded (nodes, recorder, run bags, the monitor, the bench).
 
 Every chain message is a std_msgs/Header followed by float64s only (``LAYOUT``, keyed by
 type):
