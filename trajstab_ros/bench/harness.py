@@ -142,11 +142,6 @@ def params_file(directory: Path) -> Path:
 
 def scenario_parameters(steps: int, **plant_overrides: Any) -> dict[str, dict[str, Any]]:
     """The Q2 preset's parameters with the plant running ``steps`` steps."""
-    from trajstab_ros.core import scenarios
-    from trajstab_ros.core.schema import PLANT
+    from trajstab_ros.bench.node_work import preset_parameters
 
-    scenario = scenarios.get_scenario(SCENARIO)
-    dt = scenario.parameters[PLANT]["dt"]
-    overrides = {"duration": steps * dt, **plant_overrides}
-    return {node: dict(values) for node, values in
-            scenario.with_parameters({PLANT: overrides}).parameters.items()}
+    return preset_parameters(steps, SCENARIO, **plant_overrides)
