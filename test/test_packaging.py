@@ -32,6 +32,10 @@ ROSDEP_KEYS = {
     "nav_msgs": "nav_msgs",
     "diagnostic_msgs": "diagnostic_msgs",
     "ament_index_python": "ament_index_python",
+    # The launch files (share/trajstab_ros/launch) and app/launch_actions.py, which only
+    # they import: a ROS package that installs launch files runs them with these.
+    "launch": "launch",
+    "launch_ros": "launch_ros",
     "numpy": "python3-numpy",
     "scipy": "python3-scipy",
     "sympy": "python3-sympy",
@@ -71,10 +75,10 @@ def _optional_imports(tree: ast.AST) -> set[int]:
 
 
 def runtime_imports() -> set[str]:
-    """Top-level modules the package needs (imported anywhere, not optional), minus stdlib
-    and itself."""
+    """Top-level modules the package needs (imported anywhere in it or its launch files, not
+    optional), minus stdlib and itself."""
     found: set[str] = set()
-    for path in (ROOT / PACKAGE).rglob("*.py"):
+    for path in [*(ROOT / PACKAGE).rglob("*.py"), *(ROOT / "launch").glob("*.launch.py")]:
         tree = ast.parse(path.read_text(), filename=str(path))
         optional = _optional_imports(tree)
         for node in ast.walk(tree):
