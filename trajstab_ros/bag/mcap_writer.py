@@ -2,7 +2,8 @@
 
 It replaces ``mcap.writer.Writer`` on the recording's hot path: there a message costs a
 ``Message`` dataclass, six ``BytesIO`` writes and two seeks (~4.5 us); here it is one
-``struct.pack`` appended to the chunk's ``bytearray`` and one message-index entry (~1 us).
+``struct.pack`` appended to the chunk's ``bytearray`` and one message-index entry (~0.5 us;
+``add_messages`` takes a batch at once).
 Every other record is serialized by ``mcap.records``, and the layout is ``mcap.writer``'s:
 
     magic, Header, Metadata records and Chunks (Schema and Channel records travel in the
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from typing import BinaryIO
 
 from mcap.data_stream import RecordBuilder
@@ -72,12 +73,12 @@ def _serialize(record: McapRecord) -> bytes:
     return builder.end()
 
 
-def _message_index(channel_id: int, entries: list[tuple[int, int]]) -> bytes:
-    """A MessageIndex record ((log time, offset in the chunk) per message), packed at once:
-    ``MessageIndex.write`` takes two ``BytesIO`` writes per entry."""
-    length = 16 * len(entries)
+def _message_index(channel_id: int, entries: list[int]) -> bytes:
+    """A MessageIndex record from ``entries`` [log time, offset in the chunk, ...], packed
+    at once: ``MessageIndex.write`` takes two ``BytesIO`` writes per entry."""
+    length = 8 * len(entries)
     return (_MESSAGE_INDEX_HEADER.pack(Opcode.MESSAGE_INDEX, 2 + 4 + length, channel_id, length)
-            + struct.pack(f"<{2 * len(entries)}Q", *(v for entry in entries for v in entry)))
+            + struct.pack(f"<{len(entries)}Q", *entries))
 
 
 class McapWriter:
@@ -94,16 +95,18 @@ class McapWriter:
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
-        # Statistics of the whole file.
+        # Statistics of the whole file (the pending chunk's messages not yet in them).
         self._message_count = 0
         self._channel_counts: dict[int, int] = {}
         self._start_ns = 0
         self._end_ns = 0
-        # The pending chunk: its records, message index per channel and time range.
+        # Messages per channel id (index 0 unused), the pending chunk's included: the next
+        # message's sequence number.
+        self._sequences: list[int] = [0]
+        # The pending chunk: its records and, per channel with a message in it (in order of
+        # the first), the message index as a flat [log time, offset, log time, ...] list.
         self._chunk = bytearray()
-        self._chunk_index: dict[int, list[tuple[int, int]]] = {}
-        self._chunk_start_ns = 0
-        self._chunk_end_ns = 0
+        self._chunk_index: dict[int, list[int]] = {}
 
     def start(self, profile: str, library: str) -> None:
         self._stream.write(MCAP_MAGIC + _serialize(Header(profile=profile, library=library)))
@@ -120,34 +123,87 @@ class McapWriter:
                           message_encoding=message_encoding, schema_id=schema_id,
                           metadata=dict(metadata))
         self._channels.append(channel)
+        self._sequences.append(0)
         self._chunk += _serialize(channel)
         return channel.id
 
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
-                    sequence: int) -> None:
-        """Append one message to the pending chunk.
+    def add_message(self, channel_id: int, log_time: int, data: bytes,
+                    publish_time: int) -> int:
+        """Append one message to the pending chunk; its sequence number is the channel's
+        message count. Returns the pending chunk's size in bytes.
 
         Times are unsigned 64-bit ns: ValueError (and nothing appended) otherwise.
         """
+        # The hot path of a recording: one pack, two appends, one index entry; the chunk's
+        # time range is taken from its index when it ends, not tracked per message.
+        chunk = self._chunk
+        offset = len(chunk)
+        sequence = self._sequences[channel_id]
         try:
-            header = _MESSAGE_HEADER.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data),
+            chunk += _MESSAGE_HEADER.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data),
                                           channel_id, sequence & 0xFFFFFFFF, log_time,
                                           publish_time)
         except struct.error:
             raise ValueError(f"message times must be in [0, 2^64) ns, got log time "
                              f"{log_time}, publish time {publish_time}") from None
-        if not self._chunk_index:  # the chunk's first message
-            self._chunk_start_ns = self._chunk_end_ns = log_time
-        elif log_time < self._chunk_start_ns:
-            self._chunk_start_ns = log_time
-        elif log_time > self._chunk_end_ns:
-            self._chunk_end_ns = log_time
-        index = self._chunk_index.get(channel_id)
-        if index is None:
+        chunk += data
+        self._sequences[channel_id] = sequence + 1
+        try:
+            index = self._chunk_index[channel_id]
+        except KeyError:
             index = self._chunk_index[channel_id] = []
-        index.append((log_time, len(self._chunk)))
-        self._chunk += header
-        self._chunk += data
+        index += (log_time, offset)
+        return offset + _MESSAGE_HEADER.size + len(data)
+
+    def add_messages(self, messages: Iterable[tuple[int, int, bytes]]) -> int:
+        """``add_message(channel_id, log_time, data, log_time)`` of every (channel id, log
+        time, data), in order, at once; returns the pending chunk's size. Stops before the
+        first message with a time outside [0, 2^64) ns (ValueError)."""
+        chunk = self._chunk
+        sequences = self._sequences
+        chunk_index = self._chunk_index
+        pack = _MESSAGE_HEADER.pack
+        for channel_id, log_time, data in messages:
+            offset = len(chunk)
+            sequence = sequences[channel_id]
+            try:
+                chunk += pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id,
+                              sequence & 0xFFFFFFFF, log_time, log_time)
+            except struct.error:
+                raise ValueError(f"message times must be in [0, 2^64) ns, got log time "
+                                 f"{log_time}") from None
+            chunk += data
+            sequences[channel_id] = sequence + 1
+            try:
+                index = chunk_index[channel_id]
+            except KeyError:
+                index = chunk_index[channel_id] = []
+            index += (log_time, offset)
+        return len(chunk)
+
+    @property
+    def pending(self) -> bool:
+        """Whether the pending chunk holds a message."""
+        return bool(self._chunk_index)
+
+    def message_count(self, channel_id: int) -> int:
+        """Messages added to channel ``channel_id`` (pending ones included)."""
+        return self._sequences[channel_id]
+
+    def time_range(self) -> tuple[int, int] | None:
+        """(first, last) log time (ns) of every message added (pending ones included), or
+        None before the first."""
+        ranges = [(self._start_ns, self._end_ns)] if self._message_count else []
+        if self._chunk_index:
+            ranges.append(self._pending_range())
+        if not ranges:
+            return None
+        return min(r[0] for r in ranges), max(r[1] for r in ranges)
+
+    def _pending_range(self) -> tuple[int, int]:
+        """(first, last) log time of the pending chunk's messages (it holds one)."""
+        times = [entries[0::2] for entries in self._chunk_index.values()]
+        return min(min(t) for t in times), max(max(t) for t in times)
 
     def add_metadata(self, name: str, metadata: Mapping[str, str]) -> None:
         """Write a Metadata record (outside chunks; end the pending chunk first)."""
@@ -160,32 +216,33 @@ class McapWriter:
         """Write the pending chunk (if it holds a message) and its message indexes."""
         if not self._chunk_index:
             return
+        chunk_start_ns, chunk_end_ns = self._pending_range()
         data = bytes(self._chunk)
         stored = self._compress(data) if self._compress is not None else data
-        chunk = Chunk(message_start_time=self._chunk_start_ns,
-                      message_end_time=self._chunk_end_ns, uncompressed_size=len(data),
-                      uncompressed_crc=zlib.crc32(data), compression=self._compression,
-                      data=stored)
+        chunk = Chunk(message_start_time=chunk_start_ns, message_end_time=chunk_end_ns,
+                      uncompressed_size=len(data), uncompressed_crc=zlib.crc32(data),
+                      compression=self._compression, data=stored)
         chunk_record = _serialize(chunk)
         chunk_offset = self._stream.tell()
         index_offsets: dict[int, int] = {}
         indexes = bytearray()
+        count = 0
         for channel_id, entries in self._chunk_index.items():
             index_offsets[channel_id] = chunk_offset + len(chunk_record) + len(indexes)
             indexes += _message_index(channel_id, entries)
             self._channel_counts[channel_id] = (self._channel_counts.get(channel_id, 0)
-                                                + len(entries))
+                                                + len(entries) // 2)
+            count += len(entries) // 2
         self._stream.write(chunk_record + indexes)
 
-        count = sum(len(entries) for entries in self._chunk_index.values())
         if self._message_count == 0:
-            self._start_ns, self._end_ns = self._chunk_start_ns, self._chunk_end_ns
+            self._start_ns, self._end_ns = chunk_start_ns, chunk_end_ns
         else:
-            self._start_ns = min(self._start_ns, self._chunk_start_ns)
-            self._end_ns = max(self._end_ns, self._chunk_end_ns)
+            self._start_ns = min(self._start_ns, chunk_start_ns)
+            self._end_ns = max(self._end_ns, chunk_end_ns)
         self._message_count += count
         self._chunk_indexes.append(ChunkIndex(
-            message_start_time=self._chunk_start_ns, message_end_time=self._chunk_end_ns,
+            message_start_time=chunk_start_ns, message_end_time=chunk_end_ns,
             chunk_start_offset=chunk_offset, chunk_length=len(chunk_record),
             message_index_offsets=index_offsets, message_index_length=len(indexes),
             compression=self._compression, compressed_size=len(stored),

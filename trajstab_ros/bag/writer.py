@@ -53,7 +53,6 @@ _MESSAGE_OVERHEAD = 31
 class _Topic:
     metadata: TopicMetadata
     channel_id: int
-    count: int = 0
 
 
 class BagWriter:
@@ -84,12 +83,11 @@ class BagWriter:
         self._custom_data = dict(custom_data or {})
         self._metadata_records: dict[str, dict[str, str]] = {}
         self._topics: dict[str, _Topic] = {}
+        # Topic -> MCAP channel id while the writer is open ({} once closed or failed: the
+        # one lookup a message makes is then also the open check).
+        self._channel_ids: dict[str, int] = {}
         self._schema_ids: dict[str, int] = {}
-        self._pending_bytes = 0
-        self._pending_messages = 0
-        self._last_flush = time.monotonic()
-        self._start_ns: int | None = None
-        self._end_ns: int | None = None
+        self._flush_due = self._next_flush_time()
         self._error: BagWriteError | None = None
         self._closed = False
         self._stream: BinaryIO | None = None
@@ -149,6 +147,7 @@ class BagWriter:
         metadata = TopicMetadata(name=name, type=type_name, offered_qos_profiles=profiles,
                                  type_description_hash=type_hash)
         self._topics[name] = _Topic(metadata, channel_id)
+        self._channel_ids[name] = channel_id
         return metadata
 
     def write(self, topic: str, data: bytes, log_time: int,
@@ -157,42 +156,55 @@ class BagWriter:
 
         ValueError (nothing written) if a time is outside [0, 2^64) ns.
         """
-        self._check_open()
-        entry = self._topics.get(topic)
-        if entry is None:
-            raise KeyError(f"topic {topic} was not added to the bag")
-        if publish_time is None:
-            publish_time = log_time
-        self._mcap.add_message(entry.channel_id, log_time, data, publish_time, entry.count)
-        entry.count += 1
-        if self._start_ns is None:
-            self._start_ns = self._end_ns = log_time
-        elif log_time > self._end_ns:  # the usual case: time only grows
-            self._end_ns = log_time
-        elif log_time < self._start_ns:
-            self._start_ns = log_time
-        self._pending_messages += 1
-        self._pending_bytes += len(data) + _MESSAGE_OVERHEAD
-        if self._pending_bytes >= self._chunk_size:
+        # A recording's hot path: one lookup, one append, two comparisons.
+        try:
+            channel_id = self._channel_ids[topic]
+        except KeyError:
+            self._check_open()
+            raise KeyError(f"topic {topic} was not added to the bag") from None
+        size = self._mcap.add_message(channel_id, log_time, data,
+                                      log_time if publish_time is None else publish_time)
+        if size >= self._chunk_size or time.monotonic() >= self._flush_due:
             self.flush()
-        else:
-            self.flush_if_due()
+
+    def write_many(self, messages: Iterable[tuple[str, bytes, int]]) -> None:
+        """``write(topic, data, log_time)`` of every (topic, data, log time), in order,
+        the chunk flushed when full (not on ``flush_period``: a batch is written at once).
+
+        KeyError / ValueError at the first undeclared topic or time outside [0, 2^64) ns
+        (the messages before it are written).
+        """
+        self._check_open()
+        channel_ids = self._channel_ids
+        batch: list[tuple[int, int, bytes]] = []
+        # Chunk-sized batches, so a chunk ends where a message at a time would end it.
+        budget = self._chunk_size - self._mcap.add_messages(())
+        for topic, data, log_time in messages:
+            channel_id = channel_ids.get(topic)
+            if channel_id is None:
+                self._mcap.add_messages(batch)
+                raise KeyError(f"topic {topic} was not added to the bag")
+            batch.append((channel_id, log_time, data))
+            budget -= len(data) + _MESSAGE_OVERHEAD
+            if budget <= 0:
+                self._mcap.add_messages(batch)
+                batch = []
+                self.flush()
+                budget = self._chunk_size - self._mcap.add_messages(())
+        self._mcap.add_messages(batch)
 
     def flush_if_due(self) -> None:
         """Flush if messages are pending for longer than ``flush_period`` (for idle timers)."""
-        if (self._pending_messages and self._flush_period is not None and not self._closed
-                and time.monotonic() - self._last_flush >= self._flush_period):
+        if self._mcap.pending and not self._closed and time.monotonic() >= self._flush_due:
             self.flush()
 
     def flush(self) -> None:
         """End the pending chunk, write it to disk and rewrite metadata.yaml."""
         self._check_open()
-        if self._pending_messages:
+        if self._mcap.pending:
             self._guard("write", self.storage_file, self._flush_chunk)
-            self._pending_messages = 0
-            self._pending_bytes = 0
             self._write_metadata_file()
-        self._last_flush = time.monotonic()
+        self._flush_due = self._next_flush_time()
 
     def close(self) -> None:
         """Write the last chunk, the summary and the final metadata.yaml; idempotent.
@@ -202,6 +214,7 @@ class BagWriter:
         if self._closed:
             return
         self._closed = True
+        self._channel_ids = {}
         if self._error is None:
             try:
                 self._guard("write", self.storage_file, self._flush_chunk)
@@ -213,7 +226,6 @@ class BagWriter:
                 self._guard("finish", self.storage_file, self._mcap.finish)
                 self._guard("close", self.storage_file, self._stream.close)
             finally:
-                self._pending_messages = 0
                 self._write_metadata_file(raise_errors=self._error is None)
             return
         try:
@@ -249,11 +261,12 @@ class BagWriter:
 
     @property
     def message_count(self) -> int:
-        return sum(t.count for t in self._topics.values())
+        return sum(self.message_counts.values())
 
     @property
     def message_counts(self) -> dict[str, int]:
-        return {name: t.count for name, t in self._topics.items()}
+        return {name: self._mcap.message_count(t.channel_id)
+                for name, t in self._topics.items()}
 
     @property
     def topics(self) -> list[TopicMetadata]:
@@ -262,7 +275,8 @@ class BagWriter:
     def metadata(self, flushed_only: bool = False) -> BagMetadata:
         """The bag's metadata: all messages written, or only those flushed to disk."""
         counts = self._flushed_counts if flushed_only else self.message_counts
-        start, end = (self._flushed_times if flushed_only else (self._start_ns, self._end_ns))
+        start, end = (self._flushed_times if flushed_only
+                      else self._mcap.time_range() or (None, None))
         start_ns = start or 0
         duration_ns = (end - start) if (start is not None and end is not None) else 0
         total = sum(counts.values())
@@ -282,7 +296,12 @@ class BagWriter:
         self._mcap.end_chunk()
         self._stream.flush()
         self._flushed_counts = self.message_counts
-        self._flushed_times = (self._start_ns, self._end_ns)
+        self._flushed_times = self._mcap.time_range() or (None, None)
+
+    def _next_flush_time(self) -> float:
+        """The monotonic time at which pending messages are due to be flushed."""
+        return (float("inf") if self._flush_period is None
+                else time.monotonic() + self._flush_period)
 
     def _write_metadata_file(self, raise_errors: bool = True) -> None:
         """Atomically replace metadata.yaml with the metadata of the flushed data."""
@@ -316,4 +335,5 @@ class BagWriter:
             error = BagWriteError(f"cannot {action} {path}: {reason}")
             if self._error is None:
                 self._error = error
+                self._channel_ids = {}
             raise error from None

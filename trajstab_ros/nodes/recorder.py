@@ -109,6 +109,7 @@ class _Recording:
     dedupe: bool = False
     last_stamp: int | None = None
     duplicates: int = 0
+    tapped: int = 0  # publishers handing their messages over directly (``Recorder.tap``)
 
 
 class Recorder(Node):
@@ -150,6 +151,8 @@ class Recorder(Node):
         # Log time source (see the module docstring): refreshed on use_sim_time changes.
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._sim_time_ns = 0  # the latest /clock received by the recording subscription
+        self._cached_log_time = False  # _update_log_time_source
+        self._live = False  # recording: the bag is open and no write failed
         self.add_post_set_parameters_callback(self._on_parameters_set)
         try:
             self.writer = BagWriter(Path(output) if output else Path(default_bag_name()),
@@ -159,6 +162,7 @@ class Recorder(Node):
             self.destroy_node()
             raise
         self.bag_path = self.writer.path
+        self._live = True
         self._run_record_given = False
         self.parameter_collector = (ParameterCollector(self, schema.NODE_NAMES)
                                     if run_record else None)
@@ -253,7 +257,8 @@ class Recorder(Node):
     # ------------------------------------------------------------------ callbacks
     def _on_message(self, topic: str, data: bytes) -> None:
         """Write one serialized message with the node clock's time as log time."""
-        if self.error is not None or self._closed:
+        # The per-message path: one flag for "still recording", the cached log time.
+        if not self._live:
             return
         recording = self._recordings[topic]
         if recording.dedupe:
@@ -265,7 +270,7 @@ class Recorder(Node):
                 recording.duplicates += 1
                 return
             recording.last_stamp = stamp
-        log_time = self._log_time()
+        log_time = self._sim_time_ns if self._cached_log_time else self._log_time()
         try:
             if not recording.in_bag:
                 self._add_to_bag(recording)
@@ -288,10 +293,15 @@ class Recorder(Node):
             return self._sim_time_ns
         return self.get_clock().now().nanoseconds
 
+    def _update_log_time_source(self) -> None:
+        """Whether the log time is the cached /clock (sim time with /clock recorded)."""
+        self._cached_log_time = self._use_sim_time and CLOCK in self._recordings
+
     def _on_parameters_set(self, parameters: list[Parameter]) -> None:
         for parameter in parameters:
             if parameter.name == "use_sim_time":
                 self._use_sim_time = bool(parameter.value)
+        self._update_log_time_source()
 
     def _on_graph_poll(self) -> None:
         """Discover pending topics' types, adapt to publishers' offers, flush when idle."""
@@ -326,6 +336,7 @@ class Recorder(Node):
             message_class, recording.topic, callback,
             _recording_qos(recording.reliable, recording.transient_local), raw=True)
         self._recordings[recording.topic] = recording
+        self._update_log_time_source()
 
     def _subscribe_discovered(self, name: str, type_names: list[str]) -> None:
         if len(type_names) > 1:
@@ -391,6 +402,7 @@ class Recorder(Node):
         if self.error is not None:
             return
         self.error = error
+        self._live = False
         self.get_logger().error(f"recording stopped: {error}")
         try:
             self.writer.close()
@@ -404,6 +416,7 @@ class Recorder(Node):
         if self._closed:
             return
         self._closed = True
+        self._live = False
         if self.error is None:
             try:
                 if (self.parameter_collector is not None and not self._run_record_given
