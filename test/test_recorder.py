@@ -26,7 +26,8 @@ from std_msgs.msg import String
 
 from trajstab_ros.bag import BagReader
 from trajstab_ros.bag.metadata import BagMetadata
-from trajstab_ros.contract import codec
+from trajstab_ros.contract import codec, topics
+from trajstab_ros.contract.ports import message_class
 from trajstab_ros.contract.topics import TOPICS
 from trajstab_ros.nodes.recorder import Recorder
 from trajstab_ros.nodes.runner import split_ros_args
@@ -128,6 +129,74 @@ def test_lockstep_run_recorded_without_loss(spinner, tmp_path):
     assert [m.wrench.force.x for _, m in decoded["/control/force"]] == \
         [3.0 + k for k in range(steps)]
     assert decoded["/trajectory/segment"][0][1].data == "phi1"
+
+
+def _recorded_q2_run(context, bag: Path, tap: bool) -> Recorder:
+    """A 0.3 s Q2 lockstep run of the four nodes in one executor, recorded into ``bag`` as
+    ``trajstab run`` does (use_sim_time): ``tap`` from the graph's publishers, else through
+    the recorder's DDS subscriptions."""
+    from rclpy.experimental import EventsExecutor
+
+    from trajstab_ros.core import scenarios
+    from trajstab_ros.nodes.graph import build_graph, spin_lockstep
+
+    scenario = scenarios.get_scenario("q2").with_parameters(
+        # pose listeners: trajectory manager and attitude controller (+ the subscribing
+        # recorder)
+        {"plant": {"duration": 0.3, "wait_for_subscribers": 2 if tap else 3}})
+    parameters = {node: dict(values) for node, values in scenario.parameters.items()}
+    executor = EventsExecutor(context=context)
+    recorder = Recorder(bag, use_sim_time=True, context=context)
+    graph = build_graph(context, parameters, collect=False)
+    try:
+        if tap:
+            assert recorder.tap(graph.nodes) == sorted(
+                t.resolved() for t in (*graph.step_topics, topics.VELOCITY_SETPOINT,
+                                       topics.ACCEL_SETPOINT, topics.CLOCK_TOPIC))
+        for node in (recorder, *graph.nodes):
+            executor.add_node(node)
+        run = spin_lockstep(graph.plant, executor, [recorder], graph.step_topics)
+        assert run.steps == 300
+        recorder.close()
+    finally:
+        executor.shutdown()
+        graph.destroy()
+        recorder.destroy_node()
+    return recorder
+
+
+def test_a_tapped_recording_equals_the_dds_recording_of_the_same_run(ros_context, tmp_path):
+    """``Recorder.tap`` (the graph's publishers hand their bytes to the bag) records what
+    the DDS subscriptions record: the same topics with the same types, QoS and type hashes,
+    and per topic the same messages (bytes and log times) in the same order. (The lockstep
+    graph is deterministic: two runs publish the same values.)"""
+    dds = _recorded_q2_run(ros_context, tmp_path / "dds", tap=False)
+    tapped = _recorded_q2_run(ros_context, tmp_path / "tapped", tap=True)
+    assert tapped.tapped_topics and not dds.tapped_topics
+    assert not set(tapped.tapped_topics) & set(tapped.subscribed_topics)
+    # The chain and /clock are published as CDR bytes (contract.codec): compared as bytes.
+    raw = {t.resolved() for t in TOPICS if t.role in (topics.CHAIN, topics.CLOCK)}
+
+    def content(bag: Path):
+        reader = BagReader(bag)
+        topics_ = {name: (t.type, t.offered_qos_profiles, t.type_description_hash)
+                   for name, t in reader.topics.items()}
+        messages: dict[str, list[tuple[int, object]]] = {}
+        for message in reader.messages():
+            value = message.data
+            if message.topic not in raw:  # rmw leaves the CDR padding of a typed message
+                value = str(deserialize_message(value, message_class(message.type)))  # as is
+            messages.setdefault(message.topic, []).append((message.log_time, value))
+        return topics_, messages
+
+    dds_topics, dds_messages = content(tmp_path / "dds")
+    tapped_topics, tapped_messages = content(tmp_path / "tapped")
+    assert tapped_topics == dds_topics
+    assert {t: len(m) for t, m in tapped_messages.items()} == \
+        {t: len(m) for t, m in dds_messages.items()}
+    assert len(dds_messages["/plant/pose"]) == 301  # t_0 .. t_300, each once
+    for topic, messages in dds_messages.items():
+        assert tapped_messages[topic] == messages, topic
 
 
 def test_burst_recorded_completely(spinner, tmp_path):

@@ -176,9 +176,9 @@ def run_ros(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
             live_view = _live_view(context, live)
             live_view.spin_in_background()
         parameters = {node: dict(values) for node, values in setup.parameters.items()}
-        # The plant starts when every plant/pose listener is matched: the graph's own and
-        # the recorder.
-        listeners = 2 + (schema.ATTITUDE_CONTROLLER in parameters)
+        # The plant starts when every plant/pose listener is matched: the graph's own (the
+        # recorder taps the chain from the publishers, it does not subscribe to it).
+        listeners = 1 + (schema.ATTITUDE_CONTROLLER in parameters)
         plant = parameters[schema.PLANT]
         plant["wait_for_subscribers"] = max(listeners,
                                             int(plant.get("wait_for_subscribers", 1)))
@@ -187,6 +187,9 @@ def run_ros(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
         except (ConfigError, ValueError) as error:
             raise CliError(str(error), EXIT_USAGE) from None
         nodes.extend(graph.nodes)
+        # The per-step topics go from the graph's publishers straight into the bag: no
+        # second DDS reader per topic (the recorder's cost halves; tested to record the same).
+        recorder.tap(graph.nodes)
         record["graph"] = "in_process"
         record["parameters"] = {node.get_name(): node_parameters(node) for node in graph.nodes
                                 if node.get_name() in schema.NODE_NAMES}

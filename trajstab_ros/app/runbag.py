@@ -13,7 +13,7 @@ No rclpy.init is needed: messages are (de)serialised with ``rclpy.serialization`
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,16 +89,24 @@ def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[s
     if loop.attitude is not None:
         commands.append((topics.TORQUE, codec.encode_many(
             topics.TORQUE, stamps, np.hstack([zeros, run.torque]), "body")))
-    switches = {k: run.segment[k] for k in range(n)
-                if k == 0 or run.segment[k] != run.segment[k - 1]}
+    segment = np.asarray(run.segment)
+    switches = {int(k): segment[k]  # the first sample and each change of segment
+                for k in np.flatnonzero(np.r_[True, segment[1:] != segment[:-1]])[:n]}
     written = [topic for topic, _ in per_step] + [SEGMENT, topics.PATH, MARKERS] + \
         [topic for topic, _ in commands]
     if loop.attitude is not None:
         written.append(ATTITUDE_SETPOINT)
+    names = {topic: topic.resolved() for topic in written}
+    switches_messages: dict[int, list[tuple[str, bytes]]] = {}
+    for k, index in switches.items():
+        t_ns = int(stamps[k])
+        segment = segments[int(index)]
+        switches_messages[k] = [
+            (names[SEGMENT], serialize_message(String(data=segment.name))),
+            (names[topics.PATH], serialize_message(path_message(segment.path, frame, t_ns)))]
     with BagWriter(path, custom_data=custom_data) as writer:
         for name, record in (metadata_records or {}).items():
             writer.set_metadata_record(name, record)
-        names = {topic: topic.resolved() for topic in written}
         for topic in written:
             writer.add_topic(names[topic], topic.type, [qos.offered(topic)])
         writer.write(names[MARKERS], serialize_message(
@@ -106,18 +114,26 @@ def write_run_bag(path: Path, run: Run, loop: LoopConfig, custom_data: Mapping[s
         if loop.attitude is not None:
             writer.write(names[ATTITUDE_SETPOINT],
                          codec.attitude_setpoint_to_cdr(target_quaternion, 0, frame), 0)
-        for k in range(n):
-            t_ns = int(stamps[k])
-            for topic, datas in per_step:
-                writer.write(names[topic], datas[k], t_ns)
-            if k in switches:
-                segment = segments[int(switches[k])]
-                writer.write(names[SEGMENT], serialize_message(String(data=segment.name)), t_ns)
-                writer.write(names[topics.PATH], serialize_message(
-                    path_message(segment.path, frame, t_ns)), t_ns)
-            for topic, datas in commands:
-                writer.write(names[topic], datas[k], t_ns)
+        writer.write_many(_step_messages(stamps, [(names[t], d) for t, d in per_step],
+                                         [(names[t], d) for t, d in commands],
+                                         switches_messages))
         return writer.message_count
+
+
+def _step_messages(stamps: np.ndarray, per_step: list[tuple[str, list[bytes]]],
+                   commands: list[tuple[str, list[bytes]]],
+                   switches: Mapping[int, list[tuple[str, bytes]]]
+                   ) -> Iterator[tuple[str, bytes, int]]:
+    """(topic, CDR, log time) of every step k in the graph's order: the state's topics, the
+    segment switch's (at k in ``switches``), the commands."""
+    for k, t_ns in enumerate(stamps.tolist()):
+        for name, datas in per_step:
+            yield name, datas[k], t_ns
+        if k in switches:
+            for name, data in switches[k]:
+                yield name, data, t_ns
+        for name, datas in commands:
+            yield name, datas[k], t_ns
 
 
 # ---------------------------------------------------------------- reading

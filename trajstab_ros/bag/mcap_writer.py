@@ -43,6 +43,9 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 #: Message record: opcode, record length, channel id, sequence, log time, publish time.
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
 _MESSAGE_FIELDS = 2 + 4 + 8 + 8  # the record length counts the fields after opcode/length
+#: The opcode as a plain int: an ``Opcode`` member lookup goes through Enum's descriptor
+#: (two per message cost as much as the packing).
+_MESSAGE_OPCODE = int(Opcode.MESSAGE)
 #: MessageIndex record: opcode, record length, channel id, byte length of the entries.
 _MESSAGE_INDEX_HEADER = struct.Struct("<BQHI")
 _FOOTER_PREFIX = struct.Struct("<BQQQ")  # what the summary CRC covers of the Footer
@@ -140,7 +143,7 @@ class McapWriter:
         offset = len(chunk)
         sequence = self._sequences[channel_id]
         try:
-            chunk += _MESSAGE_HEADER.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data),
+            chunk += _MESSAGE_HEADER.pack(_MESSAGE_OPCODE, _MESSAGE_FIELDS + len(data),
                                           channel_id, sequence & 0xFFFFFFFF, log_time,
                                           publish_time)
         except struct.error:
@@ -167,7 +170,7 @@ class McapWriter:
             offset = len(chunk)
             sequence = sequences[channel_id]
             try:
-                chunk += pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id,
+                chunk += pack(_MESSAGE_OPCODE, _MESSAGE_FIELDS + len(data), channel_id,
                               sequence & 0xFFFFFFFF, log_time, log_time)
             except struct.error:
                 raise ValueError(f"message times must be in [0, 2^64) ns, got log time "

@@ -40,20 +40,26 @@ def bench_floor(executor_name: str, steps: int, domain_id: int, raw: bool = Fals
 
 def bench_inprocess(executor_name: str, steps: int, domain_id: int,
                     bag_directory: Path | None = None,
-                    on_start: Callable[[], None] | None = None) -> float:
+                    on_start: Callable[[], None] | None = None, tap: bool = True) -> float:
     """Steps/s of the four real nodes in one process; with ``bag_directory`` a Recorder on
-    every contract topic records into it (and is matched before t_0 goes out)."""
+    every contract topic records into it (and is matched before t_0 goes out), the per-step
+    topics tapped from the graph's publishers as ``trajstab run`` does (``tap``; else all
+    through its DDS subscriptions, as a recorder in another process)."""
     from trajstab_ros.nodes.graph import build_graph
 
     with session(domain_id, executor_name) as ros:
-        # pose listeners: trajectory manager, attitude controller (+ the recorder)
-        listeners = 2 if bag_directory is None else 3
+        # pose listeners: trajectory manager, attitude controller (+ the recorder's
+        # subscription when it is not tapped)
+        listeners = 3 if bag_directory is not None and not tap else 2
         parameters = scenario_parameters(steps, wait_for_subscribers=listeners)
+        recorder = None
         if bag_directory is not None:
             from trajstab_ros.nodes.recorder import Recorder
 
-            ros.add(Recorder(bag_directory, context=ros.context))
+            recorder = ros.add(Recorder(bag_directory, context=ros.context))
         graph = build_graph(ros.context, parameters, collect=False)
+        if recorder is not None and tap:
+            recorder.tap(graph.nodes)
         for node in graph.nodes:
             ros.add(node)
         return lockstep_rate(ros.executor, graph.plant, steps, on_start)

@@ -44,7 +44,7 @@ import argparse
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from functools import partial
@@ -54,6 +54,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 
 from trajstab_ros.bag import (
     DEFAULT_CHUNK_SIZE,
@@ -75,6 +76,9 @@ from trajstab_ros.nodes.runner import run_node
 
 #: Depth hint of the recording subscriptions (their history is keep_all).
 RECORD_DEPTH = 1000
+#: The roles of the topics ``Recorder.tap`` takes from in-process publishers: one message
+#: per lockstep step each.
+TAPPED_ROLES = (CHAIN, topics.CLOCK)
 CLOCK = topics.CLOCK_TOPIC.name
 
 
@@ -254,6 +258,51 @@ class Recorder(Node):
             for c in collector.changes]
         return record
 
+    @property
+    def tapped_topics(self) -> list[str]:
+        """Absolute names of the topics recorded from their publishers (``tap``)."""
+        return [name for name, rec in self._recordings.items() if rec.tapped]
+
+    def tap(self, nodes: Iterable[Node]) -> list[str]:
+        """Record the per-step topics (chain and /clock) of ``nodes``, which run in this
+        process and executor thread, from their publishers instead of a subscription.
+
+        Each publisher of a recorded chain or /clock topic hands the CDR bytes of every
+        message it has published (``publish`` returned) straight to the bag, through the
+        same path as a received message (re-sent stamps skipped, log time from the cached
+        /clock), and this recorder's subscription to the topic is dropped: a step then
+        costs no second DDS reader per topic. Call it before the nodes publish. A publisher
+        of a tapped topic outside ``nodes`` is not recorded (a warning says so); latched
+        and rare topics stay subscribed. Returns the tapped topics.
+        """
+        tapped: dict[str, int] = {}
+        for node in nodes:
+            for publisher in list(node.publishers):
+                recording = self._recordings.get(publisher.topic_name)
+                if (recording is None or recording.contract is None
+                        or recording.contract.role not in TAPPED_ROLES):
+                    continue
+                publisher.publish = self._tapped_publish(publisher, recording.topic)
+                tapped[recording.topic] = tapped.get(recording.topic, 0) + 1
+        for name, publishers in tapped.items():
+            recording = self._recordings[name]
+            recording.tapped += publishers
+            if recording.subscription is not None:
+                self.destroy_subscription(recording.subscription)
+                recording.subscription = None
+        return sorted(tapped)
+
+    def _tapped_publish(self, publisher, topic: str) -> Callable[[object], None]:
+        """``publisher.publish`` that then records what it published (CDR bytes)."""
+        publish = publisher.publish  # the bound method of the class
+        record = self._on_clock_message if topic == CLOCK else partial(self._on_message, topic)
+
+        def tapped_publish(message: object) -> None:
+            publish(message)  # raises (nothing sent, e.g. a lagging reader): not recorded
+            record(message if isinstance(message, bytes) else serialize_message(message))
+
+        return tapped_publish
+
     # ------------------------------------------------------------------ callbacks
     def _on_message(self, topic: str, data: bytes) -> None:
         """Write one serialized message with the node clock's time as log time."""
@@ -317,6 +366,10 @@ class Recorder(Node):
                     self._subscribe_discovered(name, types[name])
         for recording in list(self._recordings.values()):
             self._adapt_to_offers(recording)
+            if recording.tapped and self.count_publishers(recording.topic) > recording.tapped:
+                self._warn_once(recording.topic + " tap", (
+                    f"{recording.topic} has a publisher outside the tapped in-process graph: "
+                    "its messages are not recorded"))
         try:
             self.writer.flush_if_due()
         except BagWriteError as error:
