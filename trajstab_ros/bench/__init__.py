@@ -17,7 +17,10 @@ Cases (JSON field names):
   (``--params-file config/q2.yaml`` plus ``-p`` overrides); timed from the plant/pose
   stamps received here (the plant waits for this listener too, so none is missed).
 - ``recording_overhead``: wall time of the in-process run with a Recorder on every
-  contract topic divided by the same run without (same round, same steps).
+  contract topic divided by the same run without (same round, same steps); the recorder
+  taps the per-step topics from the graph's publishers, as ``trajstab run`` does
+  (``Recorder.tap``). ``recording_dds_overhead``: the same with the recorder receiving
+  everything through its DDS subscriptions (as it does for a graph in other processes).
 - ``live_overhead``: the same ratio for the live view (``bench.live``: the live_view node
   on its own thread, a Foxglove viewer in another process subscribed to the topics of
   ``foxglove/trajstab.json``), against the same graph started the same way (after

@@ -51,13 +51,15 @@ METRICS: tuple[Metric, ...] = (
 METRIC_NAMES = tuple(metric.name for metric in METRICS)
 #: Informational figures (EventsExecutor): the floor with serialized messages only (no
 #: Python message objects: what a raw-CDR node design could approach), and the in-process
-#: run with the recorder.
+#: run with the recorder (tapped, and with DDS subscriptions only, as a recorder process).
 INFO_METRICS: tuple[Metric, ...] = (
     Metric("floor_raw_steps_per_s", "steps/s"),
     Metric("monolithic_cpu_steps_per_s", "steps/s"),
     Metric("floor_multiprocess_steps_per_s", "steps/s"),
     Metric("multiprocess_over_inprocess", "x"),
     Metric("recording_steps_per_s", "steps/s"),
+    Metric("recording_dds_steps_per_s", "steps/s"),
+    Metric("recording_dds_overhead", "x"),
     Metric("live_baseline_steps_per_s", "steps/s"),
     Metric("live_steps_per_s", "steps/s"),
     Metric("live_all_steps_per_s", "steps/s"),

@@ -132,6 +132,11 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
                     bag_directory=work / "recording"), "steps/s")
             without = samples.last(prefix + "lockstep_inprocess_steps_per_s")
             samples.add("recording_overhead", without / with_recorder)
+            with_subscriptions = measure(
+                "recording_dds_steps_per_s", lambda: bench_inprocess(
+                    EVENTS, sizes.inprocess_steps[EVENTS], options.domain_id,
+                    bag_directory=work / "recording_dds", tap=False), "steps/s")
+            samples.add("recording_dds_overhead", without / with_subscriptions)
         if "live" in cases and executor == EVENTS:
             from trajstab_ros.bench.live import ALL, bench_live
 

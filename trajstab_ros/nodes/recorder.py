@@ -114,6 +114,7 @@ class _Recording:
     last_stamp: int | None = None
     duplicates: int = 0
     tapped: int = 0  # publishers handing their messages over directly (``Recorder.tap``)
+    offers: list | None = None  # the publishers' endpoint infos, when known before the first
 
 
 class Recorder(Node):
@@ -287,6 +288,9 @@ class Recorder(Node):
         for name, publishers in tapped.items():
             recording = self._recordings[name]
             recording.tapped += publishers
+            # What _add_to_bag asks the graph at the first message, asked now: the
+            # publishers are this process's, and the first message is then a step's work.
+            recording.offers = self.get_publishers_info_by_topic(name)
             if recording.subscription is not None:
                 self.destroy_subscription(recording.subscription)
                 recording.subscription = None
@@ -430,7 +434,8 @@ class Recorder(Node):
 
     def _add_to_bag(self, recording: _Recording) -> None:
         """Declare the topic in the bag, with the QoS and type hash its publishers offer."""
-        offers = self.get_publishers_info_by_topic(recording.topic)
+        offers = (recording.offers if recording.offers is not None
+                  else self.get_publishers_info_by_topic(recording.topic))
         profiles = [qos.from_endpoint(o.qos_profile) for o in offers]
         if not profiles and recording.contract is not None:
             profiles = [qos.offered(recording.contract)]
