@@ -18,7 +18,9 @@ Chunk CRCs and the summary CRC are written; the data-section CRC is 0 ("not comp
 from __future__ import annotations
 
 import struct
+import sys
 import zlib
+from array import array
 from collections.abc import Callable, Iterable, Mapping
 from typing import BinaryIO
 
@@ -26,7 +28,6 @@ from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -46,6 +47,12 @@ _MESSAGE_FIELDS = 2 + 4 + 8 + 8  # the record length counts the fields after opc
 #: The opcode as a plain int: an ``Opcode`` member lookup goes through Enum's descriptor
 #: (two per message cost as much as the packing).
 _MESSAGE_OPCODE = int(Opcode.MESSAGE)
+#: Record opcode and length; a Chunk's fields before its compression string (start and end
+#: time, uncompressed size and CRC, the string's length); a u64.
+_RECORD_HEAD = struct.Struct("<BQ")
+_CHUNK_FIELDS = struct.Struct("<QQQII")
+_U64 = struct.Struct("<Q")
+_CHUNK_OPCODE = int(Opcode.CHUNK)
 #: MessageIndex record: opcode, record length, channel id, byte length of the entries.
 _MESSAGE_INDEX_HEADER = struct.Struct("<BQHI")
 _FOOTER_PREFIX = struct.Struct("<BQQQ")  # what the summary CRC covers of the Footer
@@ -79,9 +86,12 @@ def _serialize(record: McapRecord) -> bytes:
 def _message_index(channel_id: int, entries: list[int]) -> bytes:
     """A MessageIndex record from ``entries`` [log time, offset in the chunk, ...], packed
     at once: ``MessageIndex.write`` takes two ``BytesIO`` writes per entry."""
+    packed = array("Q", entries)  # native order: little-endian on the supported platforms
+    if sys.byteorder == "big":
+        packed.byteswap()
     length = 8 * len(entries)
-    return (_MESSAGE_INDEX_HEADER.pack(Opcode.MESSAGE_INDEX, 2 + 4 + length, channel_id, length)
-            + struct.pack(f"<{len(entries)}Q", *entries))
+    return (_MESSAGE_INDEX_HEADER.pack(int(Opcode.MESSAGE_INDEX), 2 + 4 + length, channel_id,
+                                       length) + packed.tobytes())
 
 
 class McapWriter:
@@ -220,23 +230,30 @@ class McapWriter:
         if not self._chunk_index:
             return
         chunk_start_ns, chunk_end_ns = self._pending_range()
-        data = bytes(self._chunk)
-        stored = self._compress(data) if self._compress is not None else data
-        chunk = Chunk(message_start_time=chunk_start_ns, message_end_time=chunk_end_ns,
-                      uncompressed_size=len(data), uncompressed_crc=zlib.crc32(data),
-                      compression=self._compression, data=stored)
-        chunk_record = _serialize(chunk)
+        data = self._chunk  # written as it is: no copy of up to a chunk's size
+        stored = self._compress(bytes(data)) if self._compress is not None else data
+        compression = self._compression.encode()
+        # The Chunk record (mcap.records.Chunk's layout) packed here: its RecordBuilder
+        # copies the records three times.
+        fields = _CHUNK_FIELDS.pack(chunk_start_ns, chunk_end_ns, len(data),
+                                    zlib.crc32(data), len(compression))
+        body_length = len(fields) + len(compression) + 8 + len(stored)
+        head = (_RECORD_HEAD.pack(_CHUNK_OPCODE, body_length) + fields + compression
+                + _U64.pack(len(stored)))
+        chunk_length = len(head) + len(stored)
         chunk_offset = self._stream.tell()
         index_offsets: dict[int, int] = {}
         indexes = bytearray()
         count = 0
         for channel_id, entries in self._chunk_index.items():
-            index_offsets[channel_id] = chunk_offset + len(chunk_record) + len(indexes)
+            index_offsets[channel_id] = chunk_offset + chunk_length + len(indexes)
             indexes += _message_index(channel_id, entries)
             self._channel_counts[channel_id] = (self._channel_counts.get(channel_id, 0)
                                                 + len(entries) // 2)
             count += len(entries) // 2
-        self._stream.write(chunk_record + indexes)
+        self._stream.write(head)
+        self._stream.write(stored)
+        self._stream.write(indexes)
 
         if self._message_count == 0:
             self._start_ns, self._end_ns = chunk_start_ns, chunk_end_ns
@@ -246,7 +263,7 @@ class McapWriter:
         self._message_count += count
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=chunk_start_ns, message_end_time=chunk_end_ns,
-            chunk_start_offset=chunk_offset, chunk_length=len(chunk_record),
+            chunk_start_offset=chunk_offset, chunk_length=chunk_length,
             message_index_offsets=index_offsets, message_index_length=len(indexes),
             compression=self._compression, compressed_size=len(stored),
             uncompressed_size=len(data)))
