@@ -491,3 +491,44 @@ def test_fast_reader_equals_mcaps_own_reader(tmp_path, compression, times):
     only_force = [m for m in ours if m[0] == "/control/force"]
     assert [(m.topic, m.log_time, bytes(m.data))
             for m in BagReader(path).messages(["/control/force"])] == only_force
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd"])
+def test_a_batch_writes_what_single_writes_write(tmp_path, compression):
+    """``write_many`` (the reference engine's run bag) gives the bag that one ``write`` per
+    message gives, read by mcap's own reader: the same messages, sequence numbers and log
+    times in the same order, chunked by size; the batch stops at an undeclared topic with
+    everything before it written."""
+    messages = [(("/plant/pose", serialize_message(pose(k))) if k % 3 else
+                 ("/control/force", serialize_message(force(k)))) + (k * DT_NS,)
+                for k in range(600)]
+
+    def read(path: Path):
+        (mcap_file,) = path.glob("*.mcap")
+        with mcap_file.open("rb") as stream:
+            reader = make_reader(stream)
+            chunks = len(reader.get_summary().chunk_indexes)
+            return chunks, [(channel.topic, message.sequence, message.log_time,
+                             message.publish_time, bytes(message.data))
+                            for _, channel, message in reader.iter_messages()]
+
+    for name, batch in (("single", False), ("batch", True)):
+        with BagWriter(tmp_path / name, compression=compression, chunk_size=4096) as writer:
+            writer.add_topic("/plant/pose", "geometry_msgs/msg/PoseStamped", [LATCHED])
+            writer.add_topic("/control/force", "geometry_msgs/msg/WrenchStamped", [LATCHED])
+            if batch:
+                writer.write_many(messages)
+            else:
+                for topic, data, log_time in messages:
+                    writer.write(topic, data, log_time)
+    single_chunks, single = read(tmp_path / "single")
+    batch_chunks, batch = read(tmp_path / "batch")
+    assert len(single) == 600 and batch == single
+    assert batch_chunks == single_chunks > 1
+    assert [m[1] for m in batch if m[0] == "/plant/pose"] == list(range(400))
+
+    with BagWriter(tmp_path / "stopped") as writer:
+        writer.add_topic("/plant/pose", "geometry_msgs/msg/PoseStamped", [LATCHED])
+        with pytest.raises(KeyError, match="/nowhere"):
+            writer.write_many([*messages[1:3], ("/nowhere", b"", 0), messages[4]])
+    assert BagReader(tmp_path / "stopped").topics["/plant/pose"].message_count == 2
