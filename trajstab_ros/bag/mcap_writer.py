@@ -166,7 +166,7 @@ class McapWriter:
         except KeyError:
             index = self._chunk_index[channel_id] = []
         index += (log_time, offset)
-        return offset + _MESSAGE_HEADER.size + len(data)
+        return len(chunk)
 
     def add_messages(self, messages: Iterable[tuple[int, int, bytes]]) -> int:
         """``add_message(channel_id, log_time, data, log_time)`` of every (channel id, log

@@ -24,6 +24,11 @@ the graph.
   the cached simulated time before ``/clock`` itself is written, and ``time.time_ns()`` is the
   system clock rclpy's ROS time reads. Without ``/clock`` among the recorded topics,
   simulated log times come from ``Clock.now()``.
+- ``tap(nodes)`` (``trajstab run``'s in-process graph): the chain topics and /clock are taken
+  from those nodes' publishers (each published message's CDR bytes, through the same path
+  as a received one) instead of a second DDS reader per topic; the other topics stay
+  subscribed. The bag is the same (tested against a DDS-recorded run); a publisher of a
+  tapped topic outside ``nodes`` is not recorded (warned once).
 - A topic enters the bag with its first message, with the QoS its publishers offer (from the
   graph; the contract's profile if the graph has not shown them yet) and its type hash.
 - The run record (``contract.run_record``: every node's resolved parameters, dt, engine,
