@@ -5,10 +5,12 @@ nav_msgs/Path (poses along it, each one's x axis on the tangent).
 ``TracedPaths`` traces each segment once and prebuilds its nav_msgs/Path, so that a segment
 switch only restamps it: tracing Q2's curve and building its 612 poses takes ≈ 170 ms, which
 the trajectory manager paid inside its first answer (t_0), i.e. inside the lockstep run
-(≈ 40 µs a step of a 4,000-step benchmark run)."""
+(≈ 40 µs a step of a 4,000-step benchmark run). ``traced`` shares each distinct path's trace
+(≈ 80 ms) between the markers, the nav_msgs/Path and the runs of a sweep."""
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -24,11 +26,26 @@ _COLOURS = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.1
             (0.58, 0.4, 0.74)]
 
 
+@lru_cache(maxsize=64)
+def _cached_trace(path: Path) -> np.ndarray:
+    points = sample_path(path)
+    points.setflags(write=False)  # shared by every caller
+    return points
+
+
+def traced(path: Path) -> np.ndarray:
+    """``sample_path(path)`` (read-only), traced once per distinct path."""
+    try:
+        return _cached_trace(path)
+    except TypeError:  # an unhashable path: traced every time
+        return sample_path(path)
+
+
 def path_markers(paths: list[tuple[str, Path]], frame_id: str, namespace: str = "paths",
                  line_width: float = 0.1) -> MarkerArray:
     """A MarkerArray with one LINE_STRIP per (segment name, path); ``ns`` = namespace,
     ``id`` = segment index, and a DELETEALL first so a re-publish replaces older markers."""
-    return _markers([(name, sample_path(path)) for name, path in paths], frame_id, namespace,
+    return _markers([(name, traced(path)) for name, path in paths], frame_id, namespace,
                     line_width)
 
 
@@ -58,7 +75,7 @@ def path_message(path: Path, frame_id: str, stamp_ns: int = 0) -> PathMessage:
     """``path`` as a nav_msgs/Path in ``frame_id``: the traced points in order (a closed
     curve ends on its first point), each pose oriented along the direction of travel, every
     header stamped ``stamp_ns``."""
-    return restamped(_path_message(sample_path(path)), frame_id, stamp_ns)
+    return restamped(_path_message(traced(path)), frame_id, stamp_ns)
 
 
 def _path_message(points: np.ndarray) -> PathMessage:
@@ -87,11 +104,11 @@ def restamped(message: PathMessage, frame_id: str, stamp_ns: int) -> PathMessage
 
 
 class TracedPaths:
-    """Segments' paths traced once (``sample_path``), with each one's nav_msgs/Path prebuilt:
+    """Segments' paths traced once (``traced``), with each one's nav_msgs/Path prebuilt:
     ``markers`` and ``path`` then cost no tracing (see the module docstring)."""
 
     def __init__(self, paths: Sequence[tuple[str, Path]]) -> None:
-        self._points = [(name, sample_path(path)) for name, path in paths]
+        self._points = [(name, traced(path)) for name, path in paths]
         self._messages = {name: _path_message(points) for name, points in self._points}
 
     def markers(self, frame_id: str) -> MarkerArray:
