@@ -191,6 +191,21 @@ def test_a_diverged_run_is_a_row_with_its_reason_and_the_sweep_goes_on(tmp_path)
     assert table.loc[1000.0, "status"] == "ok"
 
 
+def test_a_run_whose_commands_the_plant_rejects_is_not_ok():
+    """q3's first torque is ≈ 10 N·m: with max_torque 1e-9 the plant rejects every torque
+    (holding no valid one, it integrates zero), so the attitude never converges."""
+    from trajstab_ros.app import sweep
+
+    plan = sweep.plan("q3", ["plant.max_torque:=1e-9,1e4"], "reference", None, None,
+                      duration=float(SHORT))
+    rejected, accepted = (sweep.execute(spec) for spec in plan.specs)
+    assert rejected["status"] == "rejected"
+    assert "rejected" in rejected["reason"] and "max_torque" in rejected["reason"]
+    assert rejected["rejected_commands"] == rejected["curve.samples"]  # every sample's
+    assert accepted["status"] == "ok" and accepted["rejected_commands"] == 0
+    assert accepted["curve.attitude_error_final"] < rejected["curve.attitude_error_final"]
+
+
 def test_a_random_design_runs_its_draws_and_keeps_their_bags(tmp_path):
     from trajstab_ros.app.runbag import read_run_bag
 
@@ -354,6 +369,25 @@ def test_diverged_trials_are_pruned_and_never_chosen(tmp_path):
     chosen = yaml.safe_load((out / "best.yaml").read_text())
     envelope = chosen["/**/plant"]["ros__parameters"]["envelope_speed"]
     assert envelope in set(complete["plant.envelope_speed"])
+
+
+def test_trials_whose_commands_the_plant_rejects_are_pruned_and_never_chosen(tmp_path):
+    out = tmp_path / "t"
+    # Minimising the mean speed: q1's first force is ≈ 1.2 kN; a plant that rejects it
+    # never moves (speed 0), so only pruning keeps such a trial from winning.
+    assert cli.main(["tune", "q1", "--param", "plant.max_force:=100:1e6:log",
+                     "--objective", "phi1.speed_mean", "--trials", "8", "--seed", "2",
+                     "--workers", "2", "--duration", "1", "--out", str(out)]) == 0
+    study = pd.read_parquet(out / "study.parquet")
+    pruned = study[study["state"] == "PRUNED"]
+    complete = study[study["state"] == "COMPLETE"]
+    assert len(pruned) and len(complete)
+    assert set(pruned["status"]) == {"rejected"} and (pruned["rejected_commands"] > 0).all()
+    assert set(complete["status"]) == {"ok"} and (complete["rejected_commands"] == 0).all()
+    assert pruned["objective"].min() < complete["objective"].min()  # would have won
+    chosen = yaml.safe_load((out / "best.yaml").read_text())
+    limit = chosen["/**/plant"]["ros__parameters"]["max_force"]
+    assert limit in set(complete["plant.max_force"])
 
 
 def test_without_the_sweep_extra_the_commands_say_what_to_install(monkeypatch, tmp_path,

@@ -37,11 +37,25 @@ T = TypeVar("T")
 
 @dataclass
 class EngineResult:
-    """Wall time (s) of the closed loop itself, and why it stopped early (None: it ran the
-    whole duration)."""
+    """Wall time (s) of the closed loop itself, why it stopped early (None: it ran the
+    whole duration), how many force/torque commands the plant's gates rejected (each
+    replaced by its ``invalid_command`` policy) and the plant's reason for the first one
+    (with its time; None when the engine does not keep it)."""
 
     wall: float
     failure: str | None = None
+    rejected: int = 0
+    first_rejection: str | None = None
+
+    def rejection(self, policy: str) -> str | None:
+        """One line saying that the plant did not integrate what the controllers
+        commanded (None: it rejected nothing)."""
+        if self.rejected == 0:
+            return None
+        first = f" (first at {self.first_rejection})" if self.first_rejection else ""
+        replacement = "the last valid one" if policy == "hold" else "zero"
+        return (f"the plant rejected {self.rejected} commands{first} and integrated "
+                f"{replacement} instead (invalid_command {policy})")
 
 
 #: (set-up, bag directory, run record (the engine may complete it), progress, verbose).
@@ -124,13 +138,31 @@ def run_reference(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
     wall = time.monotonic() - start
     if len(run) == 0:
         raise CliError(failure or "the loop produced no samples")
+    rejected, first_rejection = _rejections(run, setup.loop.plant)
     progress.update(float(run.t[-1]), float(np.hypot(run.phi1[-1], run.phi2[-1])),
                     force=True)
     record["graph"] = "none"
     _bag_errors_as_cli_errors(lambda: write_run_bag(
         bag, run, setup.loop, run_record.to_custom_data(record), target_quaternion(setup),
         {run_record.RUN_INFO_KEY: run_record.to_mcap_metadata(record)}))
-    return EngineResult(wall, failure)
+    return EngineResult(wall, failure, rejected, first_rejection)
+
+
+def _rejections(run, plant) -> tuple[int, str | None]:
+    """(commands the gates of ``run_discrete`` rejected, the first one's reason with its
+    time): the samples it marked rejected, each command re-checked with the plant's own
+    ``validation.command_problem``."""
+    from trajstab_ros.core.validation import FORCE, TORQUE, command_problem
+
+    count, first = 0, None
+    for k in np.flatnonzero(run.command_rejected):
+        for kind, values, limit in ((FORCE, run.force[k], plant.max_force),
+                                    (TORQUE, run.torque[k], plant.max_torque)):
+            problem = command_problem(kind, values, limit)
+            if problem is not None:
+                count += 1
+                first = first or f"t = {float(run.t[k]):g} s: {problem}"
+    return count, first
 
 
 def run_ros(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
@@ -261,11 +293,11 @@ def _spin(graph, recorder, monitor, executor, progress: RunProgress,
     progress.update(seconds(plant.stamp_ns), monitor.path_error, force=True)
     if run.failure is not None or plant.exit_code != 0:  # the plant left its envelope
         failure = run.failure or f"the plant stopped at t = {seconds(plant.stamp_ns):.6g} s"
-        return EngineResult(run.wall_time, failure)
+        return EngineResult(run.wall_time, failure, plant.stats.invalid)
     if run.missing:
         raise CliError("the recording is incomplete: "
                        + ", ".join(f"{topic} lacks {n}" for topic, n in run.missing.items()))
-    return EngineResult(run.wall_time)
+    return EngineResult(run.wall_time, rejected=plant.stats.invalid)
 
 
 #: By the name of ``trajstab run --engine``.

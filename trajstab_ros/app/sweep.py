@@ -10,9 +10,11 @@ is one line and exit 2), an engine of ``app.engines`` writing its bag, the bag r
 and ``app.analysis.analyse``d — the same calls ``cli.cmd_run`` makes, minus the figures.
 The run is reduced to a row: the swept values, every per-segment metric
 (``<segment>.<metric>``, the fields of ``analysis.SegmentMetrics``), ``status`` (ok,
-diverged, error), ``reason``, wall times and ``key``, a hash of the run's full resolved
+diverged, rejected: the plant rejected commands, error), ``reason``,
+``rejected_commands``, wall times and ``key``, a hash of the run's full resolved
 parameter set (scenario, engine, every parameter of every node): a run already in the
-table (ok or diverged) is not run again when the sweep is re-run into the same directory.
+table (ok, diverged or rejected) is not run again when the sweep is re-run into the same
+directory.
 
 Output directory: ``sweep.parquet`` (or ``sweep.csv`` with ``--csv``), ``figures/*.png``
 (each metric against each swept parameter), ``bags/<key>/bag`` with ``--keep-bags``.
@@ -47,9 +49,11 @@ if TYPE_CHECKING:
 TABLE_STEM = "sweep"
 FIGURES_DIR = "figures"
 BAGS_DIR = "bags"
-#: Statuses of a row; a row with one of DONE is not run again.
-OK, DIVERGED, ERROR = "ok", "diverged", "error"
-DONE = (OK, DIVERGED)
+#: Statuses of a row; a row with one of DONE is not run again. REJECTED: the run went the
+#: whole duration but the plant rejected commands (beyond max_force/max_torque), so its
+#: metrics are not those of the controllers' law.
+OK, DIVERGED, REJECTED, ERROR = "ok", "diverged", "rejected", "error"
+DONE = (OK, DIVERGED, REJECTED)
 #: Per-segment fields of analysis.SegmentMetrics that are not metrics of the run.
 NOT_METRICS = ("name", "start", "end", "samples")
 
@@ -104,8 +108,9 @@ def _quiet_progress(duration: float):
     return RunProgress(duration, console=Console(file=open(os.devnull, "w"), quiet=True))
 
 
-def _run(spec: RunSpec, out: Path) -> tuple[dict[str, Any], str | None, float]:
-    """``trajstab run`` in ``out`` without the figures: (flat metrics, failure, loop wall)."""
+def _run(spec: RunSpec, out: Path) -> tuple[dict[str, Any], float]:
+    """``trajstab run`` in ``out`` without the figures: (the row's metrics, rejected
+    commands and, unless ok, status and reason; the loop's wall s)."""
     from trajstab_ros.app.analysis import analyse
     from trajstab_ros.app.engines import ENGINES
     from trajstab_ros.app.provenance import record_for
@@ -126,23 +131,27 @@ def _run(spec: RunSpec, out: Path) -> tuple[dict[str, Any], str | None, float]:
     failure = result.failure or divergence(run_bag.series, loop.plant.envelope)
     report = analyse(run_bag.series)
     segments = jsonable(report.to_dict())["segments"]
-    return flatten_metrics(segments), failure, result.wall
+    row = {**flatten_metrics(segments), "rejected_commands": result.rejected}
+    if failure is not None:  # a diverged run's reason is its divergence
+        row.update(status=DIVERGED, reason=failure)
+    elif result.rejected:
+        row.update(status=REJECTED, reason=result.rejection(loop.plant.invalid_command))
+    return row, result.wall
 
 
 def execute(spec: RunSpec) -> dict[str, Any]:
-    """One run as a row; never raises for a failed run (status error and its reason)."""
+    """One run as a row; never raises for a failed run (status error and its reason).
+    Status diverged: it left the envelope; rejected: the plant rejected commands."""
     started = time.perf_counter()
     row: dict[str, Any] = {"key": spec.key, "status": OK, "reason": None}
     loop_wall = math.nan
     try:
         if spec.keep_bag is not None:
-            metrics, failure, loop_wall = _run(spec, Path(spec.keep_bag))
+            outcome, loop_wall = _run(spec, Path(spec.keep_bag))
         else:
             with tempfile.TemporaryDirectory(prefix="trajstab-sweep-") as scratch:
-                metrics, failure, loop_wall = _run(spec, Path(scratch))
-        row.update(metrics)
-        if failure is not None:
-            row.update(status=DIVERGED, reason=failure)
+                outcome, loop_wall = _run(spec, Path(scratch))
+        row.update(outcome)
     except CliError as error:
         row.update(status=ERROR, reason=str(error))
     except Exception as error:  # a run's bug is a row, not a crashed sweep
