@@ -390,6 +390,29 @@ def test_trials_whose_commands_the_plant_rejects_are_pruned_and_never_chosen(tmp
     assert limit in set(complete["plant.max_force"])
 
 
+def test_a_tune_rerun_into_its_directory_goes_on_and_a_different_one_is_refused(
+        tmp_path, capsys):
+    out = tmp_path / "t"
+    tune = ["tune", "q1", "--param", "trajectory_manager.speed:=0.5:3", "--objective",
+            "phi1.path_error_mean", "--seed", "3", "--workers", "1", "--duration", "0.5",
+            "--out", str(out)]
+    assert cli.main([*tune, "--trials", "3"]) == 0
+    first = pd.read_parquet(out / "study.parquet")
+    assert cli.main([*tune, "--trials", "5"]) == 0
+    grown = pd.read_parquet(out / "study.parquet")
+    assert list(grown["trial"]) == [0, 1, 2, 3, 4]
+    # the earlier trials are the earlier rows, not run again (their wall times kept)
+    pd.testing.assert_frame_equal(grown.iloc[:3][first.columns], first)
+    capsys.readouterr()
+    assert cli.main([*tune, "--trials", "5"]) == 0  # all done: nothing runs
+    assert "0 now, 5 from" in capsys.readouterr().out
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "study.parquet"), grown)
+    other = [a if a != "phi1.path_error_mean" else "phi1.speed_mean" for a in tune]
+    assert cli.main([*other, "--trials", "5"]) == EXIT_USAGE
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "objective" in err and "another study" in err
+
+
 def test_without_the_sweep_extra_the_commands_say_what_to_install(monkeypatch, tmp_path,
                                                                   capsys):
     import importlib.util

@@ -246,6 +246,10 @@ class SweepProgress:
         if self.live:
             self._bar.start()
 
+    def set_total(self, total: int) -> None:
+        """Fewer to do than announced (done by an earlier run)."""
+        self._bar.update(self._task, total=total)
+
     def advance(self, status: str) -> None:
         self.counts[status] = self.counts.get(status, 0) + 1
         failed = ", ".join(f"{n} {s}" for s, n in self.counts.items() if s != OK)

@@ -20,6 +20,7 @@ metric); ``objective.png`` (objective by trial, best so far) and ``importance.pn
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -27,7 +28,7 @@ import sys
 import time
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -42,6 +43,9 @@ if TYPE_CHECKING:
 
 BEST_FILE = "best.yaml"
 STUDY_STEM = "study"
+#: Optuna's journal of the study in the output directory: a re-run goes on from it.
+JOURNAL_FILE = "study.journal"
+STUDY_NAME = "trajstab-tune"
 _CONSTRAINT = re.compile(r"^(?P<metric>[^<>=\s]+)\s*(?P<op><=|>=)\s*(?P<value>\S+)$")
 
 
@@ -114,6 +118,22 @@ class TunePlan:
     duration: float | None
     rate: float | None
 
+    def definition(self) -> dict[str, Any]:
+        """What makes two studies the same (JSON): a re-run into the same directory goes on
+        only with an equal one. The seed and the number of trials are not part of it."""
+        return {"scenario": self.scenario, "engine": self.engine,
+                "bounds": [asdict(b) for b in self.bounds], "objective": self.objective,
+                "direction": self.direction,
+                "constraints": [asdict(c) for c in self.constraints], "fixed": self.fixed,
+                "params_file": self.params_file, "duration": self.duration,
+                "rate": self.rate}
+
+    def spec(self, values: dict[str, Any]) -> sweep_.RunSpec:
+        """The run of a trial with these tuned values."""
+        setup = self.setup(values)
+        key = sweep_.run_key(setup.name, self.engine, setup.parameters)
+        return sweep_.RunSpec(key, setup.name, self.engine, setup.parameters)
+
     def setup(self, values: dict[str, Any]) -> RunSetup:
         texts = [f"{name}:={format_value(value)}" for name, value in values.items()]
         return build_setup(self.scenario, self.params_file, [*self.fixed, *texts],
@@ -161,13 +181,12 @@ def _suggest(trial: optuna.trial.Trial, bound: Bound) -> float | int:
     return trial.suggest_float(bound.name, bound.low, bound.high, log=bound.log)
 
 
-def tune(tune_plan: TunePlan, client, trials: int, seed: int | None,
-         progress: sweep_.SweepProgress | None = None
-         ) -> tuple[optuna.Study, list[dict[str, Any]], dict[int, sweep_.RunSpec]]:
-    """The study: ask, run on the cluster (as many trials at once as it has threads), tell
-    as each finishes; returns the study, a row per trial and each trial's run spec."""
+def open_study(tune_plan: TunePlan, journal: Path | None, seed: int | None
+               ) -> optuna.Study:
+    """The study, in memory (``journal`` None) or in Optuna's journal file ``journal``:
+    created there, or loaded when it holds the same study definition (usage error if it
+    holds another one)."""
     import optuna
-    from distributed import as_completed
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     constraints = tune_plan.constraints
@@ -177,10 +196,62 @@ def tune(tune_plan: TunePlan, client, trials: int, seed: int | None,
 
     sampler = optuna.samplers.TPESampler(
         seed=seed, constraints_func=constraints_func if constraints else None)
-    study = optuna.create_study(direction=tune_plan.direction, sampler=sampler)
+    storage = None
+    if journal is not None:
+        from optuna.storages import JournalStorage
+        from optuna.storages.journal import JournalFileBackend
+
+        storage = JournalStorage(JournalFileBackend(str(journal)))
+    study = optuna.create_study(storage=storage, study_name=STUDY_NAME, sampler=sampler,
+                                direction=tune_plan.direction, load_if_exists=True)
+    definition = json.loads(json.dumps(tune_plan.definition()))
+    held = study.user_attrs.get("definition")
+    if held is None:
+        study.set_user_attr("definition", definition)
+    elif held != definition:
+        changed = ", ".join(k for k in definition if held.get(k) != definition[k])
+        raise CliError(f"{journal} holds another study (its {changed} differ); give another "
+                       f"--out or delete {journal}", EXIT_USAGE)
+    return study
+
+
+def _finished(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
+    import optuna
+
+    done = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    return [t for t in study.get_trials(deepcopy=False) if t.state in done]
+
+
+def _requeue_unfinished(study: optuna.Study) -> int:
+    """Trials an interrupted earlier run left running: failed, their values queued again
+    (run first, so that the study is the one an uninterrupted run would have)."""
+    import optuna
+
+    stale = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
+    for trial in stale:
+        study._storage.set_trial_state_values(trial._trial_id,
+                                              optuna.trial.TrialState.FAIL)
+        study.enqueue_trial(trial.params, skip_if_exists=False)
+    return len(stale)
+
+
+def tune(tune_plan: TunePlan, client, trials: int, seed: int | None,
+         progress: sweep_.SweepProgress | None = None, journal: Path | None = None
+         ) -> tuple[optuna.Study, list[dict[str, Any]], int]:
+    """The study (``open_study``): ask, run on the cluster (as many trials at once as it
+    has threads), tell as each finishes, until ``trials`` are finished (those of an earlier
+    run into the same journal count and are not run again); returns the study, a row per
+    finished trial (trial order) and how many ran now."""
+    import optuna
+    from distributed import as_completed
+
+    study = open_study(tune_plan, journal, seed)
+    _requeue_unfinished(study)
+    todo = max(0, trials - len(_finished(study)))
+    if progress is not None:
+        progress.set_total(todo)
+    constraints = tune_plan.constraints
     running: dict[Any, tuple[optuna.trial.Trial, sweep_.RunSpec]] = {}
-    specs: dict[int, sweep_.RunSpec] = {}
-    rows: list[dict[str, Any]] = []
     queue = as_completed()
     asked = 0
 
@@ -188,17 +259,14 @@ def tune(tune_plan: TunePlan, client, trials: int, seed: int | None,
         nonlocal asked
         trial = study.ask()
         asked += 1
-        values = {bound.name: _suggest(trial, bound) for bound in tune_plan.bounds}
-        setup = tune_plan.setup(values)
-        key = sweep_.run_key(setup.name, tune_plan.engine, setup.parameters)
-        spec = sweep_.RunSpec(key, setup.name, tune_plan.engine, setup.parameters)
+        spec = tune_plan.spec({bound.name: _suggest(trial, bound)
+                               for bound in tune_plan.bounds})
         future = client.submit(sweep_.execute, spec, pure=False,
-                               key=f"trajstab-trial-{trial.number}-{key}")
+                               key=f"trajstab-trial-{trial.number}-{spec.key}")
         running[future] = (trial, spec)
-        specs[trial.number] = spec
         queue.add(future)
 
-    for _ in range(min(trials, sweep_.slots(client))):
+    for _ in range(min(todo, sweep_.slots(client))):
         submit()
     for future in queue:
         trial, spec = running.pop(future)
@@ -213,20 +281,18 @@ def tune(tune_plan: TunePlan, client, trials: int, seed: int | None,
         objective = math.nan if objective is None else float(objective)
         trial.set_user_attr("constraint", [c.violation(row) for c in constraints])
         trial.set_user_attr("status", row["status"])
+        trial.set_user_attr("row", {**row, "objective": objective})
         if row["status"] == sweep_.OK and math.isfinite(objective):
             study.tell(trial, objective)
-            state = "COMPLETE"
-        else:
+        else:  # diverged, rejected or failed: informs no model, never chosen
             study.tell(trial, state=optuna.trial.TrialState.PRUNED)
-            state = "PRUNED"
-        rows.append({"trial": trial.number, "state": state, **trial.params,
-                     "objective": objective, **row})
         if progress is not None:
             progress.advance(row["status"])
-        if asked < trials:
+        if asked < todo:
             submit()
-    rows.sort(key=lambda r: r["trial"])
-    return study, rows, specs
+    rows = [{"trial": t.number, "state": t.state.name, **t.params,
+             **t.user_attrs["row"]} for t in _finished(study)]
+    return study, sorted(rows, key=lambda r: r["trial"]), todo
 
 
 def best_trial(study: optuna.Study, constraints: Sequence[Constraint]
@@ -243,7 +309,7 @@ def best_trial(study: optuna.Study, constraints: Sequence[Constraint]
 
 
 def write_best(spec: sweep_.RunSpec, path: Path, trial: optuna.trial.FrozenTrial,
-               objective: str) -> Path:
+               objective: str) -> Path:  # spec: TunePlan.spec(trial.params)
     """The best trial's full parameter set as a ROS parameter file."""
     from trajstab_ros.core.scenarios import Scenario, params_yaml
 
@@ -333,6 +399,8 @@ def cmd_tune(args) -> int:
     out = Path(args.out) if args.out else Path("tunes") / Path(args.scenario).stem
     sweep_.prepare_directory(out)
     domains = sweep_.parse_domains(args.domains) if args.engine == "ros" else None
+    journal = out / JOURNAL_FILE
+    open_study(tune_plan, journal, args.seed)  # another study there: exit 2 before a cluster
     where = args.scheduler or f"a local cluster of {args.workers or os.cpu_count()} workers"
     started = time.monotonic()
     with sweep_.dask_client(args.workers, args.scheduler, domains) as client:
@@ -341,9 +409,10 @@ def cmd_tune(args) -> int:
               f"({sweep_.slots(client)} at once) -> {out}", file=sys.stderr)
         progress = sweep_.SweepProgress(args.trials, label="trials")
         try:
-            study, rows, specs = tune(tune_plan, client, args.trials, args.seed, progress)
+            study, rows, ran = tune(tune_plan, client, args.trials, args.seed, progress,
+                                    journal)
         except KeyboardInterrupt:
-            raise CliError("interrupted; the study is lost (nothing written)",
+            raise CliError(f"interrupted; {journal} holds the trials done (re-run to go on)",
                            EXIT_INTERRUPTED) from None
         finally:
             progress.done()
@@ -358,12 +427,14 @@ def cmd_tune(args) -> int:
     figures = make_figures(study, frame, tune_plan, out)
     best = best_trial(study, tune_plan.constraints)
     pruned = int((frame["state"] != "COMPLETE").sum())
-    print(f"{len(frame)} trials ({pruned} pruned) in {wall:.1f} s wall\nstudy: {table}\n"
+    print(f"{len(frame)} trials ({pruned} pruned; {ran} now, {len(frame) - ran} from "
+          f"{journal}) in {wall:.1f} s wall\nstudy: {table}\n"
           f"figures: {', '.join(str(f) for f in figures)}")
     if best is None:
         raise CliError("no trial completed within the constraints; no parameter file "
                        "written")
-    path = write_best(specs[best.number], out / BEST_FILE, best, tune_plan.objective)
+    path = write_best(tune_plan.spec(best.params), out / BEST_FILE, best,
+                      tune_plan.objective)
     chosen = ", ".join(f"{k} = {v:.6g}" for k, v in best.params.items())
     print(f"best: trial {best.number}, {tune_plan.objective} = {best.value:.6g} with "
           f"{chosen}\nparameters: {path} (trajstab run {path})")
