@@ -295,6 +295,7 @@ def cmd_bench(bench_args: Sequence[str]) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from trajstab_ros.app.engines import ENGINES
+    from trajstab_ros.app.overrides import add_scenario_argument
     from trajstab_ros.core.scenarios import SCENARIOS
 
     parser = _Parser(prog=PROGRAM, description=(
@@ -352,8 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
             "and whether the start and every switch lie inside the stable region."),
         epilog="Examples: trajstab analyze q1 | trajstab analyze q1 -p plant.dt:=0.002 | "
                "trajstab analyze q2 --json --out runs/q2_analysis")
-    analyze.add_argument("scenario", metavar="SCENARIO",
-                         help=f"one of {', '.join(SCENARIOS)} or a parameter file (.yaml)")
+    add_scenario_argument(analyze)
     analyze.add_argument("--params", metavar="FILE",
                          help="a ROS parameter file merged over the scenario")
     analyze.add_argument("-p", dest="parameter", action="append",

@@ -32,6 +32,14 @@ class RunSetup:
     loop: LoopConfig
 
 
+def add_scenario_argument(parser) -> None:
+    """The SCENARIO positional of ``analyze``, ``sweep`` and ``tune`` (argparse)."""
+    from trajstab_ros.core.scenarios import SCENARIOS
+
+    parser.add_argument("scenario", metavar="SCENARIO",
+                        help=f"one of {', '.join(SCENARIOS)} or a parameter file (.yaml)")
+
+
 def load_scenario(scenario: str) -> tuple[str, Parameters]:
     """(name, parameters) of a preset or of a ROS parameter file. Usage error if neither."""
     from trajstab_ros.core import scenarios

@@ -33,13 +33,18 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from trajstab_ros.app.errors import EXIT_INTERRUPTED, EXIT_USAGE, CliError
-from trajstab_ros.app.overrides import Parameters, RunSetup, build_setup
+from trajstab_ros.app.overrides import (
+    Parameters,
+    RunSetup,
+    add_scenario_argument,
+    build_setup,
+)
 from trajstab_ros.app.sweep_spec import Axis, design, overrides_for, parse_axis
 
 if TYPE_CHECKING:
@@ -446,6 +451,17 @@ def _log_scale(values) -> bool:
     return len(finite) > 1 and bool(np.all(finite > 0)) and finite.max() > 100 * finite.min()
 
 
+def save_figure(fig, path: Path, written: list[Path]) -> None:
+    """Lay out, write ``path`` (PNG, 90 dpi), close ``fig`` and add ``path`` to
+    ``written`` (the figures of sweep and tune)."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    written.append(path)
+
+
 def make_figures(plan_: Sweep, frame: pd.DataFrame, directory: Path) -> list[Path]:
     """Each metric against each swept parameter (PNG): a line per value of a second grid
     parameter (other grid parameters averaged), points for a random design, plus a heat
@@ -492,11 +508,7 @@ def make_figures(plan_: Sweep, frame: pd.DataFrame, directory: Path) -> list[Pat
             ax.set_ylabel(metric)
             ax.grid(True, alpha=0.3)
         fig.suptitle(f"{plan_.scenario} ({plan_.engine}): {metric}, {len(ok)} runs ok")
-        fig.tight_layout()
-        path = directory / f"{_safe(metric)}.png"
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
-        written.append(path)
+        save_figure(fig, directory / f"{_safe(metric)}.png", written)
         if len(grid) == 2 and not random_design:
             pivot = ok.pivot_table(index=grid[1].name, columns=grid[0].name, values=metric,
                                    aggfunc="mean")
@@ -509,11 +521,7 @@ def make_figures(plan_: Sweep, frame: pd.DataFrame, directory: Path) -> list[Pat
             ax.set_ylabel(grid[1].name)
             fig.colorbar(image, ax=ax, label=metric)
             ax.set_title(f"{plan_.scenario}: {metric}")
-            fig.tight_layout()
-            path = directory / f"{_safe(metric)}.heatmap.png"
-            fig.savefig(path, dpi=90)
-            plt.close(fig)
-            written.append(path)
+            save_figure(fig, directory / f"{_safe(metric)}.heatmap.png", written)
     return written
 
 
@@ -550,21 +558,33 @@ def require_extra(command: str) -> None:
                            "installed): pip install 'trajstab_ros[sweep]'", EXIT_USAGE)
 
 
+def check_command(args, command: str, root: str) -> Path:
+    """What ``sweep`` and ``tune`` check first, before their plan: the extra installed and
+    ``--workers``; returns the output directory (``--out``, default ROOT/SCENARIO)."""
+    require_extra(command)
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers {args.workers}: must be >= 1", EXIT_USAGE)
+    return Path(args.out) if args.out else Path(root) / Path(args.scenario).stem
+
+
+def cluster_options(args, out: Path) -> tuple[tuple[int, int] | None, str]:
+    """Once the plan is valid: ``out`` created, the workers' ROS domains (engine ros, else
+    None) and where the runs go (for the first line printed)."""
+    domains = parse_domains(args.domains) if args.engine == "ros" else None
+    prepare_directory(out)
+    where = args.scheduler or f"a local cluster of {args.workers or os.cpu_count()} workers"
+    return domains, where
+
+
 def cmd_sweep(args) -> int:
     """``trajstab sweep``: plan (validated), run on the cluster, table, figures, summary."""
     from trajstab_ros.app.console import text_table
 
-    require_extra("sweep")
-
-    if args.workers is not None and args.workers < 1:
-        raise CliError(f"--workers {args.workers}: must be >= 1", EXIT_USAGE)
-    out = Path(args.out) if args.out else Path("sweeps") / Path(args.scenario).stem
+    out = check_command(args, "sweep", "sweeps")
     keep = out / BAGS_DIR if args.keep_bags else None
     plan_ = plan(args.scenario, args.parameter, args.engine, args.samples, args.seed,
                  args.params, (), args.duration, args.rate, keep)
-    domains = parse_domains(args.domains) if args.engine == "ros" else None
-    prepare_directory(out)
-    where = args.scheduler or f"a local cluster of {args.workers or os.cpu_count()} workers"
+    domains, where = cluster_options(args, out)
     started = time.monotonic()
     with dask_client(args.workers, args.scheduler, domains) as client:
         print(f"trajstab sweep {plan_.scenario}: {len(plan_.specs)} runs "
@@ -614,8 +634,6 @@ def add_run_options(parser, engine_default: str = "reference") -> None:
 
 def add_parser(sub) -> None:
     """The ``sweep`` subcommand on ``cli``'s subparsers."""
-    from trajstab_ros.core.scenarios import SCENARIOS
-
     parser = sub.add_parser(
         "sweep", help="many runs over a grid or random design of parameters (Dask)",
         description=(
@@ -627,8 +645,7 @@ def add_parser(sub) -> None:
         epilog="SPEC: 1,2,5 | linspace(a,b,n) | logspace(a,b,n) | uniform(a,b). Example: "
                "trajstab sweep q1 -p trajectory_manager.speed:=linspace(0.5,5,10) "
                "--duration 100")
-    parser.add_argument("scenario", metavar="SCENARIO",
-                        help=f"one of {', '.join(SCENARIOS)} or a parameter file (.yaml)")
+    add_scenario_argument(parser)
     parser.add_argument("-p", dest="parameter", action="append", metavar="NODE.NAME:=SPEC",
                         help="a swept parameter (repeatable; NODE.NAME[i] for an element "
                              "of an array)")

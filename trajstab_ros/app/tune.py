@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import sys
 import time
@@ -34,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 from trajstab_ros.app import sweep as sweep_
 from trajstab_ros.app.errors import EXIT_INTERRUPTED, EXIT_USAGE, CliError
-from trajstab_ros.app.overrides import RunSetup, build_setup
+from trajstab_ros.app.overrides import RunSetup, add_scenario_argument, build_setup
 from trajstab_ros.app.sweep_spec import Bound, format_value, parse_bound
 
 if TYPE_CHECKING:
@@ -362,11 +361,7 @@ def make_figures(study: optuna.Study, frame: pd.DataFrame, tune_plan: TunePlan,
                  f"{tune_plan.objective}")
     ax.grid(True, alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    path = directory / "objective.png"
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    written.append(path)
+    sweep_.save_figure(fig, directory / "objective.png", written)
     fig, ax = plt.subplots(figsize=(7.5, 1.8 + 0.6 * len(tune_plan.bounds)))
     try:
         with warnings.catch_warnings():  # few complete trials: optuna says so, the plot too
@@ -380,11 +375,7 @@ def make_figures(study: optuna.Study, frame: pd.DataFrame, tune_plan: TunePlan,
     ax.set_xlabel("importance (fANOVA: share of the objective's variance)")
     ax.set_xlim(0.0, 1.0)
     ax.set_title(f"{tune_plan.scenario}: {tune_plan.objective}")
-    fig.tight_layout()
-    path = directory / "importance.png"
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    written.append(path)
+    sweep_.save_figure(fig, directory / "importance.png", written)
     return written
 
 
@@ -392,16 +383,11 @@ def cmd_tune(args) -> int:
     """``trajstab tune``: plan (validated), the study on the cluster, the outputs."""
     import pandas as pd
 
-    sweep_.require_extra("tune")
-    if args.workers is not None and args.workers < 1:
-        raise CliError(f"--workers {args.workers}: must be >= 1", EXIT_USAGE)
+    out = sweep_.check_command(args, "tune", "tunes")
     tune_plan = plan(args)
-    out = Path(args.out) if args.out else Path("tunes") / Path(args.scenario).stem
-    sweep_.prepare_directory(out)
-    domains = sweep_.parse_domains(args.domains) if args.engine == "ros" else None
+    domains, where = sweep_.cluster_options(args, out)
     journal = out / JOURNAL_FILE
     open_study(tune_plan, journal, args.seed)  # another study there: exit 2 before a cluster
-    where = args.scheduler or f"a local cluster of {args.workers or os.cpu_count()} workers"
     started = time.monotonic()
     with sweep_.dask_client(args.workers, args.scheduler, domains) as client:
         print(f"trajstab tune {tune_plan.scenario}: {args.trials} trials, {tune_plan.direction}"
@@ -443,8 +429,6 @@ def cmd_tune(args) -> int:
 
 def add_parser(sub) -> None:
     """The ``tune`` subcommand on ``cli``'s subparsers."""
-    from trajstab_ros.core.scenarios import SCENARIOS
-
     parser = sub.add_parser(
         "tune", help="tune parameters with Optuna (TPE), trials on Dask",
         description=(
@@ -455,8 +439,7 @@ def add_parser(sub) -> None:
             "DIR/study.parquet, DIR/objective.png and DIR/importance.png."),
         epilog="Example: trajstab tune q3 --param attitude_controller.k_w:=0.5:30 --param "
                "attitude_controller.k_omega:=1:100:log --objective curve.attitude_error_final")
-    parser.add_argument("scenario", metavar="SCENARIO",
-                        help=f"one of {', '.join(SCENARIOS)} or a parameter file (.yaml)")
+    add_scenario_argument(parser)
     parser.add_argument("--param", action="append", metavar="NODE.NAME:=LOW:HIGH[:log]",
                         help="a tuned parameter and its range (repeatable)")
     parser.add_argument("--objective", required=True, metavar="METRIC",
