@@ -268,6 +268,20 @@ def test_sweep_and_tune_connect_to_a_cluster_by_address(cluster, tmp_path, capsy
     assert (tmp_path / "t" / "best.yaml").is_file()
 
 
+def test_the_local_cluster_s_workers_keep_glibc_s_own_trim_threshold(monkeypatch):
+    """The nanny's MALLOC_TRIM_THRESHOLD_=65536 doubled a run's page faults in a worker
+    (README "Scale"); the cluster sweep starts leaves it out. (A nanny started earlier in
+    this process leaves it in os.environ, where a later worker would inherit it.)"""
+    from trajstab_ros.app import sweep
+
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    with sweep.dask_client(1, None) as client:
+        seen = client.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_", "unset"))
+        threads = client.run(lambda: os.environ.get("OMP_NUM_THREADS"))
+    assert list(seen.values()) == ["unset"]
+    assert list(threads.values()) == ["1"]  # the nanny's other settings stay
+
+
 def test_an_unreachable_scheduler_is_one_line_and_exit_1(tmp_path, capsys):
     import socket
 
@@ -352,42 +366,30 @@ def test_the_tuned_file_is_what_launch_gives_every_node(q3_tune):
     assert tuned == preset
 
 
-def test_diverged_trials_are_pruned_and_never_chosen(tmp_path):
+# Minimising q1's mean speed, a trial whose run never got going looks best, so only pruning
+# keeps it out: q1 reaches ≈ 0.28 m/s, so speed envelopes below that diverge; its first
+# force is ≈ 1.2 kN, so a plant with a lower max_force rejects it and never moves.
+@pytest.mark.parametrize("parameter, bounds, status", [
+    ("plant.envelope_speed", "0.01:1000:log", "diverged"),
+    ("plant.max_force", "100:1e6:log", "rejected"),
+])
+def test_failed_trials_are_pruned_and_never_chosen(parameter, bounds, status, tmp_path):
     out = tmp_path / "t"
-    # Minimising the mean speed: a run stopped early by a tight speed envelope looks best,
-    # so only pruning keeps it out. q1 reaches ≈ 0.28 m/s; envelopes below that diverge.
-    assert cli.main(["tune", "q1", "--param", "plant.envelope_speed:=0.01:1000:log",
+    assert cli.main(["tune", "q1", "--param", f"{parameter}:={bounds}",
                      "--objective", "phi1.speed_mean", "--trials", "8", "--seed", "2",
                      "--workers", "2", "--duration", "1", "--out", str(out)]) == 0
     study = pd.read_parquet(out / "study.parquet")
     pruned = study[study["state"] == "PRUNED"]
     complete = study[study["state"] == "COMPLETE"]
     assert len(pruned) and len(complete)
-    assert set(pruned["status"]) == {"diverged"}
-    assert set(complete["status"]) == {"ok"}
-    assert pruned["objective"].min() < complete["objective"].min()  # would have won
-    chosen = yaml.safe_load((out / "best.yaml").read_text())
-    envelope = chosen["/**/plant"]["ros__parameters"]["envelope_speed"]
-    assert envelope in set(complete["plant.envelope_speed"])
-
-
-def test_trials_whose_commands_the_plant_rejects_are_pruned_and_never_chosen(tmp_path):
-    out = tmp_path / "t"
-    # Minimising the mean speed: q1's first force is ≈ 1.2 kN; a plant that rejects it
-    # never moves (speed 0), so only pruning keeps such a trial from winning.
-    assert cli.main(["tune", "q1", "--param", "plant.max_force:=100:1e6:log",
-                     "--objective", "phi1.speed_mean", "--trials", "8", "--seed", "2",
-                     "--workers", "2", "--duration", "1", "--out", str(out)]) == 0
-    study = pd.read_parquet(out / "study.parquet")
-    pruned = study[study["state"] == "PRUNED"]
-    complete = study[study["state"] == "COMPLETE"]
-    assert len(pruned) and len(complete)
-    assert set(pruned["status"]) == {"rejected"} and (pruned["rejected_commands"] > 0).all()
+    assert set(pruned["status"]) == {status}
     assert set(complete["status"]) == {"ok"} and (complete["rejected_commands"] == 0).all()
+    if status == "rejected":
+        assert (pruned["rejected_commands"] > 0).all()
     assert pruned["objective"].min() < complete["objective"].min()  # would have won
     chosen = yaml.safe_load((out / "best.yaml").read_text())
-    limit = chosen["/**/plant"]["ros__parameters"]["max_force"]
-    assert limit in set(complete["plant.max_force"])
+    node, _, name = parameter.partition(".")
+    assert chosen[f"/**/{node}"]["ros__parameters"][name] in set(complete[parameter])
 
 
 def test_a_tune_rerun_into_its_directory_goes_on_and_a_different_one_is_refused(

@@ -11,10 +11,10 @@ and ``app.analysis.analyse``d — the same calls ``cli.cmd_run`` makes, minus th
 The run is reduced to a row: the swept values, every per-segment metric
 (``<segment>.<metric>``, the fields of ``analysis.SegmentMetrics``), ``status`` (ok,
 diverged, rejected: the plant rejected commands, error), ``reason``,
-``rejected_commands``, wall times and ``key``, a hash of the run's full resolved
-parameter set (scenario, engine, every parameter of every node): a run already in the
-table (ok, diverged or rejected) is not run again when the sweep is re-run into the same
-directory.
+``rejected_commands``, wall times, ``cpu_time`` (the run's thread) and ``key``, a hash
+of the run's full resolved parameter set (scenario, engine, every parameter of every
+node): a run already in the table (ok, diverged or rejected) is not run again when the
+sweep is re-run into the same directory.
 
 Output directory: ``sweep.parquet`` (or ``sweep.csv`` with ``--csv``), ``figures/*.png``
 (each metric against each swept parameter), ``bags/<key>/bag`` with ``--keep-bags``.
@@ -147,7 +147,7 @@ def _run(spec: RunSpec, out: Path) -> tuple[dict[str, Any], float]:
 def execute(spec: RunSpec) -> dict[str, Any]:
     """One run as a row; never raises for a failed run (status error and its reason).
     Status diverged: it left the envelope; rejected: the plant rejected commands."""
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.thread_time()
     row: dict[str, Any] = {"key": spec.key, "status": OK, "reason": None}
     loop_wall = math.nan
     try:
@@ -162,6 +162,7 @@ def execute(spec: RunSpec) -> dict[str, Any]:
     except Exception as error:  # a run's bug is a row, not a crashed sweep
         row.update(status=ERROR, reason=f"{type(error).__name__}: {error}")
     row["wall_time"] = time.perf_counter() - started
+    row["cpu_time"] = time.thread_time() - cpu  # this thread's: a busy machine's wait not in it
     row["loop_wall_time"] = loop_wall
     return row
 
@@ -179,38 +180,46 @@ def default_domains() -> tuple[int, int]:
     return first, min(20, 232 - first + 1)
 
 
+#: Dask settings of the workers of the LocalCluster ``dask_client`` starts (README "Sweeps
+#: and tuning" gives them for a ``--scheduler`` cluster). The nanny's default
+#: MALLOC_TRIM_THRESHOLD_=65536 makes glibc hand freed memory back to the OS at once and
+#: fault it in again: a run in a worker took twice the page faults of a bare process and
+#: ~4 % more CPU (interleaved runs, README); unset, the worker's glibc keeps its default.
+WORKER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+
+
 @contextmanager
 def dask_client(workers: int | None, scheduler: str | None,
                 domains: tuple[int, int] | None = None) -> Iterator[Client]:
     """A Dask client: on ``scheduler`` (an existing cluster) or on a new LocalCluster of
     ``workers`` processes (default: the core count), one thread each. With ``domains``
     (first, count) every worker takes a ROS domain of its own (``sweep_worker.RosDomainPlugin``)."""
+    import dask
     from distributed import Client, LocalCluster
 
-    cluster = None
-    if scheduler is not None:
-        try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as error:
-            reason = (str(error).splitlines() or [type(error).__name__])[0]
-            raise CliError(f"--scheduler {scheduler}: cannot connect: {reason}") from None
-    else:
-        if workers is not None and workers < 1:
-            raise CliError(f"--workers {workers}: must be >= 1", EXIT_USAGE)
-        n = workers or os.cpu_count() or 1
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.ERROR)
-        client = Client(cluster)
-    try:
+    with ExitStack() as stack:
+        if scheduler is not None:
+            try:
+                client = Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError) as error:
+                reason = (str(error).splitlines() or [type(error).__name__])[0]
+                raise CliError(f"--scheduler {scheduler}: cannot connect: {reason}") from None
+        else:
+            if workers is not None and workers < 1:
+                raise CliError(f"--workers {workers}: must be >= 1", EXIT_USAGE)
+            n = workers or os.cpu_count() or 1
+            # Held until the cluster is closed (the scheduler reads the config as it runs).
+            stack.enter_context(dask.config.set(WORKER_CONFIG))
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                silence_logs=logging.ERROR))
+            client = Client(cluster)
+        stack.callback(client.close)
         if domains is not None:
             from trajstab_ros.app.sweep_worker import RosDomainPlugin
 
             client.register_plugin(RosDomainPlugin(*domains))
         yield client
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
 
 
 def slots(client: Client) -> int:
@@ -392,7 +401,7 @@ def sweep(plan_: Sweep, client: Client, out: Path, csv: bool = False,
             todo.setdefault(spec.key, spec)  # a design point twice: one run
     values = {spec.key: point for spec, point in zip(plan_.specs, plan_.points, strict=True)}
     columns = ["key", "status", "reason", *(a.name for a in plan_.axes), "wall_time",
-               "loop_wall_time"]
+               "cpu_time", "loop_wall_time"]
     progress = SweepProgress(len(todo)) if show_progress else None
     order = {spec.key: i for i, spec in reversed(list(enumerate(plan_.specs)))}
     last_save = time.monotonic()

@@ -165,7 +165,7 @@ def study_q3(out: Path, figures: Path, workers: int | None) -> dict:
             "--param", "attitude_controller.k_omega:=1:1000:log",
             "--objective", "curve.attitude_error_final", "--trials", str(Q3_TRIALS),
             "--seed", "1", "--out", str(directory)]
-    if not (directory / "study.parquet").exists():  # a study is not resumable: keep it
+    if not (directory / "study.parquet").exists():  # done (an older one has no journal)
         _cli(argv + (["--workers", str(workers)] if workers else []))
     study = pd.read_parquet(directory / "study.parquet")
     _redraw_tune_figures(study, argv, figures)
