@@ -43,9 +43,10 @@ ROSDEP_KEYS = {
 # zstandard and lz4 (MCAP chunk compression) come with `pip install mcap`.
 PIP_ONLY = {"mcap", "zstandard", "lz4"}
 #: Imports of optional features, from pip, by the setup.py extra that installs them
-#: (`trajstab sweep` / `tune`: dask.distributed, optuna, pandas; the live view: foxglove-sdk;
-#: its bench viewer: websockets).
-EXTRA_ONLY = {"distributed": ("sweep", "dask"), "optuna": ("sweep", "optuna"),
+#: (`trajstab sweep` / `tune`: dask.distributed and dask's config, optuna, pandas; the live
+#: view: foxglove-sdk; its bench viewer: websockets).
+EXTRA_ONLY = {"distributed": ("sweep", "dask"), "dask": ("sweep", "dask"),
+              "optuna": ("sweep", "optuna"),
               "pandas": ("sweep", "pandas"), "foxglove": ("live", "foxglove-sdk"),
               "websockets": ("live", "websockets")}
 

@@ -394,15 +394,25 @@ def test_failed_trials_are_pruned_and_never_chosen(parameter, bounds, status, tm
 
 def test_a_tune_rerun_into_its_directory_goes_on_and_a_different_one_is_refused(
         tmp_path, capsys):
+    import optuna
+    from optuna.distributions import FloatDistribution
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
     out = tmp_path / "t"
     tune = ["tune", "q1", "--param", "trajectory_manager.speed:=0.5:3", "--objective",
             "phi1.path_error_mean", "--seed", "3", "--workers", "1", "--duration", "0.5",
             "--out", str(out)]
     assert cli.main([*tune, "--trials", "3"]) == 0
     first = pd.read_parquet(out / "study.parquet")
+    # a trial an interrupt left running (asked, never told) is run again, with its values
+    journal = JournalStorage(JournalFileBackend(str(out / "study.journal")))
+    study = optuna.load_study(study_name="trajstab-tune", storage=journal)
+    left = study.ask({"trajectory_manager.speed": FloatDistribution(0.5, 3.0)})
     assert cli.main([*tune, "--trials", "5"]) == 0
     grown = pd.read_parquet(out / "study.parquet")
-    assert list(grown["trial"]) == [0, 1, 2, 3, 4]
+    assert list(grown["trial"]) == [0, 1, 2, 4, 5]  # 3 was the interrupted one
+    assert grown.iloc[3]["trajectory_manager.speed"] == left.params["trajectory_manager.speed"]
     # the earlier trials are the earlier rows, not run again (their wall times kept)
     pd.testing.assert_frame_equal(grown.iloc[:3][first.columns], first)
     capsys.readouterr()
