@@ -5,8 +5,9 @@ same Dask cluster as ``trajstab sweep``, each trial a full run (``sweep.execute`
         --param attitude_controller.k_omega:=1:100:log --objective curve.attitude_error_final
 
 The objective and the constraints are metric columns of a sweep's table
-(``<segment>.<metric>``). A trial whose run diverged or failed, or whose objective is not a
-finite number, is told to the study as PRUNED: it informs no model and is never chosen.
+(``<segment>.<metric>``). A trial whose run diverged, was rejected (the plant rejected
+commands) or failed, or whose objective is not a finite number, is told to the study as
+PRUNED: it informs no model and is never chosen.
 ``--constraint METRIC<=VALUE`` (or ``>=``) goes to the TPE sampler's ``constraints_func``
 and the best trial is the best feasible one.
 
@@ -16,7 +17,8 @@ trial's run (what ``build_setup`` resolved, the duration included), so that
 and ``ros2 run trajstab_ros <node> --ros-args --params-file ...`` run it unchanged;
 ``study.parquet`` (or .csv; a row per trial: number, state, parameters, objective, every
 metric); ``objective.png`` (objective by trial, best so far) and ``importance.png``
-(Optuna's fANOVA parameter importance).
+(Optuna's fANOVA parameter importance); ``study.journal``, the study itself (Optuna's
+journal, with its definition): re-running the same tune into DIR goes on from it.
 """
 from __future__ import annotations
 
@@ -208,9 +210,10 @@ def open_study(tune_plan: TunePlan, journal: Path | None, seed: int | None
     if held is None:
         study.set_user_attr("definition", definition)
     elif held != definition:
-        changed = ", ".join(k for k in definition if held.get(k) != definition[k])
-        raise CliError(f"{journal} holds another study (its {changed} differ); give another "
-                       f"--out or delete {journal}", EXIT_USAGE)
+        changed = [k for k in definition if held.get(k) != definition[k]]
+        raise CliError(f"{journal} holds another study (its {', '.join(changed)} "
+                       f"{'differs' if len(changed) == 1 else 'differ'}); give another --out "
+                       f"or delete {journal}", EXIT_USAGE)
     return study
 
 
