@@ -191,6 +191,21 @@ def test_a_diverged_run_is_a_row_with_its_reason_and_the_sweep_goes_on(tmp_path)
     assert table.loc[1000.0, "status"] == "ok"
 
 
+def test_a_run_whose_commands_the_plant_rejects_is_not_ok():
+    """q3's first torque is ≈ 10 N·m: with max_torque 1e-9 the plant rejects every torque
+    (holding no valid one, it integrates zero), so the attitude never converges."""
+    from trajstab_ros.app import sweep
+
+    plan = sweep.plan("q3", ["plant.max_torque:=1e-9,1e4"], "reference", None, None,
+                      duration=float(SHORT))
+    rejected, accepted = (sweep.execute(spec) for spec in plan.specs)
+    assert rejected["status"] == "rejected"
+    assert "rejected" in rejected["reason"] and "max_torque" in rejected["reason"]
+    assert rejected["rejected_commands"] == rejected["curve.samples"]  # every sample's
+    assert accepted["status"] == "ok" and accepted["rejected_commands"] == 0
+    assert accepted["curve.attitude_error_final"] < rejected["curve.attitude_error_final"]
+
+
 def test_a_random_design_runs_its_draws_and_keeps_their_bags(tmp_path):
     from trajstab_ros.app.runbag import read_run_bag
 
@@ -251,6 +266,20 @@ def test_sweep_and_tune_connect_to_a_cluster_by_address(cluster, tmp_path, capsy
                      "curve.speed_error_mean", "--trials", "3", "--scheduler", address,
                      "--duration", "0.5", "--out", str(tmp_path / "t")]) == 0
     assert (tmp_path / "t" / "best.yaml").is_file()
+
+
+def test_the_local_cluster_s_workers_keep_glibc_s_own_trim_threshold(monkeypatch):
+    """The nanny's MALLOC_TRIM_THRESHOLD_=65536 doubled a run's page faults in a worker
+    (README "Scale"); the cluster sweep starts leaves it out. (A nanny started earlier in
+    this process leaves it in os.environ, where a later worker would inherit it.)"""
+    from trajstab_ros.app import sweep
+
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    with sweep.dask_client(1, None) as client:
+        seen = client.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_", "unset"))
+        threads = client.run(lambda: os.environ.get("OMP_NUM_THREADS"))
+    assert list(seen.values()) == ["unset"]
+    assert list(threads.values()) == ["1"]  # the nanny's other settings stay
 
 
 def test_an_unreachable_scheduler_is_one_line_and_exit_1(tmp_path, capsys):
@@ -337,23 +366,63 @@ def test_the_tuned_file_is_what_launch_gives_every_node(q3_tune):
     assert tuned == preset
 
 
-def test_diverged_trials_are_pruned_and_never_chosen(tmp_path):
+# Minimising q1's mean speed, a trial whose run never got going looks best, so only pruning
+# keeps it out: q1 reaches ≈ 0.28 m/s, so speed envelopes below that diverge; its first
+# force is ≈ 1.2 kN, so a plant with a lower max_force rejects it and never moves.
+@pytest.mark.parametrize("parameter, bounds, status", [
+    ("plant.envelope_speed", "0.01:1000:log", "diverged"),
+    ("plant.max_force", "100:1e6:log", "rejected"),
+])
+def test_failed_trials_are_pruned_and_never_chosen(parameter, bounds, status, tmp_path):
     out = tmp_path / "t"
-    # Minimising the mean speed: a run stopped early by a tight speed envelope looks best,
-    # so only pruning keeps it out. q1 reaches ≈ 0.28 m/s; envelopes below that diverge.
-    assert cli.main(["tune", "q1", "--param", "plant.envelope_speed:=0.01:1000:log",
+    assert cli.main(["tune", "q1", "--param", f"{parameter}:={bounds}",
                      "--objective", "phi1.speed_mean", "--trials", "8", "--seed", "2",
                      "--workers", "2", "--duration", "1", "--out", str(out)]) == 0
     study = pd.read_parquet(out / "study.parquet")
     pruned = study[study["state"] == "PRUNED"]
     complete = study[study["state"] == "COMPLETE"]
     assert len(pruned) and len(complete)
-    assert set(pruned["status"]) == {"diverged"}
-    assert set(complete["status"]) == {"ok"}
+    assert set(pruned["status"]) == {status}
+    assert set(complete["status"]) == {"ok"} and (complete["rejected_commands"] == 0).all()
+    if status == "rejected":
+        assert (pruned["rejected_commands"] > 0).all()
     assert pruned["objective"].min() < complete["objective"].min()  # would have won
     chosen = yaml.safe_load((out / "best.yaml").read_text())
-    envelope = chosen["/**/plant"]["ros__parameters"]["envelope_speed"]
-    assert envelope in set(complete["plant.envelope_speed"])
+    node, _, name = parameter.partition(".")
+    assert chosen[f"/**/{node}"]["ros__parameters"][name] in set(complete[parameter])
+
+
+def test_a_tune_rerun_into_its_directory_goes_on_and_a_different_one_is_refused(
+        tmp_path, capsys):
+    import optuna
+    from optuna.distributions import FloatDistribution
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    out = tmp_path / "t"
+    tune = ["tune", "q1", "--param", "trajectory_manager.speed:=0.5:3", "--objective",
+            "phi1.path_error_mean", "--seed", "3", "--workers", "1", "--duration", "0.5",
+            "--out", str(out)]
+    assert cli.main([*tune, "--trials", "3"]) == 0
+    first = pd.read_parquet(out / "study.parquet")
+    # a trial an interrupt left running (asked, never told) is run again, with its values
+    journal = JournalStorage(JournalFileBackend(str(out / "study.journal")))
+    study = optuna.load_study(study_name="trajstab-tune", storage=journal)
+    left = study.ask({"trajectory_manager.speed": FloatDistribution(0.5, 3.0)})
+    assert cli.main([*tune, "--trials", "5"]) == 0
+    grown = pd.read_parquet(out / "study.parquet")
+    assert list(grown["trial"]) == [0, 1, 2, 4, 5]  # 3 was the interrupted one
+    assert grown.iloc[3]["trajectory_manager.speed"] == left.params["trajectory_manager.speed"]
+    # the earlier trials are the earlier rows, not run again (their wall times kept)
+    pd.testing.assert_frame_equal(grown.iloc[:3][first.columns], first)
+    capsys.readouterr()
+    assert cli.main([*tune, "--trials", "5"]) == 0  # all done: nothing runs
+    assert "0 now, 5 from" in capsys.readouterr().out
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "study.parquet"), grown)
+    other = [a if a != "phi1.path_error_mean" else "phi1.speed_mean" for a in tune]
+    assert cli.main([*other, "--trials", "5"]) == EXIT_USAGE
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "objective" in err and "another study" in err
 
 
 def test_without_the_sweep_extra_the_commands_say_what_to_install(monkeypatch, tmp_path,

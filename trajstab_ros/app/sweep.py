@@ -10,9 +10,11 @@ is one line and exit 2), an engine of ``app.engines`` writing its bag, the bag r
 and ``app.analysis.analyse``d — the same calls ``cli.cmd_run`` makes, minus the figures.
 The run is reduced to a row: the swept values, every per-segment metric
 (``<segment>.<metric>``, the fields of ``analysis.SegmentMetrics``), ``status`` (ok,
-diverged, error), ``reason``, wall times and ``key``, a hash of the run's full resolved
-parameter set (scenario, engine, every parameter of every node): a run already in the
-table (ok or diverged) is not run again when the sweep is re-run into the same directory.
+diverged, rejected: the plant rejected commands, error), ``reason``,
+``rejected_commands``, wall times, ``cpu_time`` (the run's thread) and ``key``, a hash
+of the run's full resolved parameter set (scenario, engine, every parameter of every
+node): a run already in the table (ok, diverged or rejected) is not run again when the
+sweep is re-run into the same directory.
 
 Output directory: ``sweep.parquet`` (or ``sweep.csv`` with ``--csv``), ``figures/*.png``
 (each metric against each swept parameter), ``bags/<key>/bag`` with ``--keep-bags``.
@@ -31,13 +33,18 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from trajstab_ros.app.errors import EXIT_INTERRUPTED, EXIT_USAGE, CliError
-from trajstab_ros.app.overrides import Parameters, RunSetup, build_setup
+from trajstab_ros.app.overrides import (
+    Parameters,
+    RunSetup,
+    add_scenario_argument,
+    build_setup,
+)
 from trajstab_ros.app.sweep_spec import Axis, design, overrides_for, parse_axis
 
 if TYPE_CHECKING:
@@ -47,9 +54,11 @@ if TYPE_CHECKING:
 TABLE_STEM = "sweep"
 FIGURES_DIR = "figures"
 BAGS_DIR = "bags"
-#: Statuses of a row; a row with one of DONE is not run again.
-OK, DIVERGED, ERROR = "ok", "diverged", "error"
-DONE = (OK, DIVERGED)
+#: Statuses of a row; a row with one of DONE is not run again. REJECTED: the run went the
+#: whole duration but the plant rejected commands (beyond max_force/max_torque), so its
+#: metrics are not those of the controllers' law.
+OK, DIVERGED, REJECTED, ERROR = "ok", "diverged", "rejected", "error"
+DONE = (OK, DIVERGED, REJECTED)
 #: Per-segment fields of analysis.SegmentMetrics that are not metrics of the run.
 NOT_METRICS = ("name", "start", "end", "samples")
 
@@ -104,8 +113,9 @@ def _quiet_progress(duration: float):
     return RunProgress(duration, console=Console(file=open(os.devnull, "w"), quiet=True))
 
 
-def _run(spec: RunSpec, out: Path) -> tuple[dict[str, Any], str | None, float]:
-    """``trajstab run`` in ``out`` without the figures: (flat metrics, failure, loop wall)."""
+def _run(spec: RunSpec, out: Path) -> tuple[dict[str, Any], float]:
+    """``trajstab run`` in ``out`` without the figures: (the row's metrics, rejected
+    commands and, unless ok, status and reason; the loop's wall s)."""
     from trajstab_ros.app.analysis import analyse
     from trajstab_ros.app.engines import ENGINES
     from trajstab_ros.app.provenance import record_for
@@ -126,28 +136,33 @@ def _run(spec: RunSpec, out: Path) -> tuple[dict[str, Any], str | None, float]:
     failure = result.failure or divergence(run_bag.series, loop.plant.envelope)
     report = analyse(run_bag.series)
     segments = jsonable(report.to_dict())["segments"]
-    return flatten_metrics(segments), failure, result.wall
+    row = {**flatten_metrics(segments), "rejected_commands": result.rejected}
+    if failure is not None:  # a diverged run's reason is its divergence
+        row.update(status=DIVERGED, reason=failure)
+    elif result.rejected:
+        row.update(status=REJECTED, reason=result.rejection(loop.plant.invalid_command))
+    return row, result.wall
 
 
 def execute(spec: RunSpec) -> dict[str, Any]:
-    """One run as a row; never raises for a failed run (status error and its reason)."""
-    started = time.perf_counter()
+    """One run as a row; never raises for a failed run (status error and its reason).
+    Status diverged: it left the envelope; rejected: the plant rejected commands."""
+    started, cpu = time.perf_counter(), time.thread_time()
     row: dict[str, Any] = {"key": spec.key, "status": OK, "reason": None}
     loop_wall = math.nan
     try:
         if spec.keep_bag is not None:
-            metrics, failure, loop_wall = _run(spec, Path(spec.keep_bag))
+            outcome, loop_wall = _run(spec, Path(spec.keep_bag))
         else:
             with tempfile.TemporaryDirectory(prefix="trajstab-sweep-") as scratch:
-                metrics, failure, loop_wall = _run(spec, Path(scratch))
-        row.update(metrics)
-        if failure is not None:
-            row.update(status=DIVERGED, reason=failure)
+                outcome, loop_wall = _run(spec, Path(scratch))
+        row.update(outcome)
     except CliError as error:
         row.update(status=ERROR, reason=str(error))
     except Exception as error:  # a run's bug is a row, not a crashed sweep
         row.update(status=ERROR, reason=f"{type(error).__name__}: {error}")
     row["wall_time"] = time.perf_counter() - started
+    row["cpu_time"] = time.thread_time() - cpu  # this thread's: a busy machine's wait not in it
     row["loop_wall_time"] = loop_wall
     return row
 
@@ -165,38 +180,46 @@ def default_domains() -> tuple[int, int]:
     return first, min(20, 232 - first + 1)
 
 
+#: Dask settings of the workers of the LocalCluster ``dask_client`` starts (README "Sweeps
+#: and tuning" gives them for a ``--scheduler`` cluster). The nanny's default
+#: MALLOC_TRIM_THRESHOLD_=65536 makes glibc hand freed memory back to the OS at once and
+#: fault it in again: a run in a worker took twice the page faults of a bare process and
+#: ~4 % more CPU (interleaved runs, README); unset, the worker's glibc keeps its default.
+WORKER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+
+
 @contextmanager
 def dask_client(workers: int | None, scheduler: str | None,
                 domains: tuple[int, int] | None = None) -> Iterator[Client]:
     """A Dask client: on ``scheduler`` (an existing cluster) or on a new LocalCluster of
     ``workers`` processes (default: the core count), one thread each. With ``domains``
     (first, count) every worker takes a ROS domain of its own (``sweep_worker.RosDomainPlugin``)."""
+    import dask
     from distributed import Client, LocalCluster
 
-    cluster = None
-    if scheduler is not None:
-        try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as error:
-            reason = (str(error).splitlines() or [type(error).__name__])[0]
-            raise CliError(f"--scheduler {scheduler}: cannot connect: {reason}") from None
-    else:
-        if workers is not None and workers < 1:
-            raise CliError(f"--workers {workers}: must be >= 1", EXIT_USAGE)
-        n = workers or os.cpu_count() or 1
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.ERROR)
-        client = Client(cluster)
-    try:
+    with ExitStack() as stack:
+        if scheduler is not None:
+            try:
+                client = Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError) as error:
+                reason = (str(error).splitlines() or [type(error).__name__])[0]
+                raise CliError(f"--scheduler {scheduler}: cannot connect: {reason}") from None
+        else:
+            if workers is not None and workers < 1:
+                raise CliError(f"--workers {workers}: must be >= 1", EXIT_USAGE)
+            n = workers or os.cpu_count() or 1
+            # Held until the cluster is closed (the scheduler reads the config as it runs).
+            stack.enter_context(dask.config.set(WORKER_CONFIG))
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                silence_logs=logging.ERROR))
+            client = Client(cluster)
+        stack.callback(client.close)
         if domains is not None:
             from trajstab_ros.app.sweep_worker import RosDomainPlugin
 
             client.register_plugin(RosDomainPlugin(*domains))
         yield client
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
 
 
 def slots(client: Client) -> int:
@@ -236,6 +259,10 @@ class SweepProgress:
         self.counts: dict[str, int] = {}
         if self.live:
             self._bar.start()
+
+    def set_total(self, total: int) -> None:
+        """Fewer to do than announced (done by an earlier run)."""
+        self._bar.update(self._task, total=total)
 
     def advance(self, status: str) -> None:
         self.counts[status] = self.counts.get(status, 0) + 1
@@ -374,7 +401,7 @@ def sweep(plan_: Sweep, client: Client, out: Path, csv: bool = False,
             todo.setdefault(spec.key, spec)  # a design point twice: one run
     values = {spec.key: point for spec, point in zip(plan_.specs, plan_.points, strict=True)}
     columns = ["key", "status", "reason", *(a.name for a in plan_.axes), "wall_time",
-               "loop_wall_time"]
+               "cpu_time", "loop_wall_time"]
     progress = SweepProgress(len(todo)) if show_progress else None
     order = {spec.key: i for i, spec in reversed(list(enumerate(plan_.specs)))}
     last_save = time.monotonic()
@@ -433,6 +460,17 @@ def _log_scale(values) -> bool:
     return len(finite) > 1 and bool(np.all(finite > 0)) and finite.max() > 100 * finite.min()
 
 
+def save_figure(fig, path: Path, written: list[Path]) -> None:
+    """Lay out, write ``path`` (PNG, 90 dpi), close ``fig`` and add ``path`` to
+    ``written`` (the figures of sweep and tune)."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    written.append(path)
+
+
 def make_figures(plan_: Sweep, frame: pd.DataFrame, directory: Path) -> list[Path]:
     """Each metric against each swept parameter (PNG): a line per value of a second grid
     parameter (other grid parameters averaged), points for a random design, plus a heat
@@ -479,11 +517,7 @@ def make_figures(plan_: Sweep, frame: pd.DataFrame, directory: Path) -> list[Pat
             ax.set_ylabel(metric)
             ax.grid(True, alpha=0.3)
         fig.suptitle(f"{plan_.scenario} ({plan_.engine}): {metric}, {len(ok)} runs ok")
-        fig.tight_layout()
-        path = directory / f"{_safe(metric)}.png"
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
-        written.append(path)
+        save_figure(fig, directory / f"{_safe(metric)}.png", written)
         if len(grid) == 2 and not random_design:
             pivot = ok.pivot_table(index=grid[1].name, columns=grid[0].name, values=metric,
                                    aggfunc="mean")
@@ -496,11 +530,7 @@ def make_figures(plan_: Sweep, frame: pd.DataFrame, directory: Path) -> list[Pat
             ax.set_ylabel(grid[1].name)
             fig.colorbar(image, ax=ax, label=metric)
             ax.set_title(f"{plan_.scenario}: {metric}")
-            fig.tight_layout()
-            path = directory / f"{_safe(metric)}.heatmap.png"
-            fig.savefig(path, dpi=90)
-            plt.close(fig)
-            written.append(path)
+            save_figure(fig, directory / f"{_safe(metric)}.heatmap.png", written)
     return written
 
 
@@ -537,21 +567,33 @@ def require_extra(command: str) -> None:
                            "installed): pip install 'trajstab_ros[sweep]'", EXIT_USAGE)
 
 
+def check_command(args, command: str, root: str) -> Path:
+    """What ``sweep`` and ``tune`` check first, before their plan: the extra installed and
+    ``--workers``; returns the output directory (``--out``, default ROOT/SCENARIO)."""
+    require_extra(command)
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers {args.workers}: must be >= 1", EXIT_USAGE)
+    return Path(args.out) if args.out else Path(root) / Path(args.scenario).stem
+
+
+def cluster_options(args, out: Path) -> tuple[tuple[int, int] | None, str]:
+    """Once the plan is valid: ``out`` created, the workers' ROS domains (engine ros, else
+    None) and where the runs go (for the first line printed)."""
+    domains = parse_domains(args.domains) if args.engine == "ros" else None
+    prepare_directory(out)
+    where = args.scheduler or f"a local cluster of {args.workers or os.cpu_count()} workers"
+    return domains, where
+
+
 def cmd_sweep(args) -> int:
     """``trajstab sweep``: plan (validated), run on the cluster, table, figures, summary."""
     from trajstab_ros.app.console import text_table
 
-    require_extra("sweep")
-
-    if args.workers is not None and args.workers < 1:
-        raise CliError(f"--workers {args.workers}: must be >= 1", EXIT_USAGE)
-    out = Path(args.out) if args.out else Path("sweeps") / Path(args.scenario).stem
+    out = check_command(args, "sweep", "sweeps")
     keep = out / BAGS_DIR if args.keep_bags else None
     plan_ = plan(args.scenario, args.parameter, args.engine, args.samples, args.seed,
                  args.params, (), args.duration, args.rate, keep)
-    domains = parse_domains(args.domains) if args.engine == "ros" else None
-    prepare_directory(out)
-    where = args.scheduler or f"a local cluster of {args.workers or os.cpu_count()} workers"
+    domains, where = cluster_options(args, out)
     started = time.monotonic()
     with dask_client(args.workers, args.scheduler, domains) as client:
         print(f"trajstab sweep {plan_.scenario}: {len(plan_.specs)} runs "
@@ -601,8 +643,6 @@ def add_run_options(parser, engine_default: str = "reference") -> None:
 
 def add_parser(sub) -> None:
     """The ``sweep`` subcommand on ``cli``'s subparsers."""
-    from trajstab_ros.core.scenarios import SCENARIOS
-
     parser = sub.add_parser(
         "sweep", help="many runs over a grid or random design of parameters (Dask)",
         description=(
@@ -614,8 +654,7 @@ def add_parser(sub) -> None:
         epilog="SPEC: 1,2,5 | linspace(a,b,n) | logspace(a,b,n) | uniform(a,b). Example: "
                "trajstab sweep q1 -p trajectory_manager.speed:=linspace(0.5,5,10) "
                "--duration 100")
-    parser.add_argument("scenario", metavar="SCENARIO",
-                        help=f"one of {', '.join(SCENARIOS)} or a parameter file (.yaml)")
+    add_scenario_argument(parser)
     parser.add_argument("-p", dest="parameter", action="append", metavar="NODE.NAME:=SPEC",
                         help="a swept parameter (repeatable; NODE.NAME[i] for an element "
                              "of an array)")
