@@ -120,8 +120,9 @@ def wait_for(predicate, spinner=None, timeout: float = 30.0) -> bool:
 
 
 @pytest.fixture
-def live(spinner):
-    node = LiveViewNode(context=spinner.context, port=0)
+def live(spinner, request):
+    # A test may ask for another rate: @pytest.mark.parametrize("live", [RATE], indirect=True)
+    node = LiveViewNode(context=spinner.context, port=0, rate=getattr(request, "param", None))
     node.spin_in_background()
     try:
         yield node
@@ -129,6 +130,9 @@ def live(spinner):
         node.destroy_node()
 
 
+# 100 Hz: a 0.5 s run takes well over 10 ms of wall time but far less than a second (at the
+# default 10 Hz a fast machine ran it between two samples).
+@pytest.mark.parametrize("live", [100.0], indirect=True)
 def test_a_viewer_gets_the_channels_and_the_plant_pose_bytes_as_published(
         spinner, live) -> None:
     parameters = scenario_parameters("q2", 0.5)
