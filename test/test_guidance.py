@@ -234,7 +234,9 @@ def test_task_space_jacobian_is_the_seeds_and_its_inverse_maps_e1_to_the_tangent
         inverse = np.linalg.inv(seed_jacobian(q))
         np.testing.assert_allclose(inverse[:, 0], frame.tangent, atol=1e-12)
         rhs = rng.normal(size=3)
-        np.testing.assert_allclose(frame.solve(rhs), inverse @ rhs, rtol=1e-10, atol=1e-12)
+        # solve works on float 3-tuples (Vec3; compiled, that is checked)
+        np.testing.assert_allclose(frame.solve(tuple(rhs.tolist())), inverse @ rhs,
+                                   rtol=1e-10, atol=1e-12)
 
 
 def test_jacobian_rate_matches_central_differences() -> None:

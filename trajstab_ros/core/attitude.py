@@ -20,10 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from trajstab_ros.core.vec3 import Vec3, cross, dot, xyz
-
-# A rotation matrix (or the inertia) row-major as 9 floats.
-Rows = tuple[float, float, float, float, float, float, float, float, float]
+from trajstab_ros.core.vec3 import Rows, Vec3, cross, dot, xyz
 
 
 @dataclass(frozen=True)
@@ -117,7 +114,7 @@ def _log(r: Rows) -> Vec3:
     col = int(np.argmax(np.diag(outer)))
     axis = outer[:, col] / math.sqrt(max(outer[col, col], 1e-300))
     axis /= math.sqrt(float(axis @ axis))
-    if dot(axis.tolist(), (ax, ay, az)) < 0.0:
+    if dot(xyz(axis), (ax, ay, az)) < 0.0:
         axis = -axis
     return xyz(axis * theta)
 
@@ -274,17 +271,23 @@ def _zero_command() -> AttitudeCommand:
 def _command(torque: Vec3, angle: float, error: Vec3, singular: bool) -> AttitudeCommand:
     """The command as arrays, or the zero (singular) command if anything in it overflowed
     (ω×Jω for absurd rates): a non-finite torque never leaves a law."""
-    values = (*torque, angle, *error)
-    if not (math.isfinite(sum(values)) or all(map(math.isfinite, values))):
+    if not (math.isfinite(torque[0] + torque[1] + torque[2] + angle + error[0] + error[1]
+                          + error[2]) or _finite_rows(torque, (angle,), error)):
         return _zero_command()
     return AttitudeCommand(np.array(torque), angle, np.array(error), singular)
 
 
 def _finite_rows(*parts: tuple[float, ...]) -> bool:
     """Every value of every part finite (a sum is finite only if every term is; the exact
-    test only when it is not)."""
+    test only when it is not). The hot callers first try the sum written out on their
+    fixed-size tuples, which needs no tuple of the parts (compiled: no boxing)."""
     return math.isfinite(sum(map(sum, parts))) or all(
         math.isfinite(v) for part in parts for v in part)
+
+
+def _sum(r: Rows) -> float:
+    """The sum of a matrix's 9 values (for a finiteness test)."""
+    return r[0] + r[1] + r[2] + r[3] + r[4] + r[5] + r[6] + r[7] + r[8]
 
 
 def _times(m: Rows, v: Vec3) -> Vec3:
@@ -334,7 +337,8 @@ def q2_rotation_error(rotation: np.ndarray, target_rotation: np.ndarray) -> np.n
 def q2_command(inertia: Rows, rotation: Rows, omega: Vec3, target: Rows,
                gains: Q2AttitudeGains) -> AttitudeCommand:
     """:func:`q2_torque` on floats: J, R, R_des as rows, ω_b (rad/s, body)."""
-    if not _finite_rows(rotation, target, omega):
+    if not (math.isfinite(_sum(rotation) + _sum(target) + omega[0] + omega[1] + omega[2])
+            or _finite_rows(rotation, target, omega)):
         return _zero_command()
     relative = _relative(rotation, target)  # R_δ = Rᵀ R_des
     e_r = _q2_error(relative)
@@ -398,7 +402,8 @@ def _target_rows(x: float, y: float, z: float) -> Rows:
 def q3_command(inertia: Rows, rotation: Rows, omega: Vec3, n_c: Vec3,
                gains: Q3AttitudeGains) -> AttitudeCommand:
     """:func:`q3_torque` on floats: J, R as rows, ω_b (rad/s, body), n_c (rad)."""
-    if not _finite_rows(rotation, omega, n_c):
+    if not (math.isfinite(_sum(rotation) + omega[0] + omega[1] + omega[2] + n_c[0] + n_c[1]
+                          + n_c[2]) or _finite_rows(rotation, omega, n_c)):
         return _zero_command()
     n = _log(rotation)
     # The log map (and so n and ṅ) jumps at π: flag it.

@@ -113,7 +113,9 @@ def _unusable(phi1: float = 0.0, phi2: float = 0.0) -> MotionSetpoint:
 
 def _finite(values: tuple[float, ...]) -> bool:
     """All finite. Hot path in one comparison: a sum is finite only if every term is (the
-    exact check runs only when it is not, which also covers large finite terms overflowing)."""
+    exact check runs only when it is not, which also covers large finite terms overflowing).
+    The hottest callers write that sum out on their fixed-size tuples first: no tuple of all
+    the values to build (compiled: no boxing)."""
     return math.isfinite(sum(values)) or all(map(math.isfinite, values))
 
 
@@ -129,7 +131,9 @@ def _bounded_setpoint(velocity: Vec3, acceleration: Vec3, phi1: float, phi2: flo
                       speed_error: float, singular: bool) -> MotionSetpoint:
     """The last step of every law: a non-finite result (overflow for absurd states) becomes
     the zero command, a setpoint beyond the hard bounds is scaled to them; both singular."""
-    if not _finite((*velocity, *acceleration, phi1, phi2, speed_error)):
+    if not (math.isfinite(velocity[0] + velocity[1] + velocity[2] + acceleration[0]
+                          + acceleration[1] + acceleration[2] + phi1 + phi2 + speed_error)
+            or _finite((*velocity, *acceleration, phi1, phi2, speed_error))):
         return _unusable(phi1, phi2)
     if dot(velocity, velocity) <= _SPEED_LIMIT_SQ and dot(acceleration,
                                                           acceleration) <= _ACCEL_LIMIT_SQ:
@@ -184,7 +188,9 @@ def saturate_velocity(velocity: np.ndarray, velocity_rate: np.ndarray,
     returned as they are."""
     v, v_dot = xyz(velocity), xyz(velocity_rate)
     limited, limited_rate = _saturated(v, v_dot, max_speed)
-    if limited is v:
+    # Compare values, not identity: compiled, the tuples are unboxed and re-boxed. (A NaN
+    # velocity, left unchanged, then comes back as a copy.)
+    if limited == v and limited_rate == v_dot:
         return velocity, velocity_rate
     return np.array(limited), np.array(limited_rate)
 
@@ -318,12 +324,12 @@ class CurveFrame(NamedTuple):
 
 def _field_at(phi, q: Vec3, velocity: Vec3) -> tuple[float, Vec3, Vec3, float]:
     """φ, ∇φ, ∇²φ q̇ and ‖∇²φ‖∞ at q."""
-    value, g, h = field_at(phi, *q)
-    hv = (dot(h[0], velocity), dot(h[1], velocity), dot(h[2], velocity))
-    h_inf = max(abs(h[0][0]) + abs(h[0][1]) + abs(h[0][2]),
-                abs(h[1][0]) + abs(h[1][1]) + abs(h[1][2]),
-                abs(h[2][0]) + abs(h[2][1]) + abs(h[2][2]))
-    return value, g, hv, h_inf
+    value, (gx, gy, gz), (h0, h1, h2) = field_at(phi, *q)
+    hv = (dot((h0[0], h0[1], h0[2]), velocity), dot((h1[0], h1[1], h1[2]), velocity),
+          dot((h2[0], h2[1], h2[2]), velocity))
+    h_inf = max(abs(h0[0]) + abs(h0[1]) + abs(h0[2]), abs(h1[0]) + abs(h1[1]) + abs(h1[2]),
+                abs(h2[0]) + abs(h2[1]) + abs(h2[2]))
+    return value, (gx, gy, gz), hv, h_inf
 
 
 def curve_frame(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray) -> CurveFrame | None:
@@ -371,7 +377,7 @@ def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.nda
     (not normalised, as in the seed).
     """
     q, v = xyz(position), xyz(velocity)
-    if not _finite((*q, *v)):
+    if not (math.isfinite(q[0] + q[1] + q[2] + v[0] + v[1] + v[2]) or _finite((*q, *v))):
         return _unusable()
     frame = _curve_frame(path, q, v)
     if frame is None:
@@ -382,7 +388,7 @@ def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.nda
     u_e2 = -gains.k1_e2 * dot(frame.grad2, v) - gains.k2_e2 * frame.phi2
     rate = frame.rate_times(v)
     rhs = (u_s - rate[0], u_e1 - rate[1], u_e2 - rate[2])
-    if not _finite(rhs):  # overflow for absurd states
+    if not (math.isfinite(rhs[0] + rhs[1] + rhs[2]) or _finite(rhs)):  # overflow for absurd states
         return _unusable(frame.phi1, frame.phi2)
     return _bounded_setpoint(scaled(gains.speed, frame.tangent), frame.solve(rhs),
                              frame.phi1, frame.phi2, gains.speed - speed_along,
@@ -397,7 +403,7 @@ def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndar
     v̇_d = ṡ_des dt̂/dt - K_φ((∇φ1·q̇)∇φ1 + φ1∇²φ1 q̇ + (∇φ2·q̇)∇φ2 + φ2∇²φ2 q̇), K_φ diagonal.
     """
     q, v = xyz(position), xyz(velocity)
-    if not _finite((*q, *v)):
+    if not (math.isfinite(q[0] + q[1] + q[2] + v[0] + v[1] + v[2]) or _finite((*q, *v))):
         return _unusable()
     frame = _curve_frame(path, q, v)
     if frame is None:

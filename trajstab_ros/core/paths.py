@@ -18,7 +18,7 @@ import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, SupportsFloat
 
 import numpy as np
 
@@ -30,7 +30,8 @@ class PathError(ValueError):
 class ScalarField(Protocol):
     """A smooth scalar field φ: R^dim -> R."""
 
-    dim: int
+    @property
+    def dim(self) -> int: ...
 
     def value(self, q: np.ndarray) -> float: ...
 
@@ -71,38 +72,43 @@ def _coordinates(q: Sequence[float] | np.ndarray, dim: int) -> tuple[float, ...]
 
 
 class _FieldArrays:
-    """``value``/``gradient``/``hessian``/``evaluate`` (numpy) from a field's one ``at``."""
+    """``value``/``gradient``/``hessian``/``evaluate`` (numpy) from a field's one ``at``.
+
+    ``at`` takes the coordinates as 2 or 3 arguments, so it is not declared here (a base
+    ``at(*q)`` would be an incompatible override, which the compiled build rejects)."""
 
     dim: int
 
-    def at(self, *q: float) -> FieldAt:
-        raise NotImplementedError
+    def _at(self, q: np.ndarray) -> FieldAt:
+        at = getattr(self, "at")  # noqa: B009 (each subclass declares its own ``at``)
+        result: FieldAt = at(*_coordinates(q, self.dim))
+        return result
 
     def evaluate(self, q: np.ndarray) -> FieldEvaluation:
-        value, gradient, hessian = self.at(*_coordinates(q, self.dim))
+        value, gradient, hessian = self._at(q)
         return value, np.array(gradient), np.array(hessian)
 
     def value(self, q: np.ndarray) -> float:
-        return self.at(*_coordinates(q, self.dim))[0]
+        return self._at(q)[0]
 
     def gradient(self, q: np.ndarray) -> np.ndarray:
-        return np.array(self.at(*_coordinates(q, self.dim))[1])
+        return np.array(self._at(q)[1])
 
     def hessian(self, q: np.ndarray) -> np.ndarray:
-        return np.array(self.at(*_coordinates(q, self.dim))[2])
+        return np.array(self._at(q)[2])
 
 
 # --------------------------------------------------------------------------- validation
 
 
-def _finite(name: str, value: float) -> float:
+def _finite(name: str, value: SupportsFloat) -> float:
     value = float(value)
     if not math.isfinite(value):
         raise PathError(f"{name} must be finite, got {value}")
     return value
 
 
-def _positive(name: str, value: float) -> float:
+def _positive(name: str, value: SupportsFloat) -> float:
     value = _finite(name, value)
     if value <= 0.0:
         raise PathError(f"{name} must be > 0, got {value}")
@@ -132,11 +138,12 @@ _HESSIAN_3_SPHERE = ((2.0, 0.0, 0.0), (0.0, 2.0, 0.0), (0.0, 0.0, 2.0))
 class Circle(_FieldArrays):
     """φ = (x-cx)² + (y-cy)² - r² (m²), dim 2."""
 
-    center: tuple[float, float]
+    center: Sequence[float]
     radius: float
     dim: int = field(default=2, init=False)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "dim", 2)  # compiled, the default is not set
         object.__setattr__(self, "center", _vector("circle center", self.center, 2))
         object.__setattr__(self, "radius", _positive("circle radius", self.radius))
 
@@ -156,6 +163,7 @@ class Line(_FieldArrays):
     _normal: tuple[float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "dim", 2)  # compiled, the default is not set
         object.__setattr__(self, "angle", _finite("line angle", self.angle))
         object.__setattr__(self, "offset", _finite("line offset", self.offset))
         object.__setattr__(self, "_normal", (-math.sin(self.angle), math.cos(self.angle)))
@@ -170,8 +178,8 @@ class Ellipse(_FieldArrays):
     """φ = (x'/a)² + (y'/b)² - 1 (dimensionless), dim 2, with (x', y') the offset from
     ``center`` in the ellipse's frame, rotated by ``rotation`` (rad) from the world x axis."""
 
-    center: tuple[float, float]
-    semi_axes: tuple[float, float]
+    center: Sequence[float]
+    semi_axes: Sequence[float]
     rotation: float = 0.0
     dim: int = field(default=2, init=False)
     # A of φ = dᵀ A d - 1, row-major (a00, a01, a10, a11)
@@ -179,6 +187,7 @@ class Ellipse(_FieldArrays):
                                                              compare=False)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "dim", 2)  # compiled, the default is not set
         object.__setattr__(self, "center", _vector("ellipse center", self.center, 2))
         axes = _vector("ellipse semi_axes", self.semi_axes, 2)
         for a in axes:
@@ -203,11 +212,12 @@ class Ellipse(_FieldArrays):
 class Cylinder(_FieldArrays):
     """φ = (x-cx)² + (y-cy)² - r² (m²), dim 3: a circular cylinder with axis ∥ z."""
 
-    center: tuple[float, float]
+    center: Sequence[float]
     radius: float
     dim: int = field(default=3, init=False)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "dim", 3)  # compiled, the default is not set
         object.__setattr__(self, "center", _vector("cylinder center", self.center, 2))
         object.__setattr__(self, "radius", _positive("cylinder radius", self.radius))
 
@@ -222,11 +232,12 @@ class Plane(_FieldArrays):
     """φ = a x + b y + c z + d, dim 3. The normal is NOT normalised (the seed's
     Plane((0, 1, 1), -10) is z + y - 10, gradient (0, 1, 1))."""
 
-    normal: tuple[float, float, float]
+    normal: Sequence[float]
     offset: float
     dim: int = field(default=3, init=False)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "dim", 3)  # compiled, the default is not set
         normal = _vector("plane normal", self.normal, 3)
         if not any(normal):
             raise PathError("plane normal must not be zero")
@@ -235,18 +246,19 @@ class Plane(_FieldArrays):
 
     def at(self, x: float, y: float, z: float) -> FieldAt:
         a, b, c = self.normal
-        return a * x + b * y + c * z + self.offset, self.normal, _HESSIAN_3_ZERO
+        return a * x + b * y + c * z + self.offset, (a, b, c), _HESSIAN_3_ZERO
 
 
 @dataclass(frozen=True)
 class Sphere(_FieldArrays):
     """φ = |q - c|² - r² (m²), dim 3."""
 
-    center: tuple[float, float, float]
+    center: Sequence[float]
     radius: float
     dim: int = field(default=3, init=False)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "dim", 3)  # compiled, the default is not set
         object.__setattr__(self, "center", _vector("sphere center", self.center, 3))
         object.__setattr__(self, "radius", _positive("sphere radius", self.radius))
 
@@ -300,8 +312,8 @@ def _check_syntax(text: str, dim: int) -> None:
                 exponent = node.right
                 if isinstance(exponent, ast.UnaryOp):
                     exponent = exponent.operand
-                if not (isinstance(exponent, ast.Constant)
-                        and abs(exponent.value) <= _MAX_CONSTANT_EXPONENT):
+                power: Any = exponent.value if isinstance(exponent, ast.Constant) else None
+                if power is None or not abs(power) <= _MAX_CONSTANT_EXPONENT:
                     raise PathError(f"constant exponents must be plain numbers with magnitude "
                                     f"<= {_MAX_CONSTANT_EXPONENT:g} in {text!r}")
             continue

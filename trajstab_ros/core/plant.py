@@ -26,6 +26,9 @@ import numpy as np
 from trajstab_ros.core import vec3
 
 NANOSECONDS_PER_SECOND = 1_000_000_000
+# (q, ω) as the integrator's 7 floats: a fixed-size tuple type, which the compiled build
+# (setup.py) keeps unboxed.
+Rotational = tuple[float, float, float, float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -37,8 +40,8 @@ class RigidBodyParams:
     # J⁻¹, computed once; not a constructor argument.
     inertia_inverse: np.ndarray = field(init=False, repr=False, compare=False)
     # row-major tuples of J and J⁻¹ for the scalar integrator
-    inertia_flat: tuple = field(init=False, repr=False, compare=False)
-    inertia_inverse_flat: tuple = field(init=False, repr=False, compare=False)
+    inertia_flat: vec3.Rows = field(init=False, repr=False, compare=False)
+    inertia_inverse_flat: vec3.Rows = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         inertia = np.array(self.inertia, dtype=float).reshape(3, 3)
@@ -146,7 +149,7 @@ def _quaternion_rate(qx: float, qy: float, qz: float, qw: float, wx: float, wy: 
             -0.5 * (qx * wx + qy * wy + qz * wz))
 
 
-def _euler_rate(wx: float, wy: float, wz: float, j: tuple, j_inv: tuple, mx: float,
+def _euler_rate(wx: float, wy: float, wz: float, j: vec3.Rows, j_inv: vec3.Rows, mx: float,
                 my: float, mz: float) -> vec3.Vec3:
     """ω̇ = J⁻¹(M - ω × Jω) in body (rad/s²); ``j``, ``j_inv`` row-major 9-tuples."""
     hx = j[0] * wx + j[1] * wy + j[2] * wz
@@ -173,22 +176,22 @@ def angular_acceleration(params: RigidBodyParams, omega_body: np.ndarray,
                                 params.inertia_inverse_flat, *vec3.xyz(torque_body)))
 
 
-def _rotation_rate(x: tuple[float, ...], j: tuple, j_inv: tuple, mx: float, my: float,
-                   mz: float) -> tuple[float, ...]:
+def _rotation_rate(x: Rotational, j: vec3.Rows, j_inv: vec3.Rows, mx: float, my: float,
+                   mz: float) -> Rotational:
     """(q̇, ω̇) as 7 floats of x = (q, ω) (7 floats)."""
     qx, qy, qz, qw, wx, wy, wz = x
     return (_quaternion_rate(qx, qy, qz, qw, wx, wy, wz)
             + _euler_rate(wx, wy, wz, j, j_inv, mx, my, mz))
 
 
-def _advanced(x: tuple[float, ...], h: float, k: tuple[float, ...]) -> tuple[float, ...]:
+def _advanced(x: Rotational, h: float, k: Rotational) -> Rotational:
     """x + h k on 7 floats (an RK4 stage's argument)."""
     return (x[0] + h * k[0], x[1] + h * k[1], x[2] + h * k[2], x[3] + h * k[3],
             x[4] + h * k[4], x[5] + h * k[5], x[6] + h * k[6])
 
 
-def _rk4_sum(x: tuple[float, ...], k1: tuple[float, ...], k2: tuple[float, ...],
-             k3: tuple[float, ...], k4: tuple[float, ...], h: float) -> tuple[float, ...]:
+def _rk4_sum(x: Rotational, k1: Rotational, k2: Rotational,
+             k3: Rotational, k4: Rotational, h: float) -> Rotational:
     """x + h (k1 + 2 (k2 + k3) + k4) on 7 floats (h = dt/6)."""
     return (x[0] + h * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
             x[1] + h * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
@@ -217,8 +220,9 @@ def step(state: RigidBodyState, params: RigidBodyParams, force_world: np.ndarray
     velocity = (vx + dt * ax, vy + dt * ay, vz + dt * az)
 
     mx, my, mz = vec3.xyz(torque_body)
-    x0 = (*state.quaternion.tolist(), *state.angular_velocity.tolist())
-    qx, qy, qz, qw, wx, wy, wz = x0
+    qx, qy, qz, qw = state.quaternion.tolist()
+    wx, wy, wz = state.angular_velocity.tolist()
+    x0: Rotational = (qx, qy, qz, qw, wx, wy, wz)
     # With ω = 0 and M = 0 every stage's rate is zero and (q, ω) stays as it is (Q1: no
     # attitude controller); otherwise the four stages.
     if not (wx == wy == wz == 0.0 and mx == my == mz == 0.0):

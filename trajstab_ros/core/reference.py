@@ -33,7 +33,9 @@ from trajstab_ros.core.controllers import (
     law_setpoint,
     translational_command,
 )
+from trajstab_ros.core.errors import LoopDiverged
 from trajstab_ros.core.guidance import MotionSetpoint
+from trajstab_ros.core.paths import Path
 from trajstab_ros.core.plant import (
     Measurement,
     RigidBodyState,
@@ -46,14 +48,7 @@ from trajstab_ros.core.plant import (
     step,
 )
 from trajstab_ros.core.schedule import Segment, path_distance
-from trajstab_ros.core.validation import (
-    FORCE,
-    TORQUE,
-    CommandGate,
-    Divergence,
-    check_envelope,
-    divergence_message,
-)
+from trajstab_ros.core.validation import FORCE, TORQUE, CommandGate, check_envelope
 
 
 @dataclass
@@ -90,50 +85,66 @@ class Run:
     def __len__(self) -> int:
         return len(self.t)
 
-    @classmethod
-    def empty(cls, n: int) -> Run:
-        return cls(
-            t=np.zeros(n), position=np.zeros((n, 3)), velocity=np.zeros((n, 3)),
-            quaternion=np.zeros((n, 4)), angular_velocity=np.zeros((n, 3)),
-            segment=np.zeros(n, dtype=int), phi1=np.zeros(n), phi2=np.zeros(n),
-            speed_error=np.zeros(n), velocity_setpoint=np.zeros((n, 3)),
-            accel_setpoint=np.zeros((n, 3)), force=np.zeros((n, 3)), torque=np.zeros((n, 3)),
-            attitude_error=np.full(n, math.nan), singular=np.zeros(n, dtype=bool),
-            command_rejected=np.zeros(n, dtype=bool))
-
-    def record(self, k: int, t: float, m: Measurement, index: int, sp: MotionSetpoint,
-               force: np.ndarray, torque: np.ndarray, angle_error: float) -> None:
-        self.t[k] = t
-        self.position[k] = m.position
-        self.velocity[k] = m.linear_velocity
-        self.quaternion[k] = m.quaternion
-        self.angular_velocity[k] = m.angular_velocity
-        self.segment[k] = index
-        self.phi1[k] = sp.phi1
-        self.phi2[k] = sp.phi2
-        self.speed_error[k] = sp.speed_error
-        self.velocity_setpoint[k] = sp.velocity
-        self.accel_setpoint[k] = sp.acceleration
-        self.force[k] = force
-        self.torque[k] = torque
-        self.attitude_error[k] = angle_error
-        self.singular[k] = sp.singular
-
     def slice(self, selection: slice | np.ndarray) -> Run:
         """The samples selected (a slice or a boolean/index array)."""
         return Run(**{f.name: getattr(self, f.name)[selection] for f in fields(self)})
 
 
-class LoopDiverged(RuntimeError):
-    """The closed loop left the plant's envelope (``validation.check_envelope``): ``run``
-    holds the samples before that, ``t`` the time (s) of the state outside, ``divergence``
-    which quantity left which limit."""
+class _Samples:
+    """A Run being recorded, sample after sample: the values go to flat Python lists (a
+    list append costs a tenth of writing a row into an array) and become the Run's arrays
+    once, in ``run()``."""
 
-    def __init__(self, t: float, run: Run, divergence: Divergence) -> None:
-        super().__init__(divergence_message(t, divergence))
-        self.t = t
-        self.run = run
-        self.divergence = divergence
+    # per sample: position 3, velocity 3, quaternion 4, angular velocity 3, velocity and
+    # accel setpoints 3 + 3, force 3, torque 3 (floats); phi1, phi2, speed error, attitude
+    # error (floats); segment (int); singular, rejected (bools)
+    _VECTORS = 25
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.vectors: list[float] = []
+        self.scalars: list[float] = []
+        self.segment: list[int] = []
+        self.flags: list[bool] = []
+
+    def add(self, t: float, m: Measurement, index: int, sp: MotionSetpoint,
+            force: np.ndarray, torque: np.ndarray, angle_error: float,
+            rejected: bool = False) -> None:
+        """Sample len(self) (t in s): the measured state, the setpoint, the commands
+        computed for it (N world, N·m body), the attitude error (rad) and whether the
+        plant rejected a command."""
+        self.t.append(t)
+        vectors = self.vectors
+        vectors += m.position.tolist()
+        vectors += m.linear_velocity.tolist()
+        vectors += m.quaternion.tolist()
+        vectors += m.angular_velocity.tolist()
+        vectors += sp.velocity.tolist()
+        vectors += sp.acceleration.tolist()
+        vectors += force.tolist()
+        vectors += torque.tolist()
+        self.scalars += (sp.phi1, sp.phi2, sp.speed_error, angle_error)
+        self.segment.append(index)
+        self.flags += (sp.singular, rejected)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def run(self) -> Run:
+        """The samples so far as a Run."""
+        n = len(self.t)
+        v = np.array(self.vectors, dtype=float).reshape(n, self._VECTORS)
+        s = np.array(self.scalars, dtype=float).reshape(n, 4)
+        flags = np.array(self.flags, dtype=bool).reshape(n, 2)
+        return Run(t=np.array(self.t, dtype=float), position=v[:, 0:3].copy(),
+                   velocity=v[:, 3:6].copy(), quaternion=v[:, 6:10].copy(),
+                   angular_velocity=v[:, 10:13].copy(),
+                   segment=np.array(self.segment, dtype=int), phi1=s[:, 0].copy(),
+                   phi2=s[:, 1].copy(), speed_error=s[:, 2].copy(),
+                   velocity_setpoint=v[:, 13:16].copy(), accel_setpoint=v[:, 16:19].copy(),
+                   force=v[:, 19:22].copy(), torque=v[:, 22:25].copy(),
+                   attitude_error=s[:, 3].copy(), singular=flags[:, 0].copy(),
+                   command_rejected=flags[:, 1].copy())
 
 
 def _duration(loop: LoopConfig, duration: float | None) -> float:
@@ -197,7 +208,9 @@ def path_step(loop: LoopConfig, path, state: RigidBodyState, dt: float) -> Rigid
     """``loop_step`` with ``path`` active (no schedule) and no gates: the sampled closed
     loop's map state_k -> state_k+1 on one segment."""
     m = measure(state)
-    return loop_step(loop, state, m, law_setpoint(loop.trajectory, path, m), dt).state
+    following = loop_step(loop, state, m, law_setpoint(loop.trajectory, path, m), dt).state
+    assert following is not None  # advance=True: always stepped
+    return following
 
 
 def run_discrete(loop: LoopConfig, duration: float | None = None) -> Run:
@@ -216,20 +229,20 @@ def run_discrete(loop: LoopConfig, duration: float | None = None) -> Run:
     gates = (CommandGate(FORCE, plant.max_force, plant.invalid_command),
              CommandGate(TORQUE, plant.max_torque, plant.invalid_command))
     state = plant.initial_state
-    run = Run.empty(n_steps + 1)
+    samples = _Samples()
     for k in range(n_steps + 1):
         t = seconds(stamp_ns(k, plant.dt_ns))
         divergence = check_envelope(state, plant.envelope)
         if divergence is not None:
-            raise LoopDiverged(t, run.slice(slice(0, k)), divergence)
+            raise LoopDiverged(t, samples.run(), divergence)
         m = measure(state)
         index, sp = logic.setpoint(t, m)
         answer = loop_step(loop, state, m, sp, dt, gates, advance=k < n_steps)
-        run.record(k, t, m, index, sp, answer.force, answer.torque, answer.angle_error)
-        run.command_rejected[k] = answer.rejected
+        samples.add(t, m, index, sp, answer.force, answer.torque, answer.angle_error,
+                    answer.rejected)
         if answer.state is not None:
             state = answer.state
-    return run
+    return samples.run()
 
 
 # --- continuous time ----------------------------------------------------------------------
@@ -246,12 +259,30 @@ def _pack(state: RigidBodyState) -> np.ndarray:
                            state.angular_velocity])
 
 
-def _record_continuous(run: Run, k: int, t: float, x: np.ndarray, loop: LoopConfig,
+def _record_continuous(samples: _Samples, k: int, t: float, x: np.ndarray, loop: LoopConfig,
                        segment: Segment, index: int) -> None:
+    if k != len(samples):  # samples are recorded in order, each once
+        raise ValueError("t_eval must be increasing, from 0 s to the run's end")
     _, m = _unpack(x)
     sp = law_setpoint(loop.trajectory, segment.path, m)
     force, torque, angle_error = _commands(loop, m, sp)
-    run.record(k, t, m, index, sp, force, torque, angle_error)
+    samples.add(t, m, index, sp, force, torque, angle_error)
+
+
+class _Reached:
+    """The terminal solve_ivp event of an event switch: the distance (m) to the next path
+    falls to the tolerance (a class: solve_ivp reads ``terminal`` and ``direction`` from
+    the event, and a compiled function takes no attributes)."""
+
+    terminal = True
+    direction = -1
+
+    def __init__(self, path: Path, tolerance: float) -> None:
+        self.path = path
+        self.tolerance = tolerance
+
+    def __call__(self, _t: float, y: np.ndarray) -> float:
+        return path_distance(self.path, y[0:3]) - self.tolerance
 
 
 def run_continuous(loop: LoopConfig, duration: float | None = None,
@@ -276,7 +307,7 @@ def run_continuous(loop: LoopConfig, duration: float | None = None,
     t_end = max(t_end, float(t_eval[-1])) if len(t_eval) else t_end
     segments = loop.trajectory.segments
     body = loop.plant.params
-    run = Run.empty(len(t_eval))
+    samples = _Samples()
 
     def derivative(path):
         def f(_t: float, x: np.ndarray) -> np.ndarray:
@@ -297,7 +328,7 @@ def run_continuous(loop: LoopConfig, duration: float | None = None,
     last = len(segments) - 1
     while True:
         segment = segments[index]
-        events = None
+        events: list[_Reached] | None = None
         t1 = t_end
         if index < last and segment.switch == "time":
             t1 = min(t_end, t0 + segment.duration)
@@ -306,19 +337,14 @@ def run_continuous(loop: LoopConfig, duration: float | None = None,
             if path_distance(following, x[0:3]) <= segment.tolerance:
                 index += 1  # already within tolerance at entry: switch at once
                 continue
-
-            def reached(_t: float, y: np.ndarray, _p=following, _tol=segment.tolerance):
-                return path_distance(_p, y[0:3]) - _tol
-            reached.terminal = True
-            reached.direction = -1
-            events = [reached]
+            events = [_Reached(following, segment.tolerance)]
         if t1 <= t0:  # a zero-length piece (duration 0 or a switch exactly at the end)
             if index < last and t0 < t_end:
                 index += 1
                 continue
             inside = t_eval >= t0
-            for k in np.flatnonzero(inside):
-                _record_continuous(run, k, float(t_eval[k]), x, loop, segment, index)
+            for k in np.flatnonzero(inside).tolist():
+                _record_continuous(samples, k, float(t_eval[k]), x, loop, segment, index)
             break
         solution = solve_ivp(derivative(segment.path), (t0, t1), x, method=method,
                              rtol=rtol, atol=atol, events=events, dense_output=True)
@@ -332,15 +358,15 @@ def run_continuous(loop: LoopConfig, duration: float | None = None,
         # A piece owns [t0, t_stop); the sample at a switch belongs to the next segment
         # (the seed: φ1 for t < 60), the run's last sample to the last piece.
         inside = (t_eval >= t0) & ((t_eval < t_stop) if switches else (t_eval <= t_stop))
-        for k in np.flatnonzero(inside):
-            _record_continuous(run, k, float(t_eval[k]), solution.sol(t_eval[k]), loop,
+        for k in np.flatnonzero(inside).tolist():
+            _record_continuous(samples, k, float(t_eval[k]), solution.sol(t_eval[k]), loop,
                                segment, index)
         if not switches:
             break
         x = solution.y[:, -1]
         t0 = t_stop
         index += 1
-    return run
+    return samples.run()
 
 
 def state_difference(a: Run, b: Run) -> dict[str, float]:

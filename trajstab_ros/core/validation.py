@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, TypeGuard
 
 import numpy as np
 
@@ -56,14 +56,16 @@ def _finite_values(values: Sequence[float] | np.ndarray, size: int) -> list[floa
     return None
 
 
-def _accepted_norm(values: Sequence[float] | np.ndarray, limit: float) -> bool:
+def _accepted_norm(values: Sequence[float] | np.ndarray, limit: float
+                   ) -> TypeGuard[np.ndarray]:
     """The hot path of a command check: True if ``values`` is a (3,) float64 array whose
     norm is finite and ≤ ``limit`` (a finite norm means every value is finite). False means
     'look closer' (the full check names the problem), never 'rejected'."""
     if not (isinstance(values, np.ndarray) and values.dtype is _FLOAT64
             and values.shape == (3,)):
         return False
-    norm = math.hypot(*values.tolist())
+    x, y, z = values.tolist()
+    norm = math.hypot(x, y, z)
     return norm <= limit and norm != math.inf
 
 
@@ -101,7 +103,7 @@ def command_problem(kind: str, command: Sequence[float] | np.ndarray, limit: flo
         return None
     unit, parameter = _COMMAND_LIMITS[kind]
     array, problem = _as_vector(command, kind, 3)
-    if problem:
+    if array is None:
         return problem
     norm = _norm(array)
     if not norm <= limit:
@@ -197,7 +199,7 @@ def quaternion_problem(quaternion: Sequence[float] | np.ndarray, what: str = "or
     if listed is not None and abs(math.hypot(*listed) - 1.0) <= tolerance:
         return None
     array, problem = _as_vector(quaternion, what, 4)
-    if problem:
+    if array is None:
         return problem
     norm = _norm(array)
     if not abs(norm - 1.0) <= tolerance:

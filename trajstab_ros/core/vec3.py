@@ -3,7 +3,8 @@
 On single 3-vectors numpy's per-call overhead dominates the arithmetic (``np.cross`` is
 ~10x slower than these expressions, creating a (3,) array costs as much as a dozen float
 operations), so the laws compute on tuples of floats and build an array only for what
-they return.
+they return. The arguments are fixed 3-tuples (``Vec3``), not any sequence: the modules
+compiled with mypyc (setup.py) then pass them as unboxed C structs, not Python objects.
 """
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ from collections.abc import Sequence
 import numpy as np
 
 Vec3 = tuple[float, float, float]
+# A 3x3 matrix as its 9 values row by row (r00, r01, ..., r22).
+Rows = tuple[float, float, float, float, float, float, float, float, float]
 
 
 def xyz(v: Sequence[float] | np.ndarray) -> Vec3:
@@ -20,16 +23,16 @@ def xyz(v: Sequence[float] | np.ndarray) -> Vec3:
     return (float(x), float(y), float(z))
 
 
-def dot(a: Sequence[float], b: Sequence[float]) -> float:
+def dot(a: Vec3, b: Vec3) -> float:
     """a · b."""
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def cross(a: Sequence[float], b: Sequence[float]) -> Vec3:
+def cross(a: Vec3, b: Vec3) -> Vec3:
     """a × b."""
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-def scaled(k: float, a: Sequence[float]) -> Vec3:
+def scaled(k: float, a: Vec3) -> Vec3:
     """k a."""
     return (k * a[0], k * a[1], k * a[2])

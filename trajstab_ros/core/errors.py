@@ -1,0 +1,24 @@
+"""The core's exceptions that the compiled build cannot compile: mypyc compiles subclasses of
+only a few built-in exceptions (not RuntimeError), so they live in this module, which stays
+interpreted (setup.py's COMPILED list does not name it)."""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from trajstab_ros.core.validation import Divergence, divergence_message
+
+if TYPE_CHECKING:
+    from trajstab_ros.core.reference import Run
+
+
+class LoopDiverged(RuntimeError):
+    """The closed loop left the plant's envelope (``validation.check_envelope``): ``run``
+    holds the samples before that, ``t`` the time (s) of the state outside, ``divergence``
+    which quantity left which limit. Raised by ``reference.run_discrete`` (and importable
+    from there)."""
+
+    def __init__(self, t: float, run: Run, divergence: Divergence) -> None:
+        super().__init__(divergence_message(t, divergence))
+        self.t = t
+        self.run = run
+        self.divergence = divergence
