@@ -3,11 +3,65 @@
 colcon reads ``setup.cfg`` and puts the console scripts into ``lib/trajstab_ros`` (where
 ``ros2 run`` looks); pip puts them on the venv's PATH.
 """
+import json
+import os
+import runpy
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
+from setuptools.command.build_ext import build_ext
 
 PACKAGE = "trajstab_ros"
+
+# The core modules of the per-step loop (core.reference.run_discrete and what the nodes call
+# every step), compiled with mypyc from this same source: one implementation, whose step
+# runs ~1.9x faster compiled (README, Performance). pyproject.toml's build-system brings
+# mypy. Without mypyc, without a C compiler (the extensions are optional: a failed build
+# leaves the pure-Python package) or with TRAJSTAB_PURE_PYTHON=1 in the build's environment
+# the package is pure Python and computes the same numbers (test_compiled.py compares both
+# bit for bit). Which build runs is decided at import (trajstab_ros/core/build.py).
+CORE = Path(__file__).resolve().parent / PACKAGE / "core"
+BUILD = runpy.run_path(str(CORE / "build.py"))
+COMPILED = [f"{PACKAGE}/core/{name}.py" for name in BUILD["COMPILED"]]
+
+
+def compiled_extensions() -> list:
+    """The mypyc extensions of COMPILED, or [] for the pure-Python package."""
+    if os.environ.get(BUILD["PURE_PYTHON"]):
+        return []
+    try:
+        from mypyc.build import mypycify
+    except ImportError:
+        return []
+    extensions = mypycify(COMPILED, opt_level="3", group_name=f"{PACKAGE}.core")
+    for extension in extensions:
+        extension.optional = True
+        # No fused multiply-add contraction (gcc's default on e.g. aarch64): the compiled
+        # arithmetic must round exactly as the interpreter's.
+        extension.extra_compile_args.append("-ffp-contract=off")
+    return extensions
+
+
+class BuildExtWithManifest(build_ext):
+    """build_ext, then the manifest of what was compiled (core/build.py reads it): written
+    only when every extension was built, removed otherwise."""
+
+    def run(self) -> None:
+        super().run()
+        outputs = [Path(self.get_ext_fullpath(ext.name)) for ext in self.extensions]
+        manifest = Path(self.get_ext_fullpath(f"{PACKAGE}.core.vec3")).parent / BUILD[
+            "MANIFEST"]
+        if self.extensions and all(path.exists() for path in outputs):
+            manifest.write_text(json.dumps(BUILD["source_hashes"](CORE), indent=1) + "\n")
+        elif manifest.exists():
+            manifest.unlink()
+
+    def get_outputs(self) -> list[str]:
+        manifest = Path(self.get_ext_fullpath(f"{PACKAGE}.core.vec3")).parent / BUILD[
+            "MANIFEST"]
+        return super().get_outputs() + ([str(manifest)] if self.extensions else [])
+
 
 # The node executables (entered through nodes.runner, which installs the signal handlers
 # before anything heavy is imported) plus the `trajstab` command. Tests derive the list
@@ -88,4 +142,6 @@ setup(
     description="Stabilisation of motion on implicitly defined paths, as ROS 2 nodes.",
     license="Apache-2.0",
     entry_points={"console_scripts": CONSOLE_SCRIPTS},
+    ext_modules=compiled_extensions(),
+    cmdclass={"build_ext": BuildExtWithManifest},
 )
