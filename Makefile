@@ -16,12 +16,19 @@ export ROS_DOMAIN_ID ?= 77
 
 .PHONY: venv ros-tools run test lint bench clean
 
-venv: $(VENV)/.installed
+venv: $(VENV)/.installed $(VENV)/.compiled
 
-$(VENV)/.installed: setup.py setup.cfg package.xml
+$(VENV)/.installed: setup.py setup.cfg package.xml pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[ros,sweep,live,test]'
+	touch $@ $(VENV)/.compiled
+
+# The install compiles the per-step core modules with mypyc (setup.py); after one of them is
+# edited the package runs their Python source (trajstab_ros/core/build.py) until this
+# rebuilds them.
+$(VENV)/.compiled: $(wildcard trajstab_ros/core/*.py) | $(VENV)/.installed
+	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $@
 
 # Not dependencies of the package: the tests that drive it with the real tools skip without

@@ -19,6 +19,7 @@ from trajstab_ros.app.processes import domain_after
 from trajstab_ros.bench import harness, metrics, profile_step
 from trajstab_ros.bench.baseline import BASELINE_COMMIT
 from trajstab_ros.bench.cli import main as bench_main
+from trajstab_ros.core import build as core_build
 
 
 def _trajstab() -> list[str]:
@@ -66,6 +67,9 @@ def test_quick_benchmark_writes_every_field(tmp_path, subprocess_env, domain_id)
     assert baseline["commit"] == BASELINE_COMMIT
     assert document["monolithic_speedup_vs_baseline"] == pytest.approx(
         samples["monolithic_cpu_steps_per_s"] / baseline["monolithic_steps_per_s"], rel=1e-12)
+    # The build of the core that ran: the one this interpreter selects (same environment).
+    assert document["settings"]["core_build"] == {"active": core_build.ACTIVE,
+                                                  "reason": core_build.REASON}
 
 
 @pytest.mark.parametrize("args, reason", [

@@ -46,6 +46,7 @@ from trajstab_ros.bench.multiprocess import (
     bench_multiprocess,
     bench_realtime,
 )
+from trajstab_ros.core import build as core_build
 
 
 @dataclass
@@ -207,6 +208,8 @@ def _document(options: BenchOptions, sizes: Sizes, samples: Samples,
         "repeats": options.repeats, "quick": options.quick, "cases": list(options.cases),
         "sizes": asdict(sizes), "domain_id": options.domain_id,
         "cpu_count": os.cpu_count(), "python": sys.version.split()[0],
+        # which build of the per-step core ran (core.build: "compiled" or "python") and why
+        "core_build": {"active": core_build.ACTIVE, "reason": core_build.REASON},
         "rmw_implementation": os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
         "wall_s": wall,
         "baseline": {"commit": BASELINE_COMMIT,

@@ -345,8 +345,11 @@ def _curve_frame(path: SpaceCurve, q: Vec3, v: Vec3) -> CurveFrame | None:
     normal_cross = cross(grad1, grad2)
     norm_c = math.sqrt(dot(normal_cross, normal_cross))
     # (the norms overflow to inf for absurd states: no usable frame there either)
-    if not _finite((phi1, phi2, *grad1, *grad2, *hess1_v, *hess2_v, h1_inf, h2_inf, norm1,
-                    norm2, norm_c)):
+    if not (math.isfinite(phi1 + phi2 + grad1[0] + grad1[1] + grad1[2] + grad2[0] + grad2[1]
+                          + grad2[2] + hess1_v[0] + hess1_v[1] + hess1_v[2] + hess2_v[0]
+                          + hess2_v[1] + hess2_v[2] + h1_inf + h2_inf + norm1 + norm2 + norm_c)
+            or _finite((phi1, phi2, *grad1, *grad2, *hess1_v, *hess2_v, h1_inf, h2_inf, norm1,
+                        norm2, norm_c))):
         return None
     # ‖∇φ1×∇φ2‖ = ‖∇φ1‖‖∇φ2‖ sin(angle): compare the sine, not the raw product.
     sine_floor = SINE_EPS * max(norm1, GRADIENT_EPS) * max(norm2, GRADIENT_EPS)
