@@ -3,9 +3,11 @@
 colcon reads ``setup.cfg`` and puts the console scripts into ``lib/trajstab_ros`` (where
 ``ros2 run`` looks); pip puts them on the venv's PATH.
 """
+import contextlib
 import json
 import os
 import runpy
+import sys
 from glob import glob
 from pathlib import Path
 
@@ -26,15 +28,22 @@ BUILD = runpy.run_path(str(CORE / "build.py"))
 COMPILED = [f"{PACKAGE}/core/{name}.py" for name in BUILD["COMPILED"]]
 
 
+# Commands that build or install the package; any other run of this file (metadata, or
+# colcon reading the setup() arguments from its stdout) neither compiles nor prints.
+BUILD_COMMANDS = {"build", "build_ext", "bdist_wheel", "editable_wheel", "develop", "install",
+                  "bdist_egg"}
+
+
 def compiled_extensions() -> list:
     """The mypyc extensions of COMPILED, or [] for the pure-Python package."""
-    if os.environ.get(BUILD["PURE_PYTHON"]):
+    if os.environ.get(BUILD["PURE_PYTHON"]) or not BUILD_COMMANDS.intersection(sys.argv[1:]):
         return []
     try:
         from mypyc.build import mypycify
     except ImportError:
         return []
-    extensions = mypycify(COMPILED, opt_level="3", group_name=f"{PACKAGE}.core")
+    with contextlib.redirect_stdout(sys.stderr):  # mypyc's notes are not setup()'s output
+        extensions = mypycify(COMPILED, opt_level="3", group_name=f"{PACKAGE}.core")
     for extension in extensions:
         extension.optional = True
         # No fused multiply-add contraction (gcc's default on e.g. aarch64): the compiled
