@@ -9,7 +9,8 @@ At the first import of ``trajstab_ros.core``, ``select`` decides for all of them
 - ``TRAJSTAB_PURE_PYTHON=1`` in the environment: the source (the tests compare both);
 - no manifest (a pure-Python install: no mypyc or no compiler at build time), a compiled
   module missing, or a source whose hash is not the manifest's (an editable install edited
-  since its build): the source, the last with a one-line warning on stderr;
+  since its build; ``make venv`` rebuilds): the source, silently (the same numbers, slower;
+  a warning on stderr would change what the command-line tools print);
 - otherwise the compiled modules.
 
 ``ACTIVE`` says which ("compiled" or "python") and ``REASON`` why. Stdlib only: setup.py
@@ -94,7 +95,5 @@ def select() -> None:
     if problem is None:
         ACTIVE, REASON = "compiled", "compiled modules match their sources"
         return
-    if problem.startswith("sources changed"):
-        print(f"trajstab_ros: running the core's Python source: {problem}", file=sys.stderr)
     sys.meta_path.insert(0, _SourceFinder(_HERE))
     ACTIVE, REASON = "python", problem

@@ -138,12 +138,13 @@ _HESSIAN_3_SPHERE = ((2.0, 0.0, 0.0), (0.0, 2.0, 0.0), (0.0, 0.0, 2.0))
 class Circle(_FieldArrays):
     """φ = (x-cx)² + (y-cy)² - r² (m²), dim 2."""
 
+    # Sequence, stored as a tuple: compiled, a tuple annotation would reject a list here.
     center: Sequence[float]
     radius: float
     dim: int = field(default=2, init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "dim", 2)  # compiled, the default is not set
+        object.__setattr__(self, "dim", 2)  # mypyc leaves an init=False default unset
         object.__setattr__(self, "center", _vector("circle center", self.center, 2))
         object.__setattr__(self, "radius", _positive("circle radius", self.radius))
 
@@ -163,7 +164,7 @@ class Line(_FieldArrays):
     _normal: tuple[float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "dim", 2)  # compiled, the default is not set
+        object.__setattr__(self, "dim", 2)  # mypyc leaves an init=False default unset
         object.__setattr__(self, "angle", _finite("line angle", self.angle))
         object.__setattr__(self, "offset", _finite("line offset", self.offset))
         object.__setattr__(self, "_normal", (-math.sin(self.angle), math.cos(self.angle)))
@@ -187,7 +188,7 @@ class Ellipse(_FieldArrays):
                                                              compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "dim", 2)  # compiled, the default is not set
+        object.__setattr__(self, "dim", 2)  # mypyc leaves an init=False default unset
         object.__setattr__(self, "center", _vector("ellipse center", self.center, 2))
         axes = _vector("ellipse semi_axes", self.semi_axes, 2)
         for a in axes:
@@ -217,7 +218,7 @@ class Cylinder(_FieldArrays):
     dim: int = field(default=3, init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "dim", 3)  # compiled, the default is not set
+        object.__setattr__(self, "dim", 3)  # mypyc leaves an init=False default unset
         object.__setattr__(self, "center", _vector("cylinder center", self.center, 2))
         object.__setattr__(self, "radius", _positive("cylinder radius", self.radius))
 
@@ -237,7 +238,7 @@ class Plane(_FieldArrays):
     dim: int = field(default=3, init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "dim", 3)  # compiled, the default is not set
+        object.__setattr__(self, "dim", 3)  # mypyc leaves an init=False default unset
         normal = _vector("plane normal", self.normal, 3)
         if not any(normal):
             raise PathError("plane normal must not be zero")
@@ -258,7 +259,7 @@ class Sphere(_FieldArrays):
     dim: int = field(default=3, init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "dim", 3)  # compiled, the default is not set
+        object.__setattr__(self, "dim", 3)  # mypyc leaves an init=False default unset
         object.__setattr__(self, "center", _vector("sphere center", self.center, 3))
         object.__setattr__(self, "radius", _positive("sphere radius", self.radius))
 
