@@ -47,8 +47,9 @@ def compiled_extensions() -> list:
     for extension in extensions:
         extension.optional = True
         # No fused multiply-add contraction (gcc's default on e.g. aarch64): the compiled
-        # arithmetic must round exactly as the interpreter's.
-        extension.extra_compile_args.append("-ffp-contract=off")
+        # arithmetic must round exactly as the interpreter's. (A new list: mypyc's
+        # extensions share one.)
+        extension.extra_compile_args = [*extension.extra_compile_args, "-ffp-contract=off"]
     return extensions
 
 
@@ -57,8 +58,10 @@ class BuildExtWithManifest(build_ext):
     only when every extension was built, removed otherwise."""
 
     def run(self) -> None:
-        super().run()
         outputs = [Path(self.get_ext_fullpath(ext.name)) for ext in self.extensions]
+        for path in outputs:  # what exists afterwards was built now, from these sources
+            path.unlink(missing_ok=True)
+        super().run()
         manifest = Path(self.get_ext_fullpath(f"{PACKAGE}.core.vec3")).parent / BUILD[
             "MANIFEST"]
         if self.extensions and all(path.exists() for path in outputs):
