@@ -42,8 +42,13 @@ def compiled_extensions() -> list:
         from mypyc.build import mypycify
     except ImportError:
         return []
-    with contextlib.redirect_stdout(sys.stderr):  # mypyc's notes are not setup()'s output
-        extensions = mypycify(COMPILED, opt_level="3", group_name=f"{PACKAGE}.core")
+    try:
+        with contextlib.redirect_stdout(sys.stderr):  # mypyc's notes are not setup()'s output
+            extensions = mypycify(COMPILED, opt_level="3", group_name=f"{PACKAGE}.core")
+    except (Exception, SystemExit) as error:  # a type error: mypyc exits, the build goes on
+        print(f"warning: the core is not compiled (mypyc: {error!r}); see the type errors "
+              "above: test_compiled.py fails under CI=true", file=sys.stderr)
+        return []
     for extension in extensions:
         extension.optional = True
         # No fused multiply-add contraction (gcc's default on e.g. aarch64): the compiled
