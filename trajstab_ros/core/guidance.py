@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from trajstab_ros.core.paths import PlanarPath, SpaceCurve, field_at
-from trajstab_ros.core.vec3 import Vec3, cross, dot, scaled, xyz
+from trajstab_ros.core.vec3 import Vec3, Vector, cross, dot, scaled, xyz
 
 # Below this gradient norm (φ units per metre) the path's normal and tangent are undefined
 # and J is not invertible. Q1 then drops u_s (and uses the plain field); Q2/Q3 divide by
@@ -198,7 +198,7 @@ def saturate_velocity(velocity: np.ndarray, velocity_rate: np.ndarray,
 # --------------------------------------------------------------------------- Q1
 
 
-def field_setpoint(path: PlanarPath, position: np.ndarray, velocity: np.ndarray,
+def field_setpoint(path: PlanarPath, position: Vector, velocity: Vector,
                    gains: FieldGains) -> MotionSetpoint:
     """Q1. ``position``/``velocity`` shape (3,) world; z components are ignored, outputs have z = 0.
 
@@ -332,7 +332,7 @@ def _field_at(phi, q: Vec3, velocity: Vec3) -> tuple[float, Vec3, Vec3, float]:
     return value, (gx, gy, gz), hv, h_inf
 
 
-def curve_frame(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray) -> CurveFrame | None:
+def curve_frame(path: SpaceCurve, position: Vector, velocity: Vector) -> CurveFrame | None:
     """J(q), J̇(q, q̇) and the fields of a space curve; None if a field is not finite there."""
     return _curve_frame(path, xyz(position), xyz(velocity))
 
@@ -371,7 +371,7 @@ def _curve_frame(path: SpaceCurve, q: Vec3, v: Vec3) -> CurveFrame | None:
                       singular or near_singular)
 
 
-def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray,
+def task_space_setpoint(path: SpaceCurve, position: Vector, velocity: Vector,
                         gains: TaskSpaceGains) -> MotionSetpoint:
     """Q2. ``acceleration`` = J⁻¹([u_s; u_e1; u_e2] - J̇ v); ``velocity`` = ṡ_des t̂ (informative;
     the Q2 preset uses k_q = 0 so only the acceleration acts).
@@ -398,7 +398,7 @@ def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.nda
                              frame.near_singular)
 
 
-def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray,
+def passivity_setpoint(path: SpaceCurve, position: Vector, velocity: Vector,
                        gains: PassivityGains) -> MotionSetpoint:
     """Q3. ``velocity`` = v_d, ``acceleration`` = v̇_d.
 
@@ -433,8 +433,8 @@ def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndar
                              frame.near_singular)
 
 
-def translational_force(mass: float, k_q: float, velocity_setpoint: np.ndarray,
-                        accel_setpoint: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+def translational_force(mass: float, k_q: float, velocity_setpoint: Vector,
+                        accel_setpoint: Vector, velocity: Vector) -> np.ndarray:
     """F = m (a_ff - k_q (q̇ - v_d)) in N, world frame. Q1: k_q = 7; Q2: k_q = 0;
     Q3: k_q = K_v / m (F = m v̇_d - K_v (q̇ - v_d)).
 

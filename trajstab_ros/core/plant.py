@@ -77,12 +77,13 @@ class RigidBodyState(NamedTuple):
 class Measurement(NamedTuple):
     """The state as the topics carry it: position, quaternion (body→world), linear and
     angular velocity both in world. Controllers take this, so the reference loop and the
-    ROS graph see the same numbers."""
+    ROS graph see the same numbers: arrays here, float tuples as the codec decodes them
+    (the laws read either through ``vec3.xyz``)."""
 
-    position: np.ndarray
-    quaternion: np.ndarray
-    linear_velocity: np.ndarray
-    angular_velocity: np.ndarray
+    position: np.ndarray | tuple[float, ...]
+    quaternion: np.ndarray | tuple[float, ...]
+    linear_velocity: np.ndarray | tuple[float, ...]
+    angular_velocity: np.ndarray | tuple[float, ...]
 
 
 # --- time helpers --------------------------------------------------------------------------
@@ -202,8 +203,8 @@ def _rk4_sum(x: Rotational, k1: Rotational, k2: Rotational,
             x[6] + h * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]))
 
 
-def step(state: RigidBodyState, params: RigidBodyParams, force_world: np.ndarray,
-         torque_body: np.ndarray, dt: float) -> RigidBodyState:
+def step(state: RigidBodyState, params: RigidBodyParams, force_world: vec3.Vector,
+         torque_body: vec3.Vector, dt: float) -> RigidBodyState:
     """Advance by dt (s) under constant force (N, world) and torque (N·m, body): one RK4 step.
 
     Translation: the RK4 stages reproduce p + v dt + ½ a dt², v + a dt exactly (a = F/m), so

@@ -49,6 +49,7 @@ from trajstab_ros.core.plant import (
 )
 from trajstab_ros.core.schedule import Segment, path_distance
 from trajstab_ros.core.validation import FORCE, TORQUE, CommandGate, check_envelope
+from trajstab_ros.core.vec3 import xyz, xyzw
 
 
 @dataclass
@@ -115,10 +116,10 @@ class _Samples:
         plant rejected a command."""
         self.t.append(t)
         vectors = self.vectors
-        vectors += m.position.tolist()
-        vectors += m.linear_velocity.tolist()
-        vectors += m.quaternion.tolist()
-        vectors += m.angular_velocity.tolist()
+        vectors += xyz(m.position)
+        vectors += xyz(m.linear_velocity)
+        vectors += xyzw(m.quaternion)
+        vectors += xyz(m.angular_velocity)
         vectors += sp.velocity.tolist()
         vectors += sp.acceleration.tolist()
         vectors += force.tolist()

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, TypeGuard
+from typing import NamedTuple, cast
 
 import numpy as np
 
@@ -56,16 +56,21 @@ def _finite_values(values: Sequence[float] | np.ndarray, size: int) -> list[floa
     return None
 
 
-def _accepted_norm(values: Sequence[float] | np.ndarray, limit: float
-                   ) -> TypeGuard[np.ndarray]:
-    """The hot path of a command check: True if ``values`` is a (3,) float64 array whose
-    norm is finite and ≤ ``limit`` (a finite norm means every value is finite). False means
-    'look closer' (the full check names the problem), never 'rejected'."""
-    if not (isinstance(values, np.ndarray) and values.dtype is _FLOAT64
-            and values.shape == (3,)):
+def _accepted_norm(values: Sequence[float] | np.ndarray, limit: float) -> bool:
+    """The hot path of a command check: True if ``values`` is a (3,) float64 array or a
+    tuple of three floats (what the codec decodes) whose norm is finite and ≤ ``limit`` (a
+    finite norm means every value is finite). False means 'look closer' (the full check
+    names the problem), never 'rejected'."""
+    if type(values) is tuple:
+        if not (len(values) == 3
+                and type(values[0]) is type(values[1]) is type(values[2]) is float):
+            return False
+        norm = math.hypot(*values)
+    elif (isinstance(values, np.ndarray) and values.dtype is _FLOAT64
+          and values.shape == (3,)):
+        norm = math.hypot(*values.tolist())
+    else:
         return False
-    x, y, z = values.tolist()
-    norm = math.hypot(x, y, z)
     return norm <= limit and norm != math.inf
 
 
@@ -122,10 +127,11 @@ def torque_problem(torque: Sequence[float] | np.ndarray, max_torque: float) -> s
 
 
 class CommandDecision(NamedTuple):
-    """What the plant integrates after being offered a command: ``applied`` (N or N·m) and
-    ``problem`` (None if the offered command was accepted and is ``applied``)."""
+    """What the plant integrates after being offered a command: ``applied`` (N or N·m; an
+    accepted tuple of floats stays that tuple) and ``problem`` (None if the offered command
+    was accepted and is ``applied``)."""
 
-    applied: np.ndarray
+    applied: np.ndarray | tuple[float, ...]
     problem: str | None = None
 
     @property
@@ -139,13 +145,17 @@ def _check_policy(policy: str) -> None:
                          f"got {policy!r}")
 
 
-def decide_command(kind: str, command: Sequence[float] | np.ndarray, last_valid: np.ndarray,
-                   limit: float, policy: str) -> CommandDecision:
-    """The command to integrate: ``command`` if it passes ``command_problem``, otherwise
-    ``last_valid`` (policy 'hold') or zero (policy 'zero')."""
+def decide_command(kind: str, command: Sequence[float] | np.ndarray,
+                   last_valid: Sequence[float] | np.ndarray, limit: float,
+                   policy: str) -> CommandDecision:
+    """The command to integrate: ``command`` if it passes ``command_problem`` (a tuple of
+    floats as it is, an array copied), otherwise ``last_valid`` (policy 'hold') or zero
+    (policy 'zero')."""
     _check_policy(policy)
     if _accepted_norm(command, limit):
-        return CommandDecision(command.copy())
+        if isinstance(command, np.ndarray):
+            return CommandDecision(command.copy())
+        return CommandDecision(cast(tuple[float, ...], command))  # a float 3-tuple, checked
     problem = command_problem(kind, command, limit)
     if problem is None:
         return CommandDecision(np.array(command, dtype=float))
@@ -167,8 +177,9 @@ class CommandGate:
         self.kind = kind
         self.limit = float(limit)
         self.policy = policy
-        self.applied = np.zeros(3)
-        self.last_valid = np.zeros(3)
+        # arrays, or float tuples as the codec decodes them (both: the compiled build checks)
+        self.applied: Sequence[float] | np.ndarray = np.zeros(3)
+        self.last_valid: Sequence[float] | np.ndarray = np.zeros(3)
         self.rejected = 0
         _check_policy(policy)
 

@@ -13,14 +13,23 @@ from collections.abc import Sequence
 import numpy as np
 
 Vec3 = tuple[float, float, float]
+# What the laws take as a vector: an array, or a tuple of floats as the codec decodes it (a
+# union of both, so the compiled build does not insist on one of them).
+Vector = Sequence[float] | np.ndarray
 # A 3x3 matrix as its 9 values row by row (r00, r01, ..., r22).
 Rows = tuple[float, float, float, float, float, float, float, float, float]
 
 
-def xyz(v: Sequence[float] | np.ndarray) -> Vec3:
+def xyz(v: Vector) -> Vec3:
     """The three components of an array, tuple or list as Python floats."""
     x, y, z = v.tolist() if isinstance(v, np.ndarray) else v
     return (float(x), float(y), float(z))
+
+
+def xyzw(q: Vector) -> tuple[float, float, float, float]:
+    """The four components of a quaternion (x, y, z, w) array, tuple or list as floats."""
+    x, y, z, w = q.tolist() if isinstance(q, np.ndarray) else q
+    return (float(x), float(y), float(z), float(w))
 
 
 def dot(a: Vec3, b: Vec3) -> float:
