@@ -24,6 +24,11 @@ the graph.
   the cached simulated time before ``/clock`` itself is written, and ``time.time_ns()`` is the
   system clock rclpy's ROS time reads. Without ``/clock`` among the recorded topics,
   simulated log times come from ``Clock.now()``.
+- ``tap(nodes)`` (``trajstab run``'s in-process graph): the chain topics and /clock are taken
+  from those nodes' publishers (each published message's CDR bytes, through the same path
+  as a received one) instead of a second DDS reader per topic; the other topics stay
+  subscribed. The bag is the same (tested against a DDS-recorded run); a publisher of a
+  tapped topic outside ``nodes`` is not recorded (warned once).
 - A topic enters the bag with its first message, with the QoS its publishers offer (from the
   graph; the contract's profile if the graph has not shown them yet) and its type hash.
 - The run record (``contract.run_record``: every node's resolved parameters, dt, engine,
@@ -44,7 +49,7 @@ import argparse
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from functools import partial
@@ -54,6 +59,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 
 from trajstab_ros.bag import (
     DEFAULT_CHUNK_SIZE,
@@ -75,6 +81,9 @@ from trajstab_ros.nodes.runner import run_node
 
 #: Depth hint of the recording subscriptions (their history is keep_all).
 RECORD_DEPTH = 1000
+#: The roles of the topics ``Recorder.tap`` takes from in-process publishers: one message
+#: per lockstep step each.
+TAPPED_ROLES = (CHAIN, topics.CLOCK)
 CLOCK = topics.CLOCK_TOPIC.name
 
 
@@ -109,6 +118,8 @@ class _Recording:
     dedupe: bool = False
     last_stamp: int | None = None
     duplicates: int = 0
+    tapped: int = 0  # publishers handing their messages over directly (``Recorder.tap``)
+    offers: list | None = None  # the publishers' endpoint infos, when known before the first
 
 
 class Recorder(Node):
@@ -150,6 +161,8 @@ class Recorder(Node):
         # Log time source (see the module docstring): refreshed on use_sim_time changes.
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._sim_time_ns = 0  # the latest /clock received by the recording subscription
+        self._cached_log_time = False  # _update_log_time_source
+        self._live = False  # recording: the bag is open and no write failed
         self.add_post_set_parameters_callback(self._on_parameters_set)
         try:
             self.writer = BagWriter(Path(output) if output else Path(default_bag_name()),
@@ -159,6 +172,7 @@ class Recorder(Node):
             self.destroy_node()
             raise
         self.bag_path = self.writer.path
+        self._live = True
         self._run_record_given = False
         self.parameter_collector = (ParameterCollector(self, schema.NODE_NAMES)
                                     if run_record else None)
@@ -250,10 +264,59 @@ class Recorder(Node):
             for c in collector.changes]
         return record
 
+    @property
+    def tapped_topics(self) -> list[str]:
+        """Absolute names of the topics recorded from their publishers (``tap``)."""
+        return [name for name, rec in self._recordings.items() if rec.tapped]
+
+    def tap(self, nodes: Iterable[Node]) -> list[str]:
+        """Record the per-step topics (chain and /clock) of ``nodes``, which run in this
+        process and executor thread, from their publishers instead of a subscription.
+
+        Each publisher of a recorded chain or /clock topic hands the CDR bytes of every
+        message it has published (``publish`` returned) straight to the bag, through the
+        same path as a received message (re-sent stamps skipped, log time from the cached
+        /clock), and this recorder's subscription to the topic is dropped: a step then
+        costs no second DDS reader per topic. Call it before the nodes publish. A publisher
+        of a tapped topic outside ``nodes`` is not recorded (a warning says so); latched
+        and rare topics stay subscribed. Returns the tapped topics.
+        """
+        tapped: dict[str, int] = {}
+        for node in nodes:
+            for publisher in list(node.publishers):
+                recording = self._recordings.get(publisher.topic_name)
+                if (recording is None or recording.contract is None
+                        or recording.contract.role not in TAPPED_ROLES):
+                    continue
+                publisher.publish = self._tapped_publish(publisher, recording.topic)
+                tapped[recording.topic] = tapped.get(recording.topic, 0) + 1
+        for name, publishers in tapped.items():
+            recording = self._recordings[name]
+            recording.tapped += publishers
+            # What _add_to_bag asks the graph at the first message, asked now: the
+            # publishers are this process's, and the first message is then a step's work.
+            recording.offers = self.get_publishers_info_by_topic(name)
+            if recording.subscription is not None:
+                self.destroy_subscription(recording.subscription)
+                recording.subscription = None
+        return sorted(tapped)
+
+    def _tapped_publish(self, publisher, topic: str) -> Callable[[object], None]:
+        """``publisher.publish`` that then records what it published (CDR bytes)."""
+        publish = publisher.publish  # the bound method of the class
+        record = self._on_clock_message if topic == CLOCK else partial(self._on_message, topic)
+
+        def tapped_publish(message: object) -> None:
+            publish(message)  # raises (nothing sent, e.g. a lagging reader): not recorded
+            record(message if isinstance(message, bytes) else serialize_message(message))
+
+        return tapped_publish
+
     # ------------------------------------------------------------------ callbacks
     def _on_message(self, topic: str, data: bytes) -> None:
         """Write one serialized message with the node clock's time as log time."""
-        if self.error is not None or self._closed:
+        # The per-message path: one flag for "still recording", the cached log time.
+        if not self._live:
             return
         recording = self._recordings[topic]
         if recording.dedupe:
@@ -265,7 +328,7 @@ class Recorder(Node):
                 recording.duplicates += 1
                 return
             recording.last_stamp = stamp
-        log_time = self._log_time()
+        log_time = self._sim_time_ns if self._cached_log_time else self._log_time()
         try:
             if not recording.in_bag:
                 self._add_to_bag(recording)
@@ -288,10 +351,15 @@ class Recorder(Node):
             return self._sim_time_ns
         return self.get_clock().now().nanoseconds
 
+    def _update_log_time_source(self) -> None:
+        """Whether the log time is the cached /clock (sim time with /clock recorded)."""
+        self._cached_log_time = self._use_sim_time and CLOCK in self._recordings
+
     def _on_parameters_set(self, parameters: list[Parameter]) -> None:
         for parameter in parameters:
             if parameter.name == "use_sim_time":
                 self._use_sim_time = bool(parameter.value)
+        self._update_log_time_source()
 
     def _on_graph_poll(self) -> None:
         """Discover pending topics' types, adapt to publishers' offers, flush when idle."""
@@ -307,6 +375,10 @@ class Recorder(Node):
                     self._subscribe_discovered(name, types[name])
         for recording in list(self._recordings.values()):
             self._adapt_to_offers(recording)
+            if recording.tapped and self.count_publishers(recording.topic) > recording.tapped:
+                self._warn_once(recording.topic + " tap", (
+                    f"{recording.topic} has a publisher outside the tapped in-process graph: "
+                    "its messages are not recorded"))
         try:
             self.writer.flush_if_due()
         except BagWriteError as error:
@@ -326,6 +398,7 @@ class Recorder(Node):
             message_class, recording.topic, callback,
             _recording_qos(recording.reliable, recording.transient_local), raw=True)
         self._recordings[recording.topic] = recording
+        self._update_log_time_source()
 
     def _subscribe_discovered(self, name: str, type_names: list[str]) -> None:
         if len(type_names) > 1:
@@ -366,7 +439,8 @@ class Recorder(Node):
 
     def _add_to_bag(self, recording: _Recording) -> None:
         """Declare the topic in the bag, with the QoS and type hash its publishers offer."""
-        offers = self.get_publishers_info_by_topic(recording.topic)
+        offers = (recording.offers if recording.offers is not None
+                  else self.get_publishers_info_by_topic(recording.topic))
         profiles = [qos.from_endpoint(o.qos_profile) for o in offers]
         if not profiles and recording.contract is not None:
             profiles = [qos.offered(recording.contract)]
@@ -391,6 +465,7 @@ class Recorder(Node):
         if self.error is not None:
             return
         self.error = error
+        self._live = False
         self.get_logger().error(f"recording stopped: {error}")
         try:
             self.writer.close()
@@ -404,6 +479,7 @@ class Recorder(Node):
         if self._closed:
             return
         self._closed = True
+        self._live = False
         if self.error is None:
             try:
                 if (self.parameter_collector is not None and not self._run_record_given
