@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from trajstab_ros.core.paths import PlanarPath, SpaceCurve, field_at
-from trajstab_ros.core.vec3 import Vec3, cross, dot, scaled, xyz
+from trajstab_ros.core.vec3 import Vec3, Vector, cross, dot, scaled, xyz
 
 # Below this gradient norm (φ units per metre) the path's normal and tangent are undefined
 # and J is not invertible. Q1 then drops u_s (and uses the plain field); Q2/Q3 divide by
@@ -113,7 +113,9 @@ def _unusable(phi1: float = 0.0, phi2: float = 0.0) -> MotionSetpoint:
 
 def _finite(values: tuple[float, ...]) -> bool:
     """All finite. Hot path in one comparison: a sum is finite only if every term is (the
-    exact check runs only when it is not, which also covers large finite terms overflowing)."""
+    exact check runs only when it is not, which also covers large finite terms overflowing).
+    The hottest callers write that sum out on their fixed-size tuples first: no tuple of all
+    the values to build (compiled: no boxing)."""
     return math.isfinite(sum(values)) or all(map(math.isfinite, values))
 
 
@@ -129,7 +131,9 @@ def _bounded_setpoint(velocity: Vec3, acceleration: Vec3, phi1: float, phi2: flo
                       speed_error: float, singular: bool) -> MotionSetpoint:
     """The last step of every law: a non-finite result (overflow for absurd states) becomes
     the zero command, a setpoint beyond the hard bounds is scaled to them; both singular."""
-    if not _finite((*velocity, *acceleration, phi1, phi2, speed_error)):
+    if not (math.isfinite(velocity[0] + velocity[1] + velocity[2] + acceleration[0]
+                          + acceleration[1] + acceleration[2] + phi1 + phi2 + speed_error)
+            or _finite((*velocity, *acceleration, phi1, phi2, speed_error))):
         return _unusable(phi1, phi2)
     if dot(velocity, velocity) <= _SPEED_LIMIT_SQ and dot(acceleration,
                                                           acceleration) <= _ACCEL_LIMIT_SQ:
@@ -184,7 +188,9 @@ def saturate_velocity(velocity: np.ndarray, velocity_rate: np.ndarray,
     returned as they are."""
     v, v_dot = xyz(velocity), xyz(velocity_rate)
     limited, limited_rate = _saturated(v, v_dot, max_speed)
-    if limited is v:
+    # Compare values, not identity: compiled, the tuples are unboxed and re-boxed. (A NaN
+    # velocity, left unchanged, then comes back as a copy.)
+    if limited == v and limited_rate == v_dot:
         return velocity, velocity_rate
     return np.array(limited), np.array(limited_rate)
 
@@ -192,7 +198,7 @@ def saturate_velocity(velocity: np.ndarray, velocity_rate: np.ndarray,
 # --------------------------------------------------------------------------- Q1
 
 
-def field_setpoint(path: PlanarPath, position: np.ndarray, velocity: np.ndarray,
+def field_setpoint(path: PlanarPath, position: Vector, velocity: Vector,
                    gains: FieldGains) -> MotionSetpoint:
     """Q1. ``position``/``velocity`` shape (3,) world; z components are ignored, outputs have z = 0.
 
@@ -318,15 +324,15 @@ class CurveFrame(NamedTuple):
 
 def _field_at(phi, q: Vec3, velocity: Vec3) -> tuple[float, Vec3, Vec3, float]:
     """φ, ∇φ, ∇²φ q̇ and ‖∇²φ‖∞ at q."""
-    value, g, h = field_at(phi, *q)
-    hv = (dot(h[0], velocity), dot(h[1], velocity), dot(h[2], velocity))
-    h_inf = max(abs(h[0][0]) + abs(h[0][1]) + abs(h[0][2]),
-                abs(h[1][0]) + abs(h[1][1]) + abs(h[1][2]),
-                abs(h[2][0]) + abs(h[2][1]) + abs(h[2][2]))
-    return value, g, hv, h_inf
+    value, (gx, gy, gz), (h0, h1, h2) = field_at(phi, *q)
+    hv = (dot((h0[0], h0[1], h0[2]), velocity), dot((h1[0], h1[1], h1[2]), velocity),
+          dot((h2[0], h2[1], h2[2]), velocity))
+    h_inf = max(abs(h0[0]) + abs(h0[1]) + abs(h0[2]), abs(h1[0]) + abs(h1[1]) + abs(h1[2]),
+                abs(h2[0]) + abs(h2[1]) + abs(h2[2]))
+    return value, (gx, gy, gz), hv, h_inf
 
 
-def curve_frame(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray) -> CurveFrame | None:
+def curve_frame(path: SpaceCurve, position: Vector, velocity: Vector) -> CurveFrame | None:
     """J(q), J̇(q, q̇) and the fields of a space curve; None if a field is not finite there."""
     return _curve_frame(path, xyz(position), xyz(velocity))
 
@@ -339,8 +345,11 @@ def _curve_frame(path: SpaceCurve, q: Vec3, v: Vec3) -> CurveFrame | None:
     normal_cross = cross(grad1, grad2)
     norm_c = math.sqrt(dot(normal_cross, normal_cross))
     # (the norms overflow to inf for absurd states: no usable frame there either)
-    if not _finite((phi1, phi2, *grad1, *grad2, *hess1_v, *hess2_v, h1_inf, h2_inf, norm1,
-                    norm2, norm_c)):
+    if not (math.isfinite(phi1 + phi2 + grad1[0] + grad1[1] + grad1[2] + grad2[0] + grad2[1]
+                          + grad2[2] + hess1_v[0] + hess1_v[1] + hess1_v[2] + hess2_v[0]
+                          + hess2_v[1] + hess2_v[2] + h1_inf + h2_inf + norm1 + norm2 + norm_c)
+            or _finite((phi1, phi2, *grad1, *grad2, *hess1_v, *hess2_v, h1_inf, h2_inf, norm1,
+                        norm2, norm_c))):
         return None
     # ‖∇φ1×∇φ2‖ = ‖∇φ1‖‖∇φ2‖ sin(angle): compare the sine, not the raw product.
     sine_floor = SINE_EPS * max(norm1, GRADIENT_EPS) * max(norm2, GRADIENT_EPS)
@@ -362,7 +371,7 @@ def _curve_frame(path: SpaceCurve, q: Vec3, v: Vec3) -> CurveFrame | None:
                       singular or near_singular)
 
 
-def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray,
+def task_space_setpoint(path: SpaceCurve, position: Vector, velocity: Vector,
                         gains: TaskSpaceGains) -> MotionSetpoint:
     """Q2. ``acceleration`` = J⁻¹([u_s; u_e1; u_e2] - J̇ v); ``velocity`` = ṡ_des t̂ (informative;
     the Q2 preset uses k_q = 0 so only the acceleration acts).
@@ -371,7 +380,7 @@ def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.nda
     (not normalised, as in the seed).
     """
     q, v = xyz(position), xyz(velocity)
-    if not _finite((*q, *v)):
+    if not (math.isfinite(q[0] + q[1] + q[2] + v[0] + v[1] + v[2]) or _finite((*q, *v))):
         return _unusable()
     frame = _curve_frame(path, q, v)
     if frame is None:
@@ -382,14 +391,14 @@ def task_space_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.nda
     u_e2 = -gains.k1_e2 * dot(frame.grad2, v) - gains.k2_e2 * frame.phi2
     rate = frame.rate_times(v)
     rhs = (u_s - rate[0], u_e1 - rate[1], u_e2 - rate[2])
-    if not _finite(rhs):  # overflow for absurd states
+    if not (math.isfinite(rhs[0] + rhs[1] + rhs[2]) or _finite(rhs)):  # overflow for absurd states
         return _unusable(frame.phi1, frame.phi2)
     return _bounded_setpoint(scaled(gains.speed, frame.tangent), frame.solve(rhs),
                              frame.phi1, frame.phi2, gains.speed - speed_along,
                              frame.near_singular)
 
 
-def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndarray,
+def passivity_setpoint(path: SpaceCurve, position: Vector, velocity: Vector,
                        gains: PassivityGains) -> MotionSetpoint:
     """Q3. ``velocity`` = v_d, ``acceleration`` = v̇_d.
 
@@ -397,7 +406,7 @@ def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndar
     v̇_d = ṡ_des dt̂/dt - K_φ((∇φ1·q̇)∇φ1 + φ1∇²φ1 q̇ + (∇φ2·q̇)∇φ2 + φ2∇²φ2 q̇), K_φ diagonal.
     """
     q, v = xyz(position), xyz(velocity)
-    if not _finite((*q, *v)):
+    if not (math.isfinite(q[0] + q[1] + q[2] + v[0] + v[1] + v[2]) or _finite((*q, *v))):
         return _unusable()
     frame = _curve_frame(path, q, v)
     if frame is None:
@@ -424,8 +433,8 @@ def passivity_setpoint(path: SpaceCurve, position: np.ndarray, velocity: np.ndar
                              frame.near_singular)
 
 
-def translational_force(mass: float, k_q: float, velocity_setpoint: np.ndarray,
-                        accel_setpoint: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+def translational_force(mass: float, k_q: float, velocity_setpoint: Vector,
+                        accel_setpoint: Vector, velocity: Vector) -> np.ndarray:
     """F = m (a_ff - k_q (q̇ - v_d)) in N, world frame. Q1: k_q = 7; Q2: k_q = 0;
     Q3: k_q = K_v / m (F = m v̇_d - K_v (q̇ - v_d)).
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
 
@@ -108,7 +108,7 @@ def command_problem(kind: str, command: Sequence[float] | np.ndarray, limit: flo
         return None
     unit, parameter = _COMMAND_LIMITS[kind]
     array, problem = _as_vector(command, kind, 3)
-    if problem:
+    if array is None:
         return problem
     norm = _norm(array)
     if not norm <= limit:
@@ -145,14 +145,17 @@ def _check_policy(policy: str) -> None:
                          f"got {policy!r}")
 
 
-def decide_command(kind: str, command: Sequence[float] | np.ndarray, last_valid: np.ndarray,
-                   limit: float, policy: str) -> CommandDecision:
+def decide_command(kind: str, command: Sequence[float] | np.ndarray,
+                   last_valid: Sequence[float] | np.ndarray, limit: float,
+                   policy: str) -> CommandDecision:
     """The command to integrate: ``command`` if it passes ``command_problem`` (a tuple of
     floats as it is, an array copied), otherwise ``last_valid`` (policy 'hold') or zero
     (policy 'zero')."""
     _check_policy(policy)
     if _accepted_norm(command, limit):
-        return CommandDecision(command if type(command) is tuple else command.copy())
+        if isinstance(command, np.ndarray):
+            return CommandDecision(command.copy())
+        return CommandDecision(cast(tuple[float, ...], command))  # a float 3-tuple, checked
     problem = command_problem(kind, command, limit)
     if problem is None:
         return CommandDecision(np.array(command, dtype=float))
@@ -174,8 +177,9 @@ class CommandGate:
         self.kind = kind
         self.limit = float(limit)
         self.policy = policy
-        self.applied = np.zeros(3)
-        self.last_valid = np.zeros(3)
+        # arrays, or float tuples as the codec decodes them (both: the compiled build checks)
+        self.applied: Sequence[float] | np.ndarray = np.zeros(3)
+        self.last_valid: Sequence[float] | np.ndarray = np.zeros(3)
         self.rejected = 0
         _check_policy(policy)
 
@@ -206,7 +210,7 @@ def quaternion_problem(quaternion: Sequence[float] | np.ndarray, what: str = "or
     if listed is not None and abs(math.hypot(*listed) - 1.0) <= tolerance:
         return None
     array, problem = _as_vector(quaternion, what, 4)
-    if problem:
+    if array is None:
         return problem
     norm = _norm(array)
     if not abs(norm - 1.0) <= tolerance:
