@@ -50,6 +50,9 @@ FLUSH_TIMEOUT = 1.0  # s wall; longest wait for the last messages to be acknowle
 # s wall; longest the ROS tear-down (executor, node, Context) may take once the node's work
 # is done (launch sends SIGTERM 5 s after its SIGINT, SIGKILL 10 s later)
 TEARDOWN_TIMEOUT = 3.0
+#: s after the first SIGINT/SIGTERM after which a process that is still alive dumps every
+#: thread's stack and exits 1 (``StopSignals``).
+STOP_BACKSTOP = 12.0
 
 
 class StopSignals:
@@ -73,6 +76,14 @@ class StopSignals:
         # callback inside the C++ spin): an attribute store, no raise, no lock.
         if self.requested is None:
             self.requested = signum
+            # A backstop that needs no GIL (faulthandler's own C thread): a process still
+            # alive STOP_BACKSTOP s after the signal prints every thread's stack and exits
+            # 1, before launch's SIGKILL (15 s) would end it without a word. Twice in CI a
+            # node ignored SIGINT and SIGTERM and the tear-down watchdog never fired, so
+            # the hang is somewhere a Python thread cannot run (or before the tear-down).
+            import faulthandler
+
+            faulthandler.dump_traceback_later(STOP_BACKSTOP, exit=True)
 
     def ignore_from_now(self) -> None:
         """SIGINT and SIGTERM are ignored from here on: the process is only exiting.
