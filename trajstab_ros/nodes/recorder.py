@@ -376,9 +376,13 @@ class Recorder(Node):
         for recording in list(self._recordings.values()):
             self._adapt_to_offers(recording)
             if recording.tapped and self.count_publishers(recording.topic) > recording.tapped:
+                # Which nodes publish it says whose graph shares this domain.
+                publishers = sorted(
+                    f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                    for info in self.get_publishers_info_by_topic(recording.topic))
                 self._warn_once(recording.topic + " tap", (
-                    f"{recording.topic} has a publisher outside the tapped in-process graph: "
-                    "its messages are not recorded"))
+                    f"{recording.topic} has a publisher outside the tapped in-process graph "
+                    f"(publishers: {', '.join(publishers)}): its messages are not recorded"))
         try:
             self.writer.flush_if_due()
         except BagWriteError as error:
