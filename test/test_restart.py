@@ -193,7 +193,18 @@ def test_killed_translational_controller_restarts_and_the_bag_loses_nothing(
     bag = bag_messages(recorder.bag_path)
     assert sorted(bag) == sorted(contract)
     for topic in contract:
-        assert bag[topic] == counter.messages[topic], topic
+        recorded, sent = bag[topic], counter.messages[topic]
+        if topic == "/clock":
+            # The plant gates t_0 on its plant/pose listeners, not on /clock's: a reader's
+            # /clock subscription may match the new plant process a few steps later (a CI
+            # run: the counter's, 67 steps late). From the first tick both hold on, the bag
+            # has exactly what was sent, and each is every tick from its first.
+            first = max(codec.decode_stamp(recorded[0]), codec.decode_stamp(sent[0]))
+            recorded = [m for m in recorded if codec.decode_stamp(m) >= first]
+            sent = [m for m in sent if codec.decode_stamp(m) >= first]
+            assert [codec.decode_stamp(m) for m in sent] == [
+                stamp for stamp in everything if stamp >= first], topic
+        assert recorded == sent, topic
 
 
 def test_diverging_plant_process_exits_1_and_the_bag_holds_the_run_until_then(
