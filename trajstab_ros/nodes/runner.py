@@ -31,6 +31,7 @@ from __future__ import annotations
 
 # Only what the signal handlers need is imported here: a console script installs them
 # before anything else is imported (argparse, re, rclpy come later, inside the functions).
+import faulthandler
 import signal
 import sys
 from collections.abc import Callable, Sequence
@@ -81,8 +82,8 @@ class StopSignals:
             # 1, before launch's SIGKILL (15 s) would end it without a word. Twice in CI a
             # node ignored SIGINT and SIGTERM and the tear-down watchdog never fired, so
             # the hang is somewhere a Python thread cannot run (or before the tear-down).
-            import faulthandler
-
+            # (faulthandler is imported with this module: an import inside a handler that
+            # interrupted another import broke importlib's module lock, test_signals.)
             faulthandler.dump_traceback_later(STOP_BACKSTOP, exit=True)
 
     def ignore_from_now(self) -> None:
