@@ -43,6 +43,7 @@ from trajstab_ros.bag import (
     message_definition,
 )
 from trajstab_ros.bag.metadata import BagMetadata
+from trajstab_ros.bag.qos import qos_list_to_yaml
 
 LATCHED = OfferedQos(depth=1, durability="transient_local")
 DT_NS = 10_000_000  # 10 ms steps of the fake run
@@ -263,6 +264,18 @@ def test_mcap_records_and_metadata_yaml_are_rosbag2_v9(tmp_path):
         "transient_local"
     assert pose_entry["topic_metadata"]["offered_qos_profiles"][0]["deadline"] == \
         {"sec": 9223372036, "nsec": 854775807}
+
+
+def test_channel_qos_text_is_the_pure_python_emitters():
+    """The channel's offered_qos_profiles string (libyaml when PyYAML has it) is the text
+    PyYAML's own emitter gives for the same profiles."""
+    profiles = [OfferedQos(history="keep_all", depth=1000), LATCHED,
+                OfferedQos(reliability="best_effort", deadline_ns=1_500_000_000,
+                           avoid_ros_namespace_conventions=True)]
+    for chosen in (profiles, profiles[:1], []):
+        expected = (yaml.safe_dump([p.to_dict() for p in chosen], sort_keys=False,
+                                   default_flow_style=False).rstrip("\n") if chosen else "[]")
+        assert qos_list_to_yaml(chosen) == expected
 
 
 def test_custom_data_in_metadata_yaml_and_mcap(tmp_path):

@@ -100,12 +100,20 @@ def _policy(value: Any, names: Sequence[str] | Mapping[int, str]) -> str:
     return str(value).lower()
 
 
+#: libyaml's emitter when PyYAML has it: a topic enters a recording's bag with its first
+#: message, inside the run, and the pure-Python emitter takes ~0.5 ms per profile (libyaml
+#: ~0.1 ms). The text is the same: the two emitters differ only in how a sequence nested in
+#: a mapping is indented, and a profile nests none.
+_Dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
 def qos_list_to_yaml(profiles: Iterable[OfferedQos]) -> str:
     """The channel-metadata string: the v9 sequence as YAML text (no trailing newline)."""
     items = [p.to_dict() for p in profiles]
     if not items:
         return "[]"
-    return yaml.safe_dump(items, sort_keys=False, default_flow_style=False).rstrip("\n")
+    return yaml.dump(items, Dumper=_Dumper, sort_keys=False,
+                     default_flow_style=False).rstrip("\n")
 
 
 def qos_list_from_yaml(value: Any) -> list[OfferedQos]:
