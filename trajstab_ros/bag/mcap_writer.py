@@ -77,6 +77,10 @@ def _compressor(compression: str) -> Callable[[bytes], bytes] | None:
     raise ValueError(f"unknown MCAP compression {compression!r}")
 
 
+def _no_channel(data: bytes, log_time: int, publish_time: int) -> int:
+    raise KeyError("channel id 0 is not a channel")
+
+
 def _serialize(record: McapRecord) -> bytes:
     builder = RecordBuilder()
     record.write(builder)
@@ -118,8 +122,12 @@ class McapWriter:
         self._sequences: list[int] = [0]
         # The pending chunk: its records and, per channel with a message in it (in order of
         # the first), the message index as a flat [log time, offset, log time, ...] list.
+        # The three are cleared in place when the chunk ends, never replaced: each channel's
+        # writer (``channel_writer``) holds them.
         self._chunk = bytearray()
         self._chunk_index: dict[int, list[int]] = {}
+        self._indexes: list[list[int]] = [[]]  # per channel id; in _chunk_index while not empty
+        self._writers: list[Callable[[bytes, int, int], int]] = [_no_channel]
 
     def start(self, profile: str, library: str) -> None:
         self._stream.write(MCAP_MAGIC + _serialize(Header(profile=profile, library=library)))
@@ -137,8 +145,44 @@ class McapWriter:
                           metadata=dict(metadata))
         self._channels.append(channel)
         self._sequences.append(0)
+        self._indexes.append([])
+        self._writers.append(self._new_channel_writer(channel.id))
         self._chunk += _serialize(channel)
         return channel.id
+
+    def channel_writer(self, channel_id: int) -> Callable[[bytes, int, int], int]:
+        """``add_message`` of channel ``channel_id`` as ``write(data, log_time,
+        publish_time)``, everything about the channel looked up once (a recording's
+        per-message path). Returns the pending chunk's size in bytes."""
+        return self._writers[channel_id]
+
+    def _new_channel_writer(self, channel_id: int) -> Callable[[bytes, int, int], int]:
+        chunk = self._chunk
+        sequences = self._sequences
+        chunk_index = self._chunk_index
+        index = self._indexes[channel_id]
+        pack = _MESSAGE_HEADER.pack
+
+        def add(data: bytes, log_time: int, publish_time: int) -> int:
+            # The hot path of a recording: one pack, two appends, one index entry; the
+            # chunk's time range is taken from its index when it ends, not kept per message.
+            nonlocal chunk, index
+            offset = len(chunk)
+            sequence = sequences[channel_id]
+            try:
+                chunk += pack(_MESSAGE_OPCODE, _MESSAGE_FIELDS + len(data), channel_id,
+                              sequence & 0xFFFFFFFF, log_time, publish_time)
+            except struct.error:
+                raise ValueError(f"message times must be in [0, 2^64) ns, got log time "
+                                 f"{log_time}, publish time {publish_time}") from None
+            chunk += data
+            sequences[channel_id] = sequence + 1
+            if not index:
+                chunk_index[channel_id] = index
+            index += (log_time, offset)
+            return len(chunk)
+
+        return add
 
     def add_message(self, channel_id: int, log_time: int, data: bytes,
                     publish_time: int) -> int:
@@ -147,34 +191,17 @@ class McapWriter:
 
         Times are unsigned 64-bit ns: ValueError (and nothing appended) otherwise.
         """
-        # The hot path of a recording: one pack, two appends, one index entry; the chunk's
-        # time range is taken from its index when it ends, not tracked per message.
-        chunk = self._chunk
-        offset = len(chunk)
-        sequence = self._sequences[channel_id]
-        try:
-            chunk += _MESSAGE_HEADER.pack(_MESSAGE_OPCODE, _MESSAGE_FIELDS + len(data),
-                                          channel_id, sequence & 0xFFFFFFFF, log_time,
-                                          publish_time)
-        except struct.error:
-            raise ValueError(f"message times must be in [0, 2^64) ns, got log time "
-                             f"{log_time}, publish time {publish_time}") from None
-        chunk += data
-        self._sequences[channel_id] = sequence + 1
-        try:
-            index = self._chunk_index[channel_id]
-        except KeyError:
-            index = self._chunk_index[channel_id] = []
-        index += (log_time, offset)
-        return len(chunk)
+        return self._writers[channel_id](data, log_time, publish_time)
 
     def add_messages(self, messages: Iterable[tuple[int, int, bytes]]) -> int:
         """``add_message(channel_id, log_time, data, log_time)`` of every (channel id, log
         time, data), in order, at once; returns the pending chunk's size. Stops before the
         first message with a time outside [0, 2^64) ns (ValueError)."""
+        # The channel writer's steps inlined (a batch of a whole run: no call per message).
         chunk = self._chunk
         sequences = self._sequences
         chunk_index = self._chunk_index
+        indexes = self._indexes
         pack = _MESSAGE_HEADER.pack
         for channel_id, log_time, data in messages:
             offset = len(chunk)
@@ -187,10 +214,9 @@ class McapWriter:
                                  f"{log_time}") from None
             chunk += data
             sequences[channel_id] = sequence + 1
-            try:
-                index = chunk_index[channel_id]
-            except KeyError:
-                index = chunk_index[channel_id] = []
+            index = indexes[channel_id]
+            if not index:
+                chunk_index[channel_id] = index
             index += (log_time, offset)
         return len(chunk)
 
@@ -267,8 +293,10 @@ class McapWriter:
             message_index_offsets=index_offsets, message_index_length=len(indexes),
             compression=self._compression, compressed_size=len(stored),
             uncompressed_size=len(data)))
-        self._chunk = bytearray()
-        self._chunk_index = {}
+        data.clear()  # (the stream holds no reference to it once write returned)
+        for entries in self._chunk_index.values():
+            entries.clear()
+        self._chunk_index.clear()
 
     def finish(self) -> None:
         """End the pending chunk and write DataEnd, the summary and the footer."""

@@ -23,7 +23,7 @@ from __future__ import annotations
 import errno
 import os
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -166,6 +166,29 @@ class BagWriter:
                                       log_time if publish_time is None else publish_time)
         if size >= self._chunk_size or time.monotonic() >= self._flush_due:
             self.flush()
+
+    def topic_writer(self, topic: str) -> Callable[[bytes, int], None]:
+        """``write(topic, data, log_time)`` of one declared topic as ``write(data,
+        log_time)``, its channel looked up once: a recording's per-message path.
+
+        KeyError if ``topic`` was not added; the writer raises what ``write`` raises.
+        """
+        try:
+            channel_id = self._channel_ids[topic]
+        except KeyError:
+            self._check_open()
+            raise KeyError(f"topic {topic} was not added to the bag") from None
+        add = self._mcap.channel_writer(channel_id)
+        chunk_size = self._chunk_size
+        monotonic = time.monotonic
+
+        def write(data: bytes, log_time: int) -> None:
+            if not self._channel_ids:  # {} once closed or failed (see __init__)
+                self._check_open()
+            if add(data, log_time, log_time) >= chunk_size or monotonic() >= self._flush_due:
+                self.flush()
+
+        return write
 
     def write_many(self, messages: Iterable[tuple[str, bytes, int]]) -> None:
         """``write(topic, data, log_time)`` of every (topic, data, log time), in order,

@@ -1,7 +1,7 @@
 """Interleaved A/B of checkouts of the package: CPU µs per lockstep step, medians.
 
     python -m trajstab_ros.bench.ab NAME=PATH NAME=PATH ... [--rounds 5] [--steps 4000]
-                                    [--cases inprocess,floor_raw,node_work]
+                                    [--cases inprocess,floor_raw,node_work,recording]
 
 Each PATH is a source tree of trajstab_ros (a worktree, or ``git archive <commit>``
 unpacked), run with this interpreter and PYTHONPATH=PATH. Every round runs every case once
@@ -13,11 +13,16 @@ slow phase of a shared machine hits all trees alike. Cases (Q2, 1 kHz, EventsExe
 - ``floor_raw``: the raw floor graph (``bench.floor``, CDR bytes, nothing computed), the
   same way: the middleware's CPU per step;
 - ``node_work``: ``bench.node_work`` (this checkout's loopback on the tree's nodes): the
-  nodes' own CPU per step without DDS.
+  nodes' own CPU per step without DDS;
+- ``recording``: ``inprocess`` with the tree's Recorder tapping the graph (``trajstab
+  run``'s recording; the bench's ``recording_overhead`` case), the bag in a temporary
+  directory.
 
 Printed: per tree and case the median µs per step and every round's value, and the ratio
 floor_raw / inprocess per round (median): ``inprocess_over_raw_floor`` in CPU time, which
-is steadier than the benchmark's wall-time ratio on a loaded machine. Uses $ROS_DOMAIN_ID
+is steadier than the benchmark's wall-time ratio on a loaded machine; with ``recording``
+and ``inprocess``, recording / inprocess per round (``recording_overhead`` in CPU time).
+Uses $ROS_DOMAIN_ID
 (else one of 201..230) for every run, one at a time.
 """
 from __future__ import annotations
@@ -30,13 +35,16 @@ import subprocess
 import sys
 from pathlib import Path
 
-CASES = ("inprocess", "floor_raw", "node_work")
+CASES = ("inprocess", "floor_raw", "node_work", "recording")
 NODE_WORK_STEPS = 2000  # per node_work round (it runs 5 and reports the median)
 
 
 def _child(case: str, steps: int, domain_id: int) -> dict[str, float]:
-    """One run of ``inprocess`` or ``floor_raw`` in this process: CPU µs per step."""
+    """One run of ``inprocess``, ``recording`` or ``floor_raw`` in this process: CPU µs
+    per step."""
+    import tempfile
     import time
+    from pathlib import Path
 
     from trajstab_ros.bench.floor import floor_nodes
     from trajstab_ros.bench.harness import scenario_parameters, session
@@ -48,10 +56,17 @@ def _child(case: str, steps: int, domain_id: int) -> dict[str, float]:
     def on_start() -> None:
         start["cpu"], start["wall"] = time.process_time(), time.perf_counter()
 
-    with session(domain_id) as ros:
-        if case == "inprocess":
+    with tempfile.TemporaryDirectory() as work, session(domain_id) as ros:
+        if case in ("inprocess", "recording"):
             parameters = scenario_parameters(steps, wait_for_subscribers=2)
+            recorder = None
+            if case == "recording":  # as bench.cases.bench_inprocess(..., bag_directory)
+                from trajstab_ros.nodes.recorder import Recorder
+
+                recorder = ros.add(Recorder(Path(work) / "bag", context=ros.context))
             graph = build_graph(ros.context, parameters, collect=False)
+            if recorder is not None:
+                recorder.tap(graph.nodes)
             plant, nodes = graph.plant, graph.nodes
         else:
             plant, nodes = floor_nodes(ros.context, steps, dt_ns(0.001), True)
@@ -94,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=4000, help="lockstep steps per run")
     parser.add_argument("--cases", default=",".join(CASES))
     parser.add_argument("--domain-id", type=int, default=None)
-    parser.add_argument("--child", choices=("inprocess", "floor_raw"), help=argparse.SUPPRESS)
+    parser.add_argument("--child", choices=("inprocess", "floor_raw", "recording"),
+                        help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     from trajstab_ros.app.processes import DomainError, pick_domain
     from trajstab_ros.bench.harness import BENCH_DOMAINS
@@ -140,6 +156,13 @@ def main(argv: list[str] | None = None) -> int:
                       zip(results[(name, "floor_raw")], results[(name, "inprocess")],
                           strict=True)]
             print(f"{name:>12} floor_raw / inprocess (CPU): {statistics.median(ratios):.3f}")
+    if {"inprocess", "recording"} <= set(cases):
+        for name in names:
+            ratios = [recording / inprocess for recording, inprocess in
+                      zip(results[(name, "recording")], results[(name, "inprocess")],
+                          strict=True)]
+            print(f"{name:>12} recording / inprocess (CPU): {statistics.median(ratios):.3f}   "
+                  f"({', '.join(f'{r:.3f}' for r in ratios)})")
     return 0
 
 

@@ -192,9 +192,21 @@ def _decoder(order: int, string_length: int, doubles: int) -> tuple[struct.Struc
     return decoder
 
 
+#: A Header-first CDR message's encapsulation (4 bytes) and header stamp (sec, nanosec) are
+#: its first STAMP_END bytes: two messages whose first STAMP_END bytes are equal and
+#: ``has_stamp`` carry the same stamp (what ``decode_stamp`` reads), without decoding.
+STAMP_END = 12
+
+
+def has_stamp(data: bytes) -> bool:
+    """Whether ``data`` starts like a CDR message with a header stamp (``decode_stamp``
+    reads one)."""
+    return len(data) >= STAMP_END and data[0] == 0 and data[1] <= 1
+
+
 def decode_stamp(data: bytes) -> int:
     """Only the header stamp (ns) of a Header-first CDR message."""
-    if len(data) < 12 or data[0] != 0 or data[1] > 1:
+    if not has_stamp(data):
         raise CdrError(f"not a CDR message: {len(data)} bytes starting {bytes(data[:4])!r}")
     _, sec, nanosec = (_CLOCK if data[1] == 1 else _CLOCK_BIG).unpack_from(data)
     return sec * NS_PER_S + nanosec

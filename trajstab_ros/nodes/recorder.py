@@ -16,7 +16,8 @@ the graph.
 - On the lockstep chain topics (plant/pose ... control/torque) a message with the same
   header stamp as the previous one on its topic is a re-send (the plant sends the state it
   waits on again when a subscription joins) and is not written: the bag has each stamp
-  once. ``duplicates`` counts them per topic.
+  once. ``duplicates`` counts them per topic. (The comparison is on the raw CDR encapsulation
+  and stamp, ``codec.STAMP_END`` bytes, not decoded: a re-send is the same bytes.)
 - Log time is the node clock's time when the message is written: with ``use_sim_time`` the
   latest simulated time received on ``/clock`` (lockstep time; 0 before the first one), else
   the system time. It is read from a cache, not from ``Clock.now()`` per message (that call
@@ -52,7 +53,6 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from functools import partial
 from pathlib import Path
 
 from rclpy.clock import Clock, ClockType
@@ -105,8 +105,10 @@ def _recording_qos(reliable: bool, transient_local: bool) -> QoSProfile:
 @dataclass
 class _Recording:
     """One recorded topic: its type, subscription and the QoS it was requested with;
-    ``dedupe`` (chain topics): skip a message with the header stamp (``last_stamp``, ns) of
-    the last one written (the plant's re-send of a state)."""
+    ``dedupe`` (chain topics): skip a message with the header stamp of the last one written
+    (the plant's re-send of a state); ``record``: what each message goes through
+    (``Recorder._message_path``, made once per topic: it keeps the last stamp across a
+    resubscription)."""
 
     topic: str
     type_name: str
@@ -116,8 +118,8 @@ class _Recording:
     subscription: object = None
     in_bag: bool = False
     dedupe: bool = False
-    last_stamp: int | None = None
     duplicates: int = 0
+    record: Callable[[bytes], None] | None = None
     tapped: int = 0  # publishers handing their messages over directly (``Recorder.tap``)
     offers: list | None = None  # the publishers' endpoint infos, when known before the first
 
@@ -288,7 +290,7 @@ class Recorder(Node):
                 if (recording is None or recording.contract is None
                         or recording.contract.role not in TAPPED_ROLES):
                     continue
-                publisher.publish = self._tapped_publish(publisher, recording.topic)
+                publisher.publish = self._tapped_publish(publisher, recording)
                 tapped[recording.topic] = tapped.get(recording.topic, 0) + 1
         for name, publishers in tapped.items():
             recording = self._recordings[name]
@@ -301,10 +303,10 @@ class Recorder(Node):
                 recording.subscription = None
         return sorted(tapped)
 
-    def _tapped_publish(self, publisher, topic: str) -> Callable[[object], None]:
+    def _tapped_publish(self, publisher, recording: _Recording) -> Callable[[object], None]:
         """``publisher.publish`` that then records what it published (CDR bytes)."""
         publish = publisher.publish  # the bound method of the class
-        record = self._on_clock_message if topic == CLOCK else partial(self._on_message, topic)
+        record = recording.record
 
         def tapped_publish(message: object) -> None:
             publish(message)  # raises (nothing sent, e.g. a lagging reader): not recorded
@@ -313,35 +315,43 @@ class Recorder(Node):
         return tapped_publish
 
     # ------------------------------------------------------------------ callbacks
-    def _on_message(self, topic: str, data: bytes) -> None:
-        """Write one serialized message with the node clock's time as log time."""
-        # The per-message path: one flag for "still recording", the cached log time.
-        if not self._live:
-            return
-        recording = self._recordings[topic]
-        if recording.dedupe:
-            try:
-                stamp = codec.decode_stamp(data)
-            except codec.CdrError:  # not a stamped message: recorded as it is
-                stamp = None
-            if stamp is not None and stamp == recording.last_stamp:
-                recording.duplicates += 1
-                return
-            recording.last_stamp = stamp
-        log_time = self._sim_time_ns if self._cached_log_time else self._log_time()
-        try:
-            if not recording.in_bag:
-                self._add_to_bag(recording)
-            self.writer.write(topic, data, log_time)
-        except BagWriteError as error:
-            self._fail(error)
+    def _message_path(self, recording: _Recording) -> Callable[[bytes], None]:
+        """``record(data)``: write one serialized message of ``recording``'s topic with the
+        node clock's time as log time (/clock: after taking its time as the latest
+        simulated time). The subscription's callback and the tap's; what is per topic (the
+        clock or a chain topic, the bag's writer of the topic) is decided here, once."""
+        is_clock = recording.topic == CLOCK
+        dedupe = recording.dedupe
+        stamp_end = codec.STAMP_END
+        last_key: bytes | None = None  # the encapsulation and stamp of the last one written
+        write: Callable[[bytes, int], None] | None = None  # once the topic is in the bag
 
-    def _on_clock_message(self, data: bytes) -> None:
-        """Record /clock after taking its time as the latest simulated time."""
-        stamp = codec.decode_clock(data)
-        if stamp is not None:
-            self._sim_time_ns = stamp
-        self._on_message(CLOCK, data)
+        def record(data: bytes) -> None:
+            nonlocal last_key, write
+            # The per-message path: one flag for "still recording", the cached log time.
+            if not self._live:
+                return
+            if is_clock:
+                stamp = codec.decode_clock(data)
+                if stamp is not None:
+                    self._sim_time_ns = stamp
+            elif dedupe:
+                key = data[:stamp_end]
+                if key == last_key and codec.has_stamp(key):
+                    recording.duplicates += 1
+                    return
+                last_key = key
+            log_time = self._sim_time_ns if self._cached_log_time else self._log_time()
+            try:
+                if write is None:
+                    if not recording.in_bag:
+                        self._add_to_bag(recording)
+                    write = self.writer.topic_writer(recording.topic)
+                write(data, log_time)
+            except BagWriteError as error:
+                self._fail(error)
+
+        return record
 
     def _log_time(self) -> int:
         """The node clock's current time in ns (sim time from the cached /clock)."""
@@ -396,10 +406,10 @@ class Recorder(Node):
             self._warn_once(recording.topic, f"not recording {recording.topic}: type "
                             f"{recording.type_name} is not installed")
             return
-        callback = (self._on_clock_message if recording.topic == CLOCK
-                    else partial(self._on_message, recording.topic))
+        if recording.record is None:
+            recording.record = self._message_path(recording)
         recording.subscription = self.create_subscription(
-            message_class, recording.topic, callback,
+            message_class, recording.topic, recording.record,
             _recording_qos(recording.reliable, recording.transient_local), raw=True)
         self._recordings[recording.topic] = recording
         self._update_log_time_source()
@@ -558,24 +568,36 @@ class _RecorderTool(Recorder):
     def __init__(self, args: argparse.Namespace) -> None:
         self.done = threading.Event()
         self._until_stamp: int | None = args.until_stamp
+        self._last_stamps: dict[str, int] = {}  # chain topic -> the last stamp recorded
         super().__init__(args.output, args.topics,
                          use_sim_time=True if args.use_sim_time else None,
                          compression=args.compression, chunk_size=args.chunk_size,
                          flush_period=args.flush_period, on_failure=lambda _: self.done.set(),
                          run_record=args.run_record)
 
-    def _on_message(self, topic: str, data: bytes) -> None:
-        super()._on_message(topic, data)
+    def _message_path(self, recording: _Recording) -> Callable[[bytes], None]:
+        record = super()._message_path(recording)
         until = self._until_stamp
-        if until is None or self.done.is_set():
-            return
-        recording = self._recordings[topic]
-        # (a comparison per message; the whole check only once this topic got there)
-        if recording.dedupe and recording.last_stamp is not None \
-                and recording.last_stamp >= until:
-            if all(r.last_stamp is not None and r.last_stamp >= until
-                   for r in self._recordings.values() if r.dedupe):
+        if until is None or not recording.dedupe:
+            return record
+        topic = recording.topic
+
+        def record_until(data: bytes) -> None:
+            record(data)
+            if self.done.is_set() or not self._live:
+                return
+            try:
+                stamp = codec.decode_stamp(data)
+            except codec.CdrError:
+                return
+            self._last_stamps[topic] = stamp
+            # (a comparison per message; the whole check only once this topic got there)
+            if stamp >= until and all(
+                    self._last_stamps.get(r.topic, -1) >= until
+                    for r in self._recordings.values() if r.dedupe):
                 self.done.set()
+
+        return record_until
 
     def finish(self) -> int:
         self.close()
