@@ -8,6 +8,7 @@ stopped by a full disk leaves the data up to its last flush readable.
 from __future__ import annotations
 
 import array
+import dataclasses
 import os
 import random
 import signal
@@ -42,7 +43,7 @@ from trajstab_ros.bag import (
     OfferedQos,
     message_definition,
 )
-from trajstab_ros.bag.metadata import BagMetadata
+from trajstab_ros.bag.metadata import BagMetadata, FileInformation, MetadataText
 from trajstab_ros.bag.qos import qos_list_to_yaml
 
 LATCHED = OfferedQos(depth=1, durability="transient_local")
@@ -276,6 +277,29 @@ def test_channel_qos_text_is_the_pure_python_emitters():
         expected = (yaml.safe_dump([p.to_dict() for p in chosen], sort_keys=False,
                                    default_flow_style=False).rstrip("\n") if chosen else "[]")
         assert qos_list_to_yaml(chosen) == expected
+
+
+def test_metadata_text_is_to_yaml_with_other_numbers(tmp_path):
+    """MetadataText (metadata.yaml rewritten at every flush from one emitted shape) gives
+    to_yaml's text for every count and time; other topics, or a shape whose own text holds
+    its marker, go through to_yaml."""
+    write_contract_bag(tmp_path / "shape", custom_data={"note": "a: 'b' # c\n\u00e9"})
+    shape = BagMetadata.from_yaml((tmp_path / "shape" / "metadata.yaml").read_text())
+    text = MetadataText(shape)
+    rng = random.Random(14)
+    for _ in range(20):
+        numbers = {name: rng.choice([0, 1, rng.randrange(1 << 63)]) for name in
+                   shape.message_counts}
+        start, duration = rng.randrange(1 << 63), rng.choice([0, rng.randrange(1 << 40)])
+        files = [FileInformation(f.path, start, duration, sum(numbers.values()))
+                 for f in shape.files]
+        other = dataclasses.replace(shape, message_counts=numbers, starting_time_ns=start,
+                                    duration_ns=duration, files=files)
+        assert text.render(other) == other.to_yaml()
+    fewer = dataclasses.replace(shape, topics=shape.topics[1:])
+    assert text.render(fewer) == fewer.to_yaml()
+    marked = dataclasses.replace(shape, custom_data={"x": MetadataText._MARKER.format(0)})
+    assert MetadataText(marked).render(marked) == marked.to_yaml()
 
 
 def test_custom_data_in_metadata_yaml_and_mcap(tmp_path):

@@ -164,6 +164,73 @@ class BagMetadata:
             raise ValueError(f"malformed rosbag2 metadata ({type(exc).__name__}: {exc})") from None
 
 
+class MetadataText:
+    """``to_yaml`` of metadata that differs from ``shape``'s only in its counts and times.
+
+    metadata.yaml is rewritten after every flushed chunk (``BagWriter``), and emitting it
+    takes ~1.3 ms for the contract's topics, a chunk of a full-speed recording ~0.1 s.
+    Between two flushes only the numbers change: the document is emitted once, by
+    ``to_yaml`` itself, with a marker in place of each of them, and ``render`` joins the
+    pieces with the numbers (YAML writes an int as ``str(int)``, in the marker's place).
+    ``render`` of metadata with other topics or files, or ``shape`` whose text holds a
+    marker already, falls back to ``to_yaml``.
+    """
+
+    _MARKER = "trajstab_metadata_number_{}_"
+
+    def __init__(self, shape: BagMetadata) -> None:
+        self._topics = [topic.name for topic in shape.topics]
+        self._files = [f.path for f in shape.files]
+        marked = shape.to_dict()  # a new document: its numbers are replaced here
+        count = 0
+
+        def marker() -> str:
+            nonlocal count
+            count += 1
+            return self._MARKER.format(count - 1)
+
+        # The numbers in _numbers' order.
+        marked["duration"]["nanoseconds"] = marker()
+        marked["starting_time"]["nanoseconds_since_epoch"] = marker()
+        marked["message_count"] = marker()
+        for entry in marked["topics_with_message_count"]:
+            entry["message_count"] = marker()
+        for entry in marked["files"]:
+            entry["starting_time"]["nanoseconds_since_epoch"] = marker()
+            entry["duration"]["nanoseconds"] = marker()
+            entry["message_count"] = marker()
+        text = _dump({TOP_KEY: marked})
+        self._pieces: list[str] | None = []
+        for index in range(count):
+            before, found, text = text.partition(self._MARKER.format(index))
+            if not found or self._MARKER.format(index) in text:
+                self._pieces = None  # a marker in the shape's own text: no template
+                break
+            self._pieces.append(before)
+        if self._pieces is not None:
+            self._pieces.append(text)
+
+    @staticmethod
+    def _numbers(metadata: BagMetadata) -> list[int]:
+        numbers = [metadata.duration_ns, metadata.starting_time_ns, metadata.message_count]
+        numbers += [metadata.message_counts.get(topic.name, 0) for topic in metadata.topics]
+        for f in metadata.files:
+            numbers += (f.starting_time_ns, f.duration_ns, f.message_count)
+        return numbers
+
+    def render(self, metadata: BagMetadata) -> str:
+        """``metadata.to_yaml()``, for metadata with ``shape``'s topics, files, custom data
+        and format fields."""
+        pieces = self._pieces
+        if (pieces is None or [topic.name for topic in metadata.topics] != self._topics
+                or [f.path for f in metadata.files] != self._files):
+            return metadata.to_yaml()
+        parts = [pieces[0]]
+        for number, piece in zip(self._numbers(metadata), pieces[1:], strict=True):
+            parts += (str(int(number)), piece)
+        return "".join(parts)
+
+
 #: libyaml's emitter when PyYAML has it: metadata.yaml is rewritten at every chunk flush and
 #: the pure-Python emitter takes ~8 ms for the contract's 12 topics (libyaml: ~1.4 ms).
 _BaseDumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)

@@ -31,7 +31,7 @@ from typing import BinaryIO
 from trajstab_ros import __version__
 from trajstab_ros.bag.errors import BagWriteError
 from trajstab_ros.bag.mcap_writer import McapWriter
-from trajstab_ros.bag.metadata import BagMetadata, FileInformation, TopicMetadata
+from trajstab_ros.bag.metadata import BagMetadata, FileInformation, MetadataText, TopicMetadata
 from trajstab_ros.bag.msgdef import (
     MessageDefinition,
     message_definition,
@@ -94,6 +94,8 @@ class BagWriter:
         # What is on disk: counts and time range as of the last flush.
         self._flushed_counts: dict[str, int] = {}
         self._flushed_times: tuple[int | None, int | None] = (None, None)
+        # metadata.yaml's text but for the numbers; None after a topic or custom_data change.
+        self._metadata_text: MetadataText | None = None
 
         if self.path.exists():
             raise BagWriteError(f"cannot record to {self.path}: it already exists "
@@ -148,6 +150,7 @@ class BagWriter:
                                  type_description_hash=type_hash)
         self._topics[name] = _Topic(metadata, channel_id)
         self._channel_ids[name] = channel_id
+        self._metadata_text = None
         return metadata
 
     def write(self, topic: str, data: bytes, log_time: int,
@@ -266,6 +269,7 @@ class BagWriter:
     def set_custom_data(self, custom_data: Mapping[str, str]) -> None:
         """Replace metadata's ``custom_data`` (string map); written at the next flush/close."""
         self._custom_data = {str(k): str(v) for k, v in custom_data.items()}
+        self._metadata_text = None
 
     def set_metadata_record(self, name: str, metadata: Mapping[str, str]) -> None:
         """An MCAP Metadata record ``name`` (string map) to write when the bag is closed
@@ -331,8 +335,12 @@ class BagWriter:
         target = self.path / METADATA_FILE
         temporary = self.path / f".{METADATA_FILE}.tmp"
 
+        metadata = self.metadata(flushed_only=True)
+        if self._metadata_text is None:
+            self._metadata_text = MetadataText(metadata)
+
         def replace() -> None:
-            temporary.write_text(self.metadata(flushed_only=True).to_yaml(), encoding="utf-8")
+            temporary.write_text(self._metadata_text.render(metadata), encoding="utf-8")
             os.replace(temporary, target)
 
         try:
