@@ -107,8 +107,8 @@ class _Recording:
     """One recorded topic: its type, subscription and the QoS it was requested with;
     ``dedupe`` (chain topics): skip a message with the header stamp of the last one written
     (the plant's re-send of a state); ``record``: what each message goes through
-    (``Recorder._message_path``, made once per topic: it keeps the last stamp across a
-    resubscription)."""
+    (``Recorder._message_path``; the state it keeps is here, shared by a resubscription
+    and every tapped publisher of the topic)."""
 
     topic: str
     type_name: str
@@ -120,6 +120,8 @@ class _Recording:
     dedupe: bool = False
     duplicates: int = 0
     record: Callable[[bytes], None] | None = None
+    last_key: bytes | None = None  # the encapsulation and stamp of the last one written
+    write: Callable[[bytes, int], None] | None = None  # the bag's, once the topic is in it
     tapped: int = 0  # publishers handing their messages over directly (``Recorder.tap``)
     offers: list | None = None  # the publishers' endpoint infos, when known before the first
 
@@ -163,7 +165,9 @@ class Recorder(Node):
         # Log time source (see the module docstring): refreshed on use_sim_time changes.
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._sim_time_ns = 0  # the latest /clock received by the recording subscription
-        self._cached_log_time = False  # _update_log_time_source
+        self._cached_log_time = False
+        self._now: Callable[[], int] = time.time_ns
+        self._update_log_time_source()
         self._live = False  # recording: the bag is open and no write failed
         self.add_post_set_parameters_callback(self._on_parameters_set)
         try:
@@ -290,7 +294,8 @@ class Recorder(Node):
                 if (recording is None or recording.contract is None
                         or recording.contract.role not in TAPPED_ROLES):
                     continue
-                publisher.publish = self._tapped_publish(publisher, recording)
+                # (publish: the bound method of the class, called first by the path)
+                publisher.publish = self._message_path(recording, publisher.publish)
                 tapped[recording.topic] = tapped.get(recording.topic, 0) + 1
         for name, publishers in tapped.items():
             recording = self._recordings[name]
@@ -303,31 +308,26 @@ class Recorder(Node):
                 recording.subscription = None
         return sorted(tapped)
 
-    def _tapped_publish(self, publisher, recording: _Recording) -> Callable[[object], None]:
-        """``publisher.publish`` that then records what it published (CDR bytes)."""
-        publish = publisher.publish  # the bound method of the class
-        record = recording.record
-
-        def tapped_publish(message: object) -> None:
-            publish(message)  # raises (nothing sent, e.g. a lagging reader): not recorded
-            record(message if isinstance(message, bytes) else serialize_message(message))
-
-        return tapped_publish
-
     # ------------------------------------------------------------------ callbacks
-    def _message_path(self, recording: _Recording) -> Callable[[bytes], None]:
+    def _message_path(self, recording: _Recording,
+                      publish: Callable[[object], None] | None = None
+                      ) -> Callable[[object], None]:
         """``record(data)``: write one serialized message of ``recording``'s topic with the
         node clock's time as log time (/clock: after taking its time as the latest
-        simulated time). The subscription's callback and the tap's; what is per topic (the
-        clock or a chain topic, the bag's writer of the topic) is decided here, once."""
+        simulated time): a subscription's callback. With ``publish`` (``tap``), a
+        publisher's ``publish(message)`` that then records what it published (CDR bytes).
+        What is per topic (clock or chain, the bag's writer of the topic) is decided here
+        once, so that a message pays one Python call on top of the bag's."""
         is_clock = recording.topic == CLOCK
         dedupe = recording.dedupe
         stamp_end = codec.STAMP_END
-        last_key: bytes | None = None  # the encapsulation and stamp of the last one written
-        write: Callable[[bytes, int], None] | None = None  # once the topic is in the bag
 
-        def record(data: bytes) -> None:
-            nonlocal last_key, write
+        def record(message: object) -> None:
+            if publish is not None:
+                publish(message)  # raises (nothing sent, e.g. a lagging reader): not recorded
+                data = message if isinstance(message, bytes) else serialize_message(message)
+            else:
+                data = message
             # The per-message path: one flag for "still recording", the cached log time.
             if not self._live:
                 return
@@ -337,33 +337,28 @@ class Recorder(Node):
                     self._sim_time_ns = stamp
             elif dedupe:
                 key = data[:stamp_end]
-                if key == last_key and codec.has_stamp(key):
+                if key == recording.last_key and codec.has_stamp(key):
                     recording.duplicates += 1
                     return
-                last_key = key
-            log_time = self._sim_time_ns if self._cached_log_time else self._log_time()
+                recording.last_key = key
+            log_time = self._sim_time_ns if self._cached_log_time else self._now()
             try:
-                if write is None:
+                if recording.write is None:
                     if not recording.in_bag:
                         self._add_to_bag(recording)
-                    write = self.writer.topic_writer(recording.topic)
-                write(data, log_time)
+                    recording.write = self.writer.topic_writer(recording.topic)
+                recording.write(data, log_time)
             except BagWriteError as error:
                 self._fail(error)
 
         return record
 
-    def _log_time(self) -> int:
-        """The node clock's current time in ns (sim time from the cached /clock)."""
-        if not self._use_sim_time:
-            return time.time_ns()
-        if CLOCK in self._recordings:
-            return self._sim_time_ns
-        return self.get_clock().now().nanoseconds
-
     def _update_log_time_source(self) -> None:
-        """Whether the log time is the cached /clock (sim time with /clock recorded)."""
+        """The log time's source: the cached /clock (sim time with /clock recorded), the
+        system clock rclpy's ROS time reads (no sim time), or the node clock."""
         self._cached_log_time = self._use_sim_time and CLOCK in self._recordings
+        self._now = (time.time_ns if not self._use_sim_time
+                     else lambda: self.get_clock().now().nanoseconds)
 
     def _on_parameters_set(self, parameters: list[Parameter]) -> None:
         for parameter in parameters:
@@ -575,14 +570,16 @@ class _RecorderTool(Recorder):
                          flush_period=args.flush_period, on_failure=lambda _: self.done.set(),
                          run_record=args.run_record)
 
-    def _message_path(self, recording: _Recording) -> Callable[[bytes], None]:
-        record = super()._message_path(recording)
+    def _message_path(self, recording: _Recording,
+                      publish: Callable[[object], None] | None = None
+                      ) -> Callable[[object], None]:
+        record = super()._message_path(recording, publish)
         until = self._until_stamp
         if until is None or not recording.dedupe:
             return record
         topic = recording.topic
 
-        def record_until(data: bytes) -> None:
+        def record_until(data: object) -> None:
             record(data)
             if self.done.is_set() or not self._live:
                 return
