@@ -294,3 +294,31 @@ def test_attitude_laws_are_finite_at_pi_and_for_bad_input() -> None:
                     q3_torque(INERTIA, R_INIT, np.array([math.inf, 0, 0]), N_DES,
                               Q3AttitudeGains())):
         assert command.singular and not command.torque.any()
+
+
+@pytest.mark.parametrize("law", ["q2", "q3"])
+@pytest.mark.parametrize("target", [(1 / math.sqrt(3),) * 3, (0.3, -2.0, 1.1), (0.0, 0.0, 0.0)])
+def test_the_parameters_target_and_a_setpoint_of_it_give_the_same_torque_bit_for_bit(
+        law: str, target: tuple[float, float, float]) -> None:
+    """`trajstab run` publishes the parameter's target on attitude/setpoint; whether that
+    setpoint or the parameter is in force when a state arrives must not change one bit of
+    the torque (the setpoint raced the first state, and a run was not reproducible)."""
+    from trajstab_ros.contract import codec
+    from trajstab_ros.contract.topics import ATTITUDE_SETPOINT
+    from trajstab_ros.core.config import attitude_config_from_parameters
+    from trajstab_ros.core.controllers import attitude_command
+    from trajstab_ros.core.plant import make_state, measure
+
+    cfg = attitude_config_from_parameters({"law": law, "target_rotvec": list(target)})
+    decoded = codec.decode(ATTITUDE_SETPOINT, codec.attitude_setpoint_to_cdr(
+        rotvec_to_quat(np.array(target)), 0, "world"))
+    from_setpoint = quat_to_matrix(codec.checked_quaternion(decoded.values, "quaternion"))
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        m = measure(make_state(rng.normal(size=3), rng.normal(size=3), rng.normal(size=4),
+                               rng.normal(size=3)))
+        by_parameter = attitude_command(cfg, m)
+        by_setpoint = attitude_command(cfg, m, from_setpoint)
+        assert np.asarray(by_parameter.torque).tobytes() == \
+            np.asarray(by_setpoint.torque).tobytes()
+        assert by_parameter.angle_error == by_setpoint.angle_error

@@ -227,10 +227,8 @@ def run_ros(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
                                 if node.get_name() in schema.NODE_NAMES}
         recorder.set_run_record(record)  # custom_data from the first flush, MCAP at close
         executor = EventsExecutor(context=context)
-        _target_before_t0(executor, monitor, graph.attitude_controller)
         for node in nodes:
-            if node not in executor.get_nodes():
-                executor.add_node(node)
+            executor.add_node(node)
         result = _spin(graph, recorder, monitor, executor, progress)
         if recorder.error is not None:
             raise CliError(f"recording failed: {recorder.error}")
@@ -249,24 +247,6 @@ def run_ros(setup: RunSetup, bag: Path, record: MutableMapping[str, Any],
         for node in reversed(nodes):
             node.destroy_node()
         context.try_shutdown()
-
-
-def _target_before_t0(executor, monitor, attitude_controller, timeout: float = 30.0) -> None:
-    """Spin the run monitor and the attitude controller alone (no plant: no t_0 yet) until
-    the monitor's latched attitude/setpoint is the controller's target. Left to race the
-    first state, it was the target from t_0 in some runs and a few steps later in others
-    (its matrix, from the quaternion, differs in the last bit from the parameter's), so a
-    run was not reproducible bit for bit."""
-    if attitude_controller is None or not monitor.publishes_target:
-        return
-    executor.add_node(monitor)
-    executor.add_node(attitude_controller)
-    deadline = time.monotonic() + timeout
-    while not attitude_controller.setpoint_applied:
-        if time.monotonic() > deadline:
-            raise CliError(f"the attitude controller did not receive attitude/setpoint "
-                           f"within {timeout:g} s")
-        executor.spin_once(timeout_sec=0.05)
 
 
 def _live_view(context, port: int):

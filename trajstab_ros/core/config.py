@@ -129,7 +129,8 @@ class AttitudeConfig:
     target_rotation: np.ndarray
     diagnostics_period: float = 1.0
     # The same as floats for the laws (computed once; not constructor arguments):
-    # inertia and target_rotation row-major, target_rotvec as a 3-tuple.
+    # inertia and target_rotation row-major; the Euler vector of target_rotation as a
+    # 3-tuple (what the law computes from an attitude/setpoint of that matrix, see below).
     inertia_rows: attitude.Rows = derived(init=False, repr=False)
     target_rows: attitude.Rows = derived(init=False, repr=False)
     target_vector: tuple[float, float, float] = derived(init=False, repr=False)
@@ -137,7 +138,8 @@ class AttitudeConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "inertia_rows", attitude.rows(self.inertia))
         object.__setattr__(self, "target_rows", attitude.rows(self.target_rotation))
-        object.__setattr__(self, "target_vector", xyz(self.target_rotvec))
+        object.__setattr__(self, "target_vector",
+                           xyz(attitude.matrix_to_rotvec(self.target_rotation)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -246,11 +248,17 @@ def attitude_config_from_parameters(params: Mapping[str, Any]) -> AttitudeConfig
     """The attitude controller's config. Raises ConfigError."""
     values = _validated(ATTITUDE_CONTROLLER, params)
     target = np.array(values["target_rotvec"], dtype=float)
+    # The parameter's target takes the route an attitude/setpoint of it takes (Euler vector
+    # -> quaternion, as `trajstab run` publishes it -> matrix), so the law computes the same
+    # torque bit for bit whether the parameter or that setpoint is in force (Rodrigues'
+    # matrix differs from the quaternion's in the last bit: a run was not reproducible when
+    # the setpoint raced the first state).
     return AttitudeConfig(
         law=values["law"], inertia=attitude.inertia_matrix(values["inertia"]),
         q2=attitude.Q2AttitudeGains(k_r=values["k_r"], k_omega=values["k_omega"]),
         q3=attitude.Q3AttitudeGains(k_w=values["k_w"], k_omega=values["k_omega"]),
-        target_rotvec=target, target_rotation=attitude.rotvec_to_matrix(target),
+        target_rotvec=target,
+        target_rotation=attitude.quat_to_matrix(attitude.rotvec_to_quat(target)),
         diagnostics_period=values["diagnostics_period"])
 
 

@@ -62,11 +62,6 @@ class AttitudeControllerNode(Node):
         for profile in (None, qos.SETPOINT_LATCHED_SUBSCRIPTION):  # live and latched targets
             ports.subscription(self, SETPOINT, self._on_setpoint, profile=profile)
 
-    @property
-    def setpoint_applied(self) -> bool:
-        """Whether an attitude/setpoint is (or was) the target, not only the parameter."""
-        return self._target_stamp is not None
-
     def _on_config(self, config: AttitudeConfig) -> None:
         if not np.array_equal(config.target_rotvec, self._config.target_rotvec):
             self._target_rotation = None  # the parameter was set last: it is the target

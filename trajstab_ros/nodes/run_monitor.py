@@ -30,10 +30,6 @@ class RunMonitorNode(Node):
                 codec.attitude_setpoint_to_cdr(target_quaternion, 0, frame_id))
         ports.subscription(self, topics.PATH_ERROR, self._on_error)
 
-    @property
-    def publishes_target(self) -> bool:
-        return self._setpoint_pub is not None
-
     def _on_error(self, data: bytes) -> None:
         self._latest = data
 
