@@ -64,10 +64,17 @@ def test_quick_benchmark_writes_every_field(tmp_path, subprocess_env, domain_id)
     assert document["inprocess_over_raw_floor"] == pytest.approx(
         samples[f"{metrics.EVENTS}/lockstep_inprocess_steps_per_s"]
         / samples["floor_raw_steps_per_s"], rel=1e-12)
+    # The speed-up's baseline: this run's own measurement of the commit, from a checkout
+    # that holds it (as here: the tests run from the repository), else the recorded figure.
     baseline = document["settings"]["baseline"]
     assert baseline["commit"] == BASELINE_COMMIT
+    in_history = subprocess.run(["git", "-C", str(Path(__file__).parent), "cat-file", "-e",
+                                 f"{BASELINE_COMMIT}^{{commit}}"]).returncode == 0
+    assert baseline["source"] == ("this_run" if in_history else "recorded")
+    baseline_rate = (samples["baseline_monolithic_cpu_steps_per_s"] if in_history
+                     else baseline["monolithic_steps_per_s"])
     assert document["monolithic_speedup_vs_baseline"] == pytest.approx(
-        samples["monolithic_cpu_steps_per_s"] / baseline["monolithic_steps_per_s"], rel=1e-12)
+        samples["monolithic_cpu_steps_per_s"] / baseline_rate, rel=1e-12)
     # The build of the core that ran: the one this interpreter selects (same environment).
     assert document["settings"]["core_build"] == {"active": core_build.ACTIVE,
                                                   "reason": core_build.REASON}

@@ -37,8 +37,11 @@ Cases (JSON field names):
   runs close in time on a shared machine) and reported as the median over rounds.
 - ``inprocess_over_raw_floor``: the in-process lockstep rate over the raw floor's (issue
   14: the nodes' own work against the middleware's; 0.5 = as much again as the middleware).
-- ``monolithic_speedup_vs_baseline``: ``monolithic_steps_per_s`` over the figure recorded in
-  ``bench.baseline`` (its commit, machine and date are in the JSON's settings).
+- ``monolithic_speedup_vs_baseline``: the monolithic loop's CPU-time rate over the baseline
+  commit's (``bench.baseline``), which each round measures in a child interpreter from the
+  commit's source when the package runs from a git checkout that holds it
+  (``baseline_monolithic_cpu_steps_per_s``); otherwise over the figure recorded in
+  ``bench.baseline`` from another machine. ``settings.baseline.source`` says which.
 The in-process cases run under each executor tried (EventsExecutor, which the node
 executables use and which the top-level fields report, and SingleThreadedExecutor);
 results are under ``executors``.

@@ -44,7 +44,7 @@ METRICS: tuple[Metric, ...] = (
     Metric("floor_over_inprocess", "x", 1.25, higher_is_better=False),
     Metric("monolithic_over_inprocess", "x"),
     # issue 14: the nodes' own work no more than the middleware's, and the core loop's
-    # speed-up against the recorded baseline (bench.baseline)
+    # speed-up against the baseline commit (bench.baseline; measured in the same round)
     Metric("inprocess_over_raw_floor", "x", 0.5),
     Metric("monolithic_speedup_vs_baseline", "x", 5.0),
 )
@@ -55,6 +55,7 @@ METRIC_NAMES = tuple(metric.name for metric in METRICS)
 INFO_METRICS: tuple[Metric, ...] = (
     Metric("floor_raw_steps_per_s", "steps/s"),
     Metric("monolithic_cpu_steps_per_s", "steps/s"),
+    Metric("baseline_monolithic_cpu_steps_per_s", "steps/s"),
     Metric("floor_multiprocess_steps_per_s", "steps/s"),
     Metric("multiprocess_over_inprocess", "x"),
     Metric("recording_steps_per_s", "steps/s"),

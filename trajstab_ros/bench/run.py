@@ -19,6 +19,8 @@ from trajstab_ros.bench.baseline import (
     BASELINE_COMMIT,
     BASELINE_MEASURED,
     BASELINE_MONOLITHIC_STEPS_PER_S,
+    baseline_tree,
+    measure_tree,
 )
 from trajstab_ros.bench.cases import (
     bench_bag_write,
@@ -84,14 +86,17 @@ def run_benchmark(options: BenchOptions) -> dict[str, Any]:
         check_domain_free(domain)
     work_root = Path(tempfile.mkdtemp(prefix="trajstab_bench_", dir=options.work_dir))
     try:
+        # The baseline commit's source, measured beside the monolithic loop in each round.
+        baseline = baseline_tree(work_root) if "monolithic" in options.cases else None
         for round_index in range(options.repeats):
             work = work_root / f"round_{round_index}"
             work.mkdir()
             _run_round(options, sizes, samples, work, multiprocess_domain, realtime_domain,
-                       round_index)
+                       round_index, baseline)
     finally:
         shutil.rmtree(work_root, ignore_errors=True)
-    document = _document(options, sizes, samples, time.monotonic() - started)
+    document = _document(options, sizes, samples, time.monotonic() - started,
+                         baseline is not None)
     # Other work on the machine shifts every figure: say how busy it was.
     document["settings"]["load_average_1min_before_after"] = [load_before[0],
                                                              os.getloadavg()[0]]
@@ -99,7 +104,8 @@ def run_benchmark(options: BenchOptions) -> dict[str, Any]:
 
 
 def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path,
-               multiprocess_domain: int, realtime_domain: int, round_index: int) -> None:
+               multiprocess_domain: int, realtime_domain: int, round_index: int,
+               baseline: Path | None) -> None:
     cases = options.cases
     label = f"[round {round_index + 1}/{options.repeats}]"
 
@@ -113,6 +119,10 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
         wall_rate, cpu_rate = bench_monolithic(sizes.monolithic_duration)
         measure("monolithic_steps_per_s", lambda: wall_rate, "steps/s")
         measure("monolithic_cpu_steps_per_s", lambda: cpu_rate, "steps/s (CPU time)")
+        if baseline is not None:
+            measure("baseline_monolithic_cpu_steps_per_s",
+                    lambda: measure_tree(baseline, sizes.monolithic_duration),
+                    f"steps/s (CPU time, {BASELINE_COMMIT})")
     for executor in options.executors:
         prefix = f"{executor}/"
         if "floor" in cases:
@@ -158,8 +168,11 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
     monolithic = samples.last("monolithic_steps_per_s")
     events_inprocess = samples.last(f"{EVENTS}/lockstep_inprocess_steps_per_s")
     if "monolithic" in cases:
-        samples.add("monolithic_speedup_vs_baseline",  # CPU time, as the baseline
-                    samples.last("monolithic_cpu_steps_per_s") / BASELINE_MONOLITHIC_STEPS_PER_S)
+        # CPU time, as the baseline; the baseline commit of this round, else the recorded one
+        baseline_rate = (BASELINE_MONOLITHIC_STEPS_PER_S if baseline is None
+                         else samples.last("baseline_monolithic_cpu_steps_per_s"))
+        samples.add("monolithic_speedup_vs_baseline",
+                    samples.last("monolithic_cpu_steps_per_s") / baseline_rate)
     if "monolithic" in cases and "inprocess" in cases and EVENTS in options.executors:
         samples.add("monolithic_over_inprocess", monolithic / events_inprocess)
     if "floor" in cases and "inprocess" in cases and EVENTS in options.executors:
@@ -187,7 +200,7 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
 
 
 def _document(options: BenchOptions, sizes: Sizes, samples: Samples,
-              wall: float) -> dict[str, Any]:
+              wall: float, baseline_measured: bool) -> dict[str, Any]:
     """Medians at the top level (EventsExecutor for the in-process figures), per-executor
     medians, every sample, and the settings."""
     document: dict[str, Any] = {}
@@ -217,7 +230,10 @@ def _document(options: BenchOptions, sizes: Sizes, samples: Samples,
         "core_build": {"active": core_build.ACTIVE, "reason": core_build.REASON},
         "rmw_implementation": os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
         "wall_s": wall,
+        # source "this_run": the speed-up's baseline is this run's own measurement of the
+        # commit (baseline_monolithic_cpu_steps_per_s); "recorded": the figure below
         "baseline": {"commit": BASELINE_COMMIT,
+                     "source": "this_run" if baseline_measured else "recorded",
                      "monolithic_steps_per_s": BASELINE_MONOLITHIC_STEPS_PER_S,
                      "measured": BASELINE_MEASURED},
     }
