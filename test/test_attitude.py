@@ -293,7 +293,7 @@ def test_attitude_laws_are_finite_at_pi_and_for_bad_input() -> None:
     for command in (q2_torque(INERTIA, bad, omega, R_DES, Q2AttitudeGains()),
                     q3_torque(INERTIA, R_INIT, np.array([math.inf, 0, 0]), N_DES,
                               Q3AttitudeGains())):
-        assert command.singular and not command.torque.any()
+        assert command.singular and not np.any(command.torque)
 
 
 @pytest.mark.parametrize("law", ["q2", "q3"])

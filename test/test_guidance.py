@@ -192,7 +192,7 @@ def test_q1_velocity_error_decays_at_k_q_under_the_seeds_force() -> None:
         q, q_dot = planar(state[:2]), planar(state[2:])
         sp = field_setpoint(PHI1, q, q_dot, gains)
         force = translational_force(mass, k_q, sp.velocity, sp.acceleration, q_dot)
-        return np.concatenate([state[2:], force[:2] / mass])
+        return np.concatenate([state[2:], np.asarray(force[:2]) / mass])
 
     start = np.array([-4.0, -6.0, 0.0, 0.0])
     sol = solve_ivp(rhs, (0.0, 1.0), start, method="LSODA", rtol=1e-11, atol=1e-12,
@@ -402,7 +402,7 @@ def test_non_finite_input_and_domain_errors_give_zero_singular_commands() -> Non
     for sp in cases:
         assert sp.singular
         _assert_bounded(sp)
-        assert not sp.velocity.any() and not sp.acceleration.any()
+        assert not np.any(sp.velocity) and not np.any(sp.acceleration)
 
 
 coordinate = st.floats(-30.0, 30.0, allow_nan=False)

@@ -11,7 +11,14 @@ from trajstab_ros.core.plant import RigidBodyParams, make_state
 ASYMMETRIC = RigidBodyParams(2.3, np.array([[1.0, 0.1, 0.0], [0.1, 2.0, 0.2], [0.0, 0.2, 3.0]]))
 
 
+def _vector(values) -> tuple[float, float, float]:
+    """Three values as the float tuple the plant takes (what the command gates hand it)."""
+    x, y, z = np.asarray(values, dtype=float).tolist()
+    return (x, y, z)
+
+
 def _run(state, params, force, torque, dt, n):
+    force, torque = _vector(force), _vector(torque)
     for _ in range(n):
         state = plant.step(state, params, force, torque, dt)
     return state
@@ -37,9 +44,10 @@ def test_translation_is_exact_under_zero_order_hold():
     end = _run(state, ASYMMETRIC, force, np.zeros(3), dt, n)
     duration = dt * n
     a = force / ASYMMETRIC.mass
-    expected_p = state.position + state.velocity * duration + 0.5 * a * duration**2
+    position, velocity = np.asarray(state.position), np.asarray(state.velocity)
+    expected_p = position + velocity * duration + 0.5 * a * duration**2
     np.testing.assert_allclose(end.position, expected_p, rtol=0, atol=1e-11)
-    np.testing.assert_allclose(end.velocity, state.velocity + a * duration, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(end.velocity, velocity + a * duration, rtol=0, atol=1e-12)
 
 
 def test_rotation_error_is_fourth_order():
@@ -50,7 +58,7 @@ def test_rotation_error_is_fourth_order():
     errors = []
     for n in (50, 100, 200):
         end = _run(state, ASYMMETRIC, np.zeros(3), torque, duration / n, n)
-        q = end.quaternion * np.sign(end.quaternion @ q_exact)
+        q = np.asarray(end.quaternion) * np.sign(end.quaternion @ q_exact)
         errors.append(np.linalg.norm(q - q_exact) + np.linalg.norm(end.angular_velocity - w_exact))
     ratios = [errors[0] / errors[1], errors[1] / errors[2]]
     # Halving dt divides a 4th-order global error by 2⁴ = 16.
@@ -60,7 +68,7 @@ def test_rotation_error_is_fourth_order():
 def test_quaternion_stays_unit():
     state = make_state([0, 0, 0], [0, 0, 0], [0, 0, 0, 1], [10.0, -7.0, 4.0])
     for _ in range(2000):
-        state = plant.step(state, ASYMMETRIC, np.zeros(3), np.array([1.0, 2.0, -3.0]), 0.005)
+        state = plant.step(state, ASYMMETRIC, (0.0, 0.0, 0.0), (1.0, 2.0, -3.0), 0.005)
         assert abs(np.linalg.norm(state.quaternion) - 1.0) < 1e-15 * 4
 
 
@@ -69,7 +77,7 @@ def test_torque_free_motion_keeps_energy_and_world_angular_momentum():
     inertia = ASYMMETRIC.inertia
 
     def invariants(s):
-        w = s.angular_velocity
+        w = np.asarray(s.angular_velocity)
         energy = 0.5 * w @ inertia @ w
         momentum_world = plant.rotate(s.quaternion, inertia @ w)
         return energy, momentum_world
@@ -80,7 +88,7 @@ def test_torque_free_motion_keeps_energy_and_world_angular_momentum():
     assert abs(e1 - e0) / e0 < 1e-10
     assert np.linalg.norm(h1 - h0) / np.linalg.norm(h0) < 1e-10
     # and the body really tumbled (not a trivial rotation about a principal axis)
-    assert np.linalg.norm(end.angular_velocity - state.angular_velocity) > 0.1
+    assert np.linalg.norm(np.subtract(end.angular_velocity, state.angular_velocity)) > 0.1
 
 
 def test_measure_gives_world_angular_velocity():

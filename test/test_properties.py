@@ -90,7 +90,7 @@ def assert_setpoint_ok(sp: guidance.MotionSetpoint) -> None:
     assert all(map(math.isfinite, values)), sp
     assert math.hypot(*sp.velocity) <= SETPOINT_SPEED_LIMIT * (1 + 1e-12)
     assert math.hypot(*sp.acceleration) <= SETPOINT_ACCEL_LIMIT * (1 + 1e-12)
-    assert sp.velocity.shape == (3,) and sp.acceleration.shape == (3,)
+    assert np.shape(sp.velocity) == (3,) and np.shape(sp.acceleration) == (3,)
 
 
 # --- (a) message <-> numpy adapters --------------------------------------------------------
@@ -340,7 +340,7 @@ def test_attitude_laws_give_zero_singular_commands_for_non_finite_input(quaterni
                                        attitude.Q2AttitudeGains()),
                     attitude.q3_torque(INERTIAS[0], rotation, omega, TARGET,
                                        attitude.Q3AttitudeGains())):
-        assert command.singular and not command.torque.any()
+        assert command.singular and not np.any(command.torque)
 
 
 BODIES = [plant.RigidBodyParams(2.3, np.diag([1.7, 1.7, 1.7])),
@@ -357,7 +357,7 @@ def test_plant_step_inside_the_limits_stays_finite_and_unit(position, velocity, 
                                                             force, torque, dt, body):
     # inside the default envelope and command limits (per component 1/2 of the norms)
     state = plant.make_state(position, velocity, q, omega)
-    after = plant.step(state, body, force, torque, dt)
+    after = plant.step(state, body, tuple(force.tolist()), tuple(torque.tolist()), dt)
     for part in (after.position, after.velocity, after.quaternion, after.angular_velocity):
         assert np.isfinite(part).all()
     assert abs(np.linalg.norm(after.quaternion) - 1.0) < 1e-12

@@ -35,6 +35,7 @@ from trajstab_ros.core.config import attitude_config_from_parameters, loop_confi
 from trajstab_ros.core.controllers import attitude_command
 from trajstab_ros.core.plant import Measurement
 from trajstab_ros.core.reference import run_discrete
+from trajstab_ros.core.vec3 import xyz, xyzw
 from trajstab_ros.nodes.attitude_controller import AttitudeControllerNode
 from trajstab_ros.nodes.diagnostics import OK, WARN, DiagnosticsReporter
 from trajstab_ros.nodes.graph import NODE_CLASSES, build_graph, run_lockstep, to_ros_parameters
@@ -170,7 +171,8 @@ def test_the_plant_closes_the_loop_with_a_default_qos_controller(spinner) -> Non
     config = loop_config_from_parameters(q2_parameters(0.05)).plant
     state = config.initial_state
     for k in range(plant.step_count):
-        state = rigid_body.step(state, config.params, *command(k), config.dt)
+        force, torque = command(k)
+        state = rigid_body.step(state, config.params, xyz(force), xyz(torque), config.dt)
     np.testing.assert_array_equal(plant.state.position, state.position)
     np.testing.assert_array_equal(plant.state.quaternion, state.quaternion)
 
@@ -212,8 +214,8 @@ def test_the_controllers_answer_default_qos_inputs_with_the_core_numbers(spinner
 
     for k in range(len(ref)):  # one sample at a time, as the plant would
         t_ns = k * DT_NS
-        measurement = Measurement(ref.position[k], ref.quaternion[k], ref.velocity[k],
-                                  ref.angular_velocity[k])
+        measurement = Measurement(xyz(ref.position[k]), xyzw(ref.quaternion[k]),
+                                  xyz(ref.velocity[k]), xyz(ref.angular_velocity[k]))
         pose, twist = conversions.measurement_to_msgs(measurement, t_ns, "world")
         publishers["/state/plant/pose"].publish(pose)
         publishers["/state/plant/twist"].publish(twist)
@@ -267,8 +269,8 @@ def test_attitude_setpoint_from_a_default_qos_or_an_earlier_latched_publisher(
                               timeout=10.0)
     if not latched:
         setpoint.publish(message)
-    measurement = Measurement(np.array([18.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]),
-                              np.zeros(3), np.array([0.1, -0.2, 0.3]))
+    measurement = Measurement((18.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0),
+                              (0.1, -0.2, 0.3))
     config = attitude_config_from_parameters(parameters["attitude_controller"])
     wanted = attitude_command(config, measurement, target).torque
     # The target arrives on its own topic: answer states until a torque shows it.

@@ -9,6 +9,7 @@ import pytest
 from preset_runs import preset_loop, q1_run, sample_at
 
 from trajstab_ros.core import attitude, config, controllers, plant, reference
+from trajstab_ros.core.vec3 import ZERO, xyz
 
 
 def _loop(name: str, overrides: dict | None = None) -> config.LoopConfig:
@@ -23,8 +24,8 @@ def test_run_discrete_is_exactly_the_per_node_computation():
     for k in range(len(run)):
         t = plant.seconds(plant.stamp_ns(k, loop.plant.dt_ns))
         m = plant.measure(state)
-        # what the messages carry: float64 copies of the same numbers
-        m = plant.Measurement(*(np.array(v.tolist()) for v in (
+        # what the messages carry: float64 copies of the same numbers (the codec's tuples)
+        m = plant.Measurement(*(tuple(np.array(v).tolist()) for v in (
             m.position, m.quaternion, m.linear_velocity, m.angular_velocity)))
         _, sp = logic.setpoint(t, m)
         force = controllers.translational_command(loop.translational, sp.velocity,
@@ -287,10 +288,10 @@ def _started(name: str, dt: float, step: float
     overrides, start, steady, lam = _stiff_case(name, step)
     loop = _loop(name, overrides)
     path = loop.trajectory.segments[0].path
-    at_rest = plant.Measurement(start, np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3))
+    at_rest = plant.Measurement(xyz(start), (0.0, 0.0, 0.0, 1.0), ZERO, ZERO)
     field = controllers.law_setpoint(loop.trajectory, path, at_rest).velocity  # v̄(q) only
     started = _loop(name, {**overrides, "plant": {
-        "initial_position": start.tolist(), "initial_velocity": field.tolist(), "dt": dt}})
+        "initial_position": start.tolist(), "initial_velocity": list(field), "dt": dt}})
     return started, start, steady, lam
 
 

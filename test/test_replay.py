@@ -246,10 +246,9 @@ def test_replay_with_new_gains_gives_the_commands_the_core_predicts(spinner, tmp
     for pose, twist in zip(recorded["plant/pose"], recorded["plant/twist"], strict=True):
         p, q = pose.pose.position, pose.pose.orientation
         v, w = twist.twist.linear, twist.twist.angular
-        measurement = Measurement(position=np.array([p.x, p.y, p.z]),
-                                  quaternion=np.array([q.x, q.y, q.z, q.w]),
-                                  linear_velocity=np.array([v.x, v.y, v.z]),
-                                  angular_velocity=np.array([w.x, w.y, w.z]))
+        measurement = Measurement(position=(p.x, p.y, p.z), quaternion=(q.x, q.y, q.z, q.w),
+                                  linear_velocity=(v.x, v.y, v.z),
+                                  angular_velocity=(w.x, w.y, w.z))
         _, setpoint = logic.setpoint(seconds(stamp_ns(pose)), measurement)
         velocity_setpoints.append(setpoint.velocity)
         accel_setpoints.append(setpoint.acceleration)

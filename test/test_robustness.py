@@ -38,6 +38,7 @@ from trajstab_ros.core import attitude, scenarios
 from trajstab_ros.core import plant as rigid_body
 from trajstab_ros.core.config import ConfigError, loop_config_from_parameters
 from trajstab_ros.core.reference import LoopDiverged, run_discrete
+from trajstab_ros.core.vec3 import xyz, xyzw
 from trajstab_ros.nodes.diagnostics import DiagnosticsReporter
 from trajstab_ros.nodes.graph import Graph, build_graph, run_lockstep, to_ros_parameters
 from trajstab_ros.nodes.plant import PlantNode
@@ -268,7 +269,7 @@ def test_rejected_command_never_reaches_the_integrator(
         if k in BAD_STEPS:
             replacement = held[0 if kind == "force" else 1] if policy == "hold" else np.zeros(3)
             force, torque = (replacement, torque) if kind == "force" else (force, replacement)
-        state = rigid_body.step(state, config.params, force, torque, config.dt)
+        state = rigid_body.step(state, config.params, xyz(force), xyz(torque), config.dt)
         expected.append(state)
     poses = listener.values("plant/pose")
     assert len(poses) == plant.step_count + 1 == 31
@@ -335,10 +336,10 @@ def test_dead_controller_in_lockstep_holds_the_command_then_the_loop_resumes(spi
     torque = listener.values("control/torque")[:, 3:6]
     for k in (stamp // DT_NS for stamp in missing):
         rotation = attitude.quat_to_matrix(pose[k, 3:7])
-        state = rigid_body.RigidBodyState(pose[k, :3], twist[k, :3], pose[k, 3:7],
-                                          rotation.T @ twist[k, 3:6])
-        after = rigid_body.measure(rigid_body.step(state, config.params, held, torque[k],
-                                                   config.dt))
+        state = rigid_body.RigidBodyState(xyz(pose[k, :3]), xyz(twist[k, :3]),
+                                          xyzw(pose[k, 3:7]), xyz(rotation.T @ twist[k, 3:6]))
+        after = rigid_body.measure(rigid_body.step(state, config.params, xyz(held),
+                                                   xyz(torque[k]), config.dt))
         np.testing.assert_allclose(pose[k + 1, :3], after.position, rtol=0, atol=1e-9)
         np.testing.assert_allclose(twist[k + 1, :3], after.linear_velocity, rtol=0, atol=1e-9)
         np.testing.assert_allclose(twist[k + 1, 3:6], after.angular_velocity, rtol=0,

@@ -22,6 +22,7 @@ from trajstab_ros.core.controllers import law_setpoint
 from trajstab_ros.core.guidance import MotionSetpoint
 from trajstab_ros.core.plant import dt_ns, make_state, measure, seconds
 from trajstab_ros.core.reference import LoopDiverged, Run, loop_step, run_discrete
+from trajstab_ros.core.vec3 import ZERO
 
 PRESET_SEGMENTS = [("q1", 0), ("q1", 1), ("q1", 2), ("q1_fast", 0), ("q1_fast", 1),
                    ("q1_fast", 2), ("q2", 0), ("q3", 0)]
@@ -204,7 +205,7 @@ def test_the_attitude_loops_largest_stable_dt_separates_convergence_from_diverge
     loop = _loop(name)
     attitude = stability.analyse_attitude(loop)
     target = loop.attitude.target_rotation
-    hold = MotionSetpoint(np.zeros(3), np.zeros(3), 0.0, 0.0, 0.0)
+    hold = MotionSetpoint(ZERO, ZERO, 0.0, 0.0, 0.0)
     for factor, converges in ((0.8, True), (1.25, False)):
         dt = factor * attitude.dt_max
         # Q3: from the target (its rotation error is neutral to first order, so ω would

@@ -45,7 +45,7 @@ def test_the_gate_follows_a_run_time_change_of_limit_and_policy():
     gate.offer([6.0, 0.0, 0.0])
     gate.reconfigure(5.0, "zero")
     decision = gate.offer([6.0, 0.0, 0.0])
-    assert not decision.accepted and not decision.applied.any()
+    assert not decision.accepted and not np.any(decision.applied)
     with pytest.raises(ValueError, match="policy must be one of hold, zero"):
         gate.reconfigure(5.0, "ignore")
     with pytest.raises(ValueError, match="policy"):

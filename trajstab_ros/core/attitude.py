@@ -9,7 +9,7 @@ controller and the plant call them every step.
 Hot path in floats: rotation matrices as row-major 9-tuples ``Rows`` (r00, r01, ..., r22),
 vectors as 3-tuples (``core.vec3``); numpy's per-call cost on 3x3 matrices and 3-vectors is
 larger than the arithmetic. The array functions wrap the same float kernels, and each law
-builds arrays only for the command it returns.
+returns its command as float tuples.
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from trajstab_ros.core.vec3 import Rows, Vec3, cross, dot, xyz
+from trajstab_ros.core.vec3 import ZERO, Rows, Vec3, cross, dot, xyz
 
 
 @dataclass(frozen=True)
@@ -42,11 +42,12 @@ class Q3AttitudeGains:
 
 class AttitudeCommand(NamedTuple):
     """Torque (body, N·m), the attitude error angle to the target (rad, geodesic), the law's
-    own error signal (Q2: e_r, Q3: [1 - nᵀn_c, 0, 0]) and ``singular``."""
+    own error signal (Q2: e_r, Q3: [1 - nᵀn_c, 0, 0]) and ``singular``; vectors as float
+    3-tuples."""
 
-    torque: np.ndarray
+    torque: Vec3
     angle_error: float
-    error: np.ndarray
+    error: Vec3
     singular: bool = False
 
 
@@ -265,16 +266,16 @@ def inertia_matrix(inertia: np.ndarray) -> np.ndarray:
 
 
 def _zero_command() -> AttitudeCommand:
-    return AttitudeCommand(np.zeros(3), 0.0, np.zeros(3), True)
+    return AttitudeCommand(ZERO, 0.0, ZERO, True)
 
 
 def _command(torque: Vec3, angle: float, error: Vec3, singular: bool) -> AttitudeCommand:
-    """The command as arrays, or the zero (singular) command if anything in it overflowed
+    """The command, or the zero (singular) command if anything in it overflowed
     (ω×Jω for absurd rates): a non-finite torque never leaves a law."""
     if not (math.isfinite(torque[0] + torque[1] + torque[2] + angle + error[0] + error[1]
                           + error[2]) or _finite_rows(torque, (angle,), error)):
         return _zero_command()
-    return AttitudeCommand(np.array(torque), angle, np.array(error), singular)
+    return AttitudeCommand(torque, angle, error, singular)
 
 
 def _finite_rows(*parts: tuple[float, ...]) -> bool:

@@ -18,7 +18,7 @@ from trajstab_ros.core.config import AttitudeConfig, TrajectoryConfig, Translati
 from trajstab_ros.core.guidance import MotionSetpoint
 from trajstab_ros.core.plant import Measurement
 from trajstab_ros.core.schedule import Schedule, Segment
-from trajstab_ros.core.vec3 import xyz, xyzw
+from trajstab_ros.core.vec3 import Vec3, xyz
 
 
 class TrajectoryLogic:
@@ -72,17 +72,17 @@ def law_setpoint(cfg: TrajectoryConfig, path, measurement: Measurement) -> Motio
     position = measurement.position
     velocity = measurement.linear_velocity
     if cfg.law == "field":
-        return guidance.field_setpoint(path, position, velocity, cfg.field)
+        return guidance.field_law(path, position, velocity, cfg.field)
     if cfg.law == "task_space":
-        return guidance.task_space_setpoint(path, position, velocity, cfg.task_space)
-    return guidance.passivity_setpoint(path, position, velocity, cfg.passivity)
+        return guidance.task_space_law(path, position, velocity, cfg.task_space)
+    return guidance.passivity_law(path, position, velocity, cfg.passivity)
 
 
-def translational_command(cfg: TranslationalConfig, velocity_setpoint: np.ndarray,
-                          accel_setpoint: np.ndarray, measurement: Measurement) -> np.ndarray:
-    """Force (N, world): F = m (a_ff - k_q (v - v_d))."""
-    return guidance.translational_force(cfg.mass, cfg.k_q, velocity_setpoint, accel_setpoint,
-                                        measurement.linear_velocity)
+def translational_command(cfg: TranslationalConfig, velocity_setpoint: Vec3,
+                          accel_setpoint: Vec3, measurement: Measurement) -> Vec3:
+    """Force (N, world): F = m (a_ff - k_q (v - v_d)); v_d, v (m/s), a_ff (m/s²) world."""
+    return guidance.translational_law(cfg.mass, cfg.k_q, velocity_setpoint, accel_setpoint,
+                                      measurement.linear_velocity)
 
 
 def attitude_command(cfg: AttitudeConfig, measurement: Measurement,
@@ -90,9 +90,9 @@ def attitude_command(cfg: AttitudeConfig, measurement: Measurement,
     """Torque (N·m, body) of the configured law towards ``target_rotation`` (3x3, body→world;
     None = the configured default). The measured angular velocity (world) is rotated into
     the body frame here: ω_b = Rᵀ ω_w."""
-    x, y, z, w = xyzw(measurement.quaternion)
+    x, y, z, w = measurement.quaternion
     rotation = attitude.quat_rows(x, y, z, w)
-    omega_body = attitude.body_rate(rotation, xyz(measurement.angular_velocity))
+    omega_body = attitude.body_rate(rotation, measurement.angular_velocity)
     if cfg.law == "q2":
         target = cfg.target_rows if target_rotation is None else attitude.rows(target_rotation)
         return attitude.q2_command(cfg.inertia_rows, rotation, omega_body, target, cfg.q2)

@@ -8,8 +8,9 @@ The three laws of the seed, exactly:
 The translational controller turns any of them into a force with ``translational_force``.
 
 The laws run every control step on 3-vectors, where numpy's per-call overhead is larger than
-the arithmetic: they compute on tuples of floats (``core.vec3``) and build arrays only for
-the setpoint they return.
+the arithmetic: they compute on tuples of floats (``core.vec3``) and return them as such.
+``field_law``, ``task_space_law`` and ``passivity_law`` take the measured state as float
+tuples (the step's hot path); ``*_setpoint`` take array-likes and call them.
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from trajstab_ros.core.paths import PlanarPath, SpaceCurve, field_at
-from trajstab_ros.core.vec3 import Vec3, Vector, cross, dot, scaled, xyz
+from trajstab_ros.core.vec3 import ZERO, Vec3, Vector, cross, dot, scaled, xyz
 
 # Below this gradient norm (φ units per metre) the path's normal and tangent are undefined
 # and J is not invertible. Q1 then drops u_s (and uses the plain field); Q2/Q3 divide by
@@ -85,7 +86,7 @@ class PassivityGains:
 class MotionSetpoint(NamedTuple):
     """What the trajectory manager publishes for one state (all world frame).
 
-    ``velocity`` v_d (m/s) and ``acceleration`` feed-forward (m/s²), shape (3,);
+    ``velocity`` v_d (m/s) and ``acceleration`` feed-forward (m/s²), float 3-tuples;
     ``phi1``/``phi2`` the path errors (phi2 = 0 on planar paths); ``speed_error`` ṡ_des - ṡ;
     ``singular`` True when the state is at or near a singular point (a bounded fallback, the
     near band, a setpoint bound, or unusable input: see the module constants). Never
@@ -93,8 +94,8 @@ class MotionSetpoint(NamedTuple):
     SETPOINT_ACCEL_LIMIT.
     """
 
-    velocity: np.ndarray
-    acceleration: np.ndarray
+    velocity: Vec3
+    acceleration: Vec3
     phi1: float
     phi2: float
     speed_error: float
@@ -108,7 +109,7 @@ def _unusable(phi1: float = 0.0, phi2: float = 0.0) -> MotionSetpoint:
     """Zero command for non-finite input or a field evaluated outside its domain."""
     phi1 = phi1 if math.isfinite(phi1) else 0.0
     phi2 = phi2 if math.isfinite(phi2) else 0.0
-    return MotionSetpoint(np.zeros(3), np.zeros(3), phi1, phi2, 0.0, True)
+    return MotionSetpoint(ZERO, ZERO, phi1, phi2, 0.0, True)
 
 
 def _finite(values: tuple[float, ...]) -> bool:
@@ -137,8 +138,7 @@ def _bounded_setpoint(velocity: Vec3, acceleration: Vec3, phi1: float, phi2: flo
         return _unusable(phi1, phi2)
     if dot(velocity, velocity) <= _SPEED_LIMIT_SQ and dot(acceleration,
                                                           acceleration) <= _ACCEL_LIMIT_SQ:
-        return MotionSetpoint(np.array(velocity), np.array(acceleration), phi1, phi2,
-                              speed_error, singular)
+        return MotionSetpoint(velocity, acceleration, phi1, phi2, speed_error, singular)
     if math.hypot(*velocity) > SETPOINT_SPEED_LIMIT:
         velocity, acceleration = _saturated(velocity, acceleration, SETPOINT_SPEED_LIMIT)
     accel_norm = math.hypot(*acceleration)
@@ -148,8 +148,7 @@ def _bounded_setpoint(velocity: Vec3, acceleration: Vec3, phi1: float, phi2: flo
                         else scaled(SETPOINT_ACCEL_LIMIT, _overflow_safe_unit(acceleration)))
     if not all(map(math.isfinite, (*velocity, *acceleration))):
         return _unusable(phi1, phi2)  # the scaling itself overflowed (inf·0)
-    return MotionSetpoint(np.array(velocity), np.array(acceleration), phi1, phi2, speed_error,
-                          True)
+    return MotionSetpoint(velocity, acceleration, phi1, phi2, speed_error, True)
 
 
 _SPEED_LIMIT_SQ = SETPOINT_SPEED_LIMIT * SETPOINT_SPEED_LIMIT
@@ -200,7 +199,13 @@ def saturate_velocity(velocity: np.ndarray, velocity_rate: np.ndarray,
 
 def field_setpoint(path: PlanarPath, position: Vector, velocity: Vector,
                    gains: FieldGains) -> MotionSetpoint:
-    """Q1. ``position``/``velocity`` shape (3,) world; z components are ignored, outputs have z = 0.
+    """:func:`field_law` of array-likes ``position``/``velocity`` (3 values, world)."""
+    return field_law(path, xyz(position), xyz(velocity), gains)
+
+
+def field_law(path: PlanarPath, position: Vec3, velocity: Vec3,
+              gains: FieldGains) -> MotionSetpoint:
+    """Q1. ``position``/``velocity`` (m, m/s, world); z components are ignored, outputs have z = 0.
 
     v̄ = u_s + u_e with u_s = R(θ) J⁻¹ [ṡ_d, 0]ᵀ = ṡ_d R(θ) τ/‖∇φ‖² (J⁻¹ = Jᵀ/‖∇φ‖², τ = J's
     first row = (φ_y, -φ_x)) and u_e = -k_e φ ∇φ (or -k_e φ ∇φ/‖∇φ‖² when ``normalized``);
@@ -209,8 +214,8 @@ def field_setpoint(path: PlanarPath, position: Vector, velocity: Vector,
     commutes with R(θ): on the path τ·q̇ → ṡ_d cos θ and the loop settles at
     φ* = -ṡ_d sin θ / (k_e ‖∇φ‖²), the seed's behaviour for θ ≠ 0.
     """
-    x, y, _ = xyz(position)
-    x_dot, y_dot, _ = xyz(velocity)
+    x, y, _ = position
+    x_dot, y_dot, _ = velocity
     if not _finite((x, y, x_dot, y_dot)):
         return _unusable()
     phi, (gx, gy), ((hxx, hxy), (hyx, hyy)) = field_at(path.phi, x, y)
@@ -262,9 +267,6 @@ def _unit_rate(unit: Vec3, rate: Vec3, norm: float) -> Vec3:
     along = dot(unit, rate)
     return ((rate[0] - unit[0] * along) / norm, (rate[1] - unit[1] * along) / norm,
             (rate[2] - unit[2] * along) / norm)
-
-
-_ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 
 class CurveFrame(NamedTuple):
@@ -363,9 +365,9 @@ def _curve_frame(path: SpaceCurve, q: Vec3, v: Vec3) -> CurveFrame | None:
     cross_rate = (c1[0] + c2[0], c1[1] + c2[1], c1[2] + c2[2])
     # Where a direction is undefined (regularised norm) its rate is taken as zero: the
     # feed-forward then stays bounded instead of scaling with 1/eps.
-    tangent_rate = _ZERO3 if norm_c < sine_floor else _unit_rate(tangent, cross_rate, norm_c)
-    normal1_rate = _ZERO3 if norm1 < GRADIENT_EPS else _unit_rate(normal1, hess1_v, norm1)
-    normal2_rate = _ZERO3 if norm2 < GRADIENT_EPS else _unit_rate(normal2, hess2_v, norm2)
+    tangent_rate = ZERO if norm_c < sine_floor else _unit_rate(tangent, cross_rate, norm_c)
+    normal1_rate = ZERO if norm1 < GRADIENT_EPS else _unit_rate(normal1, hess1_v, norm1)
+    normal2_rate = ZERO if norm2 < GRADIENT_EPS else _unit_rate(normal2, hess2_v, norm2)
     return CurveFrame(phi1, phi2, grad1, grad2, hess1_v, hess2_v, tangent, normal1, normal2,
                       tangent_rate, normal1_rate, normal2_rate, singular,
                       singular or near_singular)
@@ -373,13 +375,19 @@ def _curve_frame(path: SpaceCurve, q: Vec3, v: Vec3) -> CurveFrame | None:
 
 def task_space_setpoint(path: SpaceCurve, position: Vector, velocity: Vector,
                         gains: TaskSpaceGains) -> MotionSetpoint:
-    """Q2. ``acceleration`` = J⁻¹([u_s; u_e1; u_e2] - J̇ v); ``velocity`` = ṡ_des t̂ (informative;
-    the Q2 preset uses k_q = 0 so only the acceleration acts).
+    """:func:`task_space_law` of array-likes ``position``/``velocity`` (3 values, world)."""
+    return task_space_law(path, xyz(position), xyz(velocity), gains)
+
+
+def task_space_law(path: SpaceCurve, q: Vec3, v: Vec3,
+                   gains: TaskSpaceGains) -> MotionSetpoint:
+    """Q2 at position ``q`` (m) and velocity ``v`` (m/s), world. ``acceleration`` =
+    J⁻¹([u_s; u_e1; u_e2] - J̇ v); ``velocity`` = ṡ_des t̂ (informative; the Q2 preset uses
+    k_q = 0 so only the acceleration acts).
 
     u_s = K_s(ṡ_des - ṡ), ṡ = t̂·q̇; u_ei = -K_1ei ėi - K_2ei ei with ei = φi, ėi = ∇φi·q̇
     (not normalised, as in the seed).
     """
-    q, v = xyz(position), xyz(velocity)
     if not (math.isfinite(q[0] + q[1] + q[2] + v[0] + v[1] + v[2]) or _finite((*q, *v))):
         return _unusable()
     frame = _curve_frame(path, q, v)
@@ -400,12 +408,18 @@ def task_space_setpoint(path: SpaceCurve, position: Vector, velocity: Vector,
 
 def passivity_setpoint(path: SpaceCurve, position: Vector, velocity: Vector,
                        gains: PassivityGains) -> MotionSetpoint:
-    """Q3. ``velocity`` = v_d, ``acceleration`` = v̇_d.
+    """:func:`passivity_law` of array-likes ``position``/``velocity`` (3 values, world)."""
+    return passivity_law(path, xyz(position), xyz(velocity), gains)
+
+
+def passivity_law(path: SpaceCurve, q: Vec3, v: Vec3,
+                  gains: PassivityGains) -> MotionSetpoint:
+    """Q3 at position ``q`` (m) and velocity ``v`` (m/s), world. ``velocity`` = v_d,
+    ``acceleration`` = v̇_d.
 
     v_d = J⁻¹[ṡ_des, 0, 0]ᵀ - K_φ(φ1∇φ1 + φ2∇φ2) with J⁻¹e1 = t̂ (t̂ ⊥ both normals);
     v̇_d = ṡ_des dt̂/dt - K_φ((∇φ1·q̇)∇φ1 + φ1∇²φ1 q̇ + (∇φ2·q̇)∇φ2 + φ2∇²φ2 q̇), K_φ diagonal.
     """
-    q, v = xyz(position), xyz(velocity)
     if not (math.isfinite(q[0] + q[1] + q[2] + v[0] + v[1] + v[2]) or _finite((*q, *v))):
         return _unusable()
     frame = _curve_frame(path, q, v)
@@ -434,17 +448,24 @@ def passivity_setpoint(path: SpaceCurve, position: Vector, velocity: Vector,
 
 
 def translational_force(mass: float, k_q: float, velocity_setpoint: Vector,
-                        accel_setpoint: Vector, velocity: Vector) -> np.ndarray:
-    """F = m (a_ff - k_q (q̇ - v_d)) in N, world frame. Q1: k_q = 7; Q2: k_q = 0;
-    Q3: k_q = K_v / m (F = m v̇_d - K_v (q̇ - v_d)).
+                        accel_setpoint: Vector, velocity: Vector) -> Vec3:
+    """:func:`translational_law` of array-likes (3 values each)."""
+    return translational_law(mass, k_q, xyz(velocity_setpoint), xyz(accel_setpoint),
+                             xyz(velocity))
+
+
+def translational_law(mass: float, k_q: float, velocity_setpoint: Vec3, accel_setpoint: Vec3,
+                      velocity: Vec3) -> Vec3:
+    """F = m (a_ff - k_q (q̇ - v_d)) in N, world frame (v_d, q̇ in m/s, a_ff in m/s²).
+    Q1: k_q = 7; Q2: k_q = 0; Q3: k_q = K_v / m (F = m v̇_d - K_v (q̇ - v_d)).
 
     Q3 departs from the seed's text, which writes F = u_pf + u_f with u_pf = v̇_d, no mass:
     for m q̈ = F that leaves q̇ - v_d forced by (1 - 1/m) v̇_d and the body off the path (the
     passivity form for a body of mass m is m v̇_d, as the seed's own u_pm = ω×Jω + J ω̇_d
     carries J). The literal form is this function with mass 1 and k_q = K_v
     (test_claims.py compares both)."""
-    ax, ay, az = xyz(accel_setpoint)
-    vx, vy, vz = xyz(velocity)
-    dx, dy, dz = xyz(velocity_setpoint)
-    return np.array((mass * (ax - k_q * (vx - dx)), mass * (ay - k_q * (vy - dy)),
-                     mass * (az - k_q * (vz - dz))))
+    ax, ay, az = accel_setpoint
+    vx, vy, vz = velocity
+    dx, dy, dz = velocity_setpoint
+    return (mass * (ax - k_q * (vx - dx)), mass * (ay - k_q * (vy - dy)),
+            mass * (az - k_q * (vz - dz)))

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
 
@@ -63,27 +63,29 @@ class RigidBodyParams:
 
 class RigidBodyState(NamedTuple):
     """position (m, world), velocity (m/s, world), quaternion (x, y, z, w, body→world, unit),
-    angular_velocity (rad/s, body).
+    angular_velocity (rad/s, body), each a tuple of floats (``make_state`` from array-likes;
+    ``np.asarray`` for array arithmetic).
 
-    Value objects made every step (this, Measurement and the laws' results) are NamedTuples:
-    immutable like a frozen dataclass, and 3-4x cheaper to build (~0.3 µs vs ~1 µs)."""
+    Value objects made every step (this, Measurement and the laws' results) are NamedTuples
+    of float tuples: immutable like a frozen dataclass, 3-4x cheaper to build (~0.3 µs vs
+    ~1 µs), and no (3,) array to create and read back (~0.25 µs each)."""
 
-    position: np.ndarray
-    velocity: np.ndarray
-    quaternion: np.ndarray
-    angular_velocity: np.ndarray
+    position: vec3.Vec3
+    velocity: vec3.Vec3
+    quaternion: vec3.Quat
+    angular_velocity: vec3.Vec3
 
 
 class Measurement(NamedTuple):
-    """The state as the topics carry it: position, quaternion (body→world), linear and
-    angular velocity both in world. Controllers take this, so the reference loop and the
-    ROS graph see the same numbers: arrays here, float tuples as the codec decodes them
-    (the laws read either through ``vec3.xyz``)."""
+    """The state as the topics carry it: position (m), quaternion (body→world), linear
+    (m/s) and angular (rad/s) velocity, all in world, as float tuples. Controllers take
+    this, so the reference loop and the ROS graph see the same numbers: ``measure`` builds
+    it from the state, the codec from the decoded plant/pose and plant/twist."""
 
-    position: np.ndarray | tuple[float, ...]
-    quaternion: np.ndarray | tuple[float, ...]
-    linear_velocity: np.ndarray | tuple[float, ...]
-    angular_velocity: np.ndarray | tuple[float, ...]
+    position: vec3.Vec3
+    quaternion: vec3.Quat
+    linear_velocity: vec3.Vec3
+    angular_velocity: vec3.Vec3
 
 
 # --- time helpers --------------------------------------------------------------------------
@@ -129,13 +131,13 @@ def _rotated(qx: float, qy: float, qz: float, qw: float, vx: float, vy: float, v
             vz + qw * tz + (qx * ty - qy * tx))
 
 
-def rotate(quaternion: np.ndarray, vector: np.ndarray) -> np.ndarray:
+def rotate(quaternion: vec3.Vector, vector: vec3.Vector) -> np.ndarray:
     """R(q) v for a unit quaternion (x, y, z, w): body vector -> world vector."""
     qx, qy, qz, qw = (float(c) for c in quaternion)
     return np.array(_rotated(qx, qy, qz, qw, *vec3.xyz(vector)))
 
 
-def rotate_inverse(quaternion: np.ndarray, vector: np.ndarray) -> np.ndarray:
+def rotate_inverse(quaternion: vec3.Vector, vector: vec3.Vector) -> np.ndarray:
     """R(q)ᵀ v: world vector -> body vector."""
     qx, qy, qz, qw = (float(c) for c in quaternion)
     return np.array(_rotated(qx, qy, qz, -qw, *vec3.xyz(vector)))
@@ -164,14 +166,14 @@ def _euler_rate(wx: float, wy: float, wz: float, j: vec3.Rows, j_inv: vec3.Rows,
             j_inv[6] * rx + j_inv[7] * ry + j_inv[8] * rz)
 
 
-def quaternion_rate(quaternion: np.ndarray, omega_body: np.ndarray) -> np.ndarray:
+def quaternion_rate(quaternion: vec3.Vector, omega_body: vec3.Vector) -> np.ndarray:
     """q̇ = ½ q ⊗ (ω, 0) for q = (x, y, z, w) body→world and ω in body (rad/s)."""
     qx, qy, qz, qw = (float(c) for c in quaternion)
     return np.array(_quaternion_rate(qx, qy, qz, qw, *vec3.xyz(omega_body)))
 
 
-def angular_acceleration(params: RigidBodyParams, omega_body: np.ndarray,
-                         torque_body: np.ndarray) -> np.ndarray:
+def angular_acceleration(params: RigidBodyParams, omega_body: vec3.Vector,
+                         torque_body: vec3.Vector) -> np.ndarray:
     """ω̇ = J⁻¹(M - ω × Jω) in body (rad/s²)."""
     return np.array(_euler_rate(*vec3.xyz(omega_body), params.inertia_flat,
                                 params.inertia_inverse_flat, *vec3.xyz(torque_body)))
@@ -203,26 +205,26 @@ def _rk4_sum(x: Rotational, k1: Rotational, k2: Rotational,
             x[6] + h * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]))
 
 
-def step(state: RigidBodyState, params: RigidBodyParams, force_world: vec3.Vector,
-         torque_body: vec3.Vector, dt: float) -> RigidBodyState:
+def step(state: RigidBodyState, params: RigidBodyParams, force_world: vec3.Vec3,
+         torque_body: vec3.Vec3, dt: float) -> RigidBodyState:
     """Advance by dt (s) under constant force (N, world) and torque (N·m, body): one RK4 step.
 
     Translation: the RK4 stages reproduce p + v dt + ½ a dt², v + a dt exactly (a = F/m), so
     that closed form is used. Rotation: RK4 on (q, ω), then q is renormalised.
     """
     mass = params.mass
-    fx, fy, fz = vec3.xyz(force_world)
+    fx, fy, fz = force_world
     ax, ay, az = fx / mass, fy / mass, fz / mass
-    px, py, pz = vec3.xyz(state.position)
-    vx, vy, vz = vec3.xyz(state.velocity)
+    px, py, pz = state.position
+    vx, vy, vz = state.velocity
     half_dt_sq = 0.5 * dt * dt
-    position = (px + dt * vx + half_dt_sq * ax, py + dt * vy + half_dt_sq * ay,
-                pz + dt * vz + half_dt_sq * az)
-    velocity = (vx + dt * ax, vy + dt * ay, vz + dt * az)
+    position: vec3.Vec3 = (px + dt * vx + half_dt_sq * ax, py + dt * vy + half_dt_sq * ay,
+                           pz + dt * vz + half_dt_sq * az)
+    velocity: vec3.Vec3 = (vx + dt * ax, vy + dt * ay, vz + dt * az)
 
-    mx, my, mz = vec3.xyz(torque_body)
-    qx, qy, qz, qw = state.quaternion.tolist()
-    wx, wy, wz = state.angular_velocity.tolist()
+    mx, my, mz = torque_body
+    qx, qy, qz, qw = state.quaternion
+    wx, wy, wz = state.angular_velocity
     x0: Rotational = (qx, qy, qz, qw, wx, wy, wz)
     # With ω = 0 and M = 0 every stage's rate is zero and (q, ω) stays as it is (Q1: no
     # attitude controller); otherwise the four stages.
@@ -236,38 +238,42 @@ def step(state: RigidBodyState, params: RigidBodyParams, force_world: vec3.Vecto
         qx, qy, qz, qw, wx, wy, wz = _rk4_sum(x0, k1, k2, k3, k4, dt / 6.0)
     # x*x, not x**2: float ** raises OverflowError where * gives inf
     norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-    return RigidBodyState(np.array(position), np.array(velocity),
-                          np.array((qx / norm, qy / norm, qz / norm, qw / norm)),
-                          np.array((wx, wy, wz)))
+    return RigidBodyState(position, velocity,
+                          (qx / norm, qy / norm, qz / norm, qw / norm), (wx, wy, wz))
 
 
 def measure(state: RigidBodyState) -> Measurement:
-    """What plant/pose and plant/twist carry for this state (angular velocity R ω in world)."""
-    qx, qy, qz, qw = state.quaternion.tolist()
-    return Measurement(
-        position=state.position.copy(),
-        quaternion=state.quaternion.copy(),
-        linear_velocity=state.velocity.copy(),
-        angular_velocity=np.array(_rotated(qx, qy, qz, qw,
-                                           *vec3.xyz(state.angular_velocity))),
-    )
+    """What plant/pose and plant/twist carry for this state (angular velocity R ω in world).
+    The state's tuples are immutable: shared, not copied."""
+    qx, qy, qz, qw = state.quaternion
+    wx, wy, wz = state.angular_velocity
+    return Measurement(state.position, state.quaternion, state.velocity,
+                       _rotated(qx, qy, qz, qw, wx, wy, wz))
 
 
-def body_twist(state: RigidBodyState) -> tuple[np.ndarray, np.ndarray]:
+def body_twist(state: RigidBodyState) -> tuple[vec3.Vec3, vec3.Vec3]:
     """(linear velocity Rᵀ v, angular velocity ω), both in the body frame (m/s, rad/s):
     what nav_msgs/Odometry's twist carries (it is expressed in ``child_frame_id``)."""
-    return rotate_inverse(state.quaternion, state.velocity), state.angular_velocity.copy()
+    qx, qy, qz, qw = state.quaternion
+    vx, vy, vz = state.velocity
+    return _rotated(qx, qy, qz, -qw, vx, vy, vz), state.angular_velocity
+
+
+def _floats(values, size: int) -> tuple[float, ...]:
+    """``size`` values of an array-like as a tuple of Python floats (float64 first, as an
+    array of them would hold)."""
+    return tuple(np.array(values, dtype=float).reshape(size).tolist())
 
 
 def make_state(position, velocity, quaternion, angular_velocity_body) -> RigidBodyState:
-    """A state from array-likes (float64 copies; quaternion normalised, must be non-zero)."""
+    """A state from array-likes (as float tuples; quaternion normalised, must be non-zero)."""
     q = np.array(quaternion, dtype=float).reshape(4)
     norm = float(np.sqrt(q @ q))
     if not np.isfinite(norm) or norm == 0.0:
         raise ValueError("quaternion must be finite and non-zero")
     return RigidBodyState(
-        position=np.array(position, dtype=float).reshape(3),
-        velocity=np.array(velocity, dtype=float).reshape(3),
-        quaternion=q / norm,
-        angular_velocity=np.array(angular_velocity_body, dtype=float).reshape(3),
+        position=cast(vec3.Vec3, _floats(position, 3)),
+        velocity=cast(vec3.Vec3, _floats(velocity, 3)),
+        quaternion=cast(vec3.Quat, _floats(q / norm, 4)),
+        angular_velocity=cast(vec3.Vec3, _floats(angular_velocity_body, 3)),
     )

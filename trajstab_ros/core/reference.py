@@ -49,7 +49,7 @@ from trajstab_ros.core.plant import (
 )
 from trajstab_ros.core.schedule import Segment, path_distance
 from trajstab_ros.core.validation import FORCE, TORQUE, CommandGate, check_envelope
-from trajstab_ros.core.vec3 import xyz, xyzw
+from trajstab_ros.core.vec3 import ZERO, Vec3, xyz, xyzw
 
 
 @dataclass
@@ -109,21 +109,20 @@ class _Samples:
         self.flags: list[bool] = []
 
     def add(self, t: float, m: Measurement, index: int, sp: MotionSetpoint,
-            force: np.ndarray, torque: np.ndarray, angle_error: float,
-            rejected: bool = False) -> None:
+            force: Vec3, torque: Vec3, angle_error: float, rejected: bool = False) -> None:
         """Sample len(self) (t in s): the measured state, the setpoint, the commands
         computed for it (N world, N·m body), the attitude error (rad) and whether the
         plant rejected a command."""
         self.t.append(t)
         vectors = self.vectors
-        vectors += xyz(m.position)
-        vectors += xyz(m.linear_velocity)
-        vectors += xyzw(m.quaternion)
-        vectors += xyz(m.angular_velocity)
-        vectors += sp.velocity.tolist()
-        vectors += sp.acceleration.tolist()
-        vectors += force.tolist()
-        vectors += torque.tolist()
+        vectors += m.position
+        vectors += m.linear_velocity
+        vectors += m.quaternion
+        vectors += m.angular_velocity
+        vectors += sp.velocity
+        vectors += sp.acceleration
+        vectors += force
+        vectors += torque
         self.scalars += (sp.phi1, sp.phi2, sp.speed_error, angle_error)
         self.segment.append(index)
         self.flags += (sp.singular, rejected)
@@ -157,10 +156,10 @@ def _duration(loop: LoopConfig, duration: float | None) -> float:
 
 
 def _commands(loop: LoopConfig, m: Measurement, sp: MotionSetpoint
-              ) -> tuple[np.ndarray, np.ndarray, float]:
+              ) -> tuple[Vec3, Vec3, float]:
     force = translational_command(loop.translational, sp.velocity, sp.acceleration, m)
     if loop.attitude is None:
-        return force, np.zeros(3), math.nan
+        return force, ZERO, math.nan
     command = attitude_command(loop.attitude, m)
     return force, command.torque, command.angle_error
 
@@ -170,8 +169,8 @@ class LoopStep(NamedTuple):
     body, attitude error rad), whether a gate rejected one, and the next state (None when
     not advanced)."""
 
-    force: np.ndarray
-    torque: np.ndarray
+    force: Vec3
+    torque: Vec3
     angle_error: float
     rejected: bool
     state: RigidBodyState | None
@@ -196,8 +195,7 @@ def loop_step(loop: LoopConfig, state: RigidBodyState, m: Measurement, sp: Motio
     return LoopStep(force, torque, angle_error, rejected, following)
 
 
-def state_commands(loop: LoopConfig, path, state: RigidBodyState
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def state_commands(loop: LoopConfig, path, state: RigidBodyState) -> tuple[Vec3, Vec3]:
     """(force N world, torque N·m body) the controllers answer to ``state`` with ``path``
     active: measure, the law's setpoint, the commands (as in ``loop_step``)."""
     m = measure(state)
@@ -251,8 +249,9 @@ def run_discrete(loop: LoopConfig, duration: float | None = None) -> Run:
 
 def _unpack(x: np.ndarray) -> tuple[RigidBodyState, Measurement]:
     quaternion = x[6:10] / math.sqrt(float(x[6:10] @ x[6:10]))
-    state = RigidBodyState(x[0:3], x[3:6], quaternion, x[10:13])
-    return state, Measurement(x[0:3], quaternion, x[3:6], rotate(quaternion, x[10:13]))
+    position, velocity, q = xyz(x[0:3]), xyz(x[3:6]), xyzw(quaternion)
+    state = RigidBodyState(position, velocity, q, xyz(x[10:13]))
+    return state, Measurement(position, q, velocity, xyz(rotate(quaternion, x[10:13])))
 
 
 def _pack(state: RigidBodyState) -> np.ndarray:
@@ -317,7 +316,7 @@ def run_continuous(loop: LoopConfig, duration: float | None = None,
             force, torque, _ = _commands(loop, m, sp)
             dx = np.empty(13)
             dx[0:3] = state.velocity
-            dx[3:6] = force / body.mass
+            dx[3:6] = np.array(force) / body.mass
             dx[6:10] = quaternion_rate(x[6:10], state.angular_velocity)
             dx[10:13] = angular_acceleration(body, state.angular_velocity, torque)
             return dx

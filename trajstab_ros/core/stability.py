@@ -58,6 +58,7 @@ from trajstab_ros.core.paths import Path, PlanarPath
 from trajstab_ros.core.plant import RigidBodyState, make_state, measure, step
 from trajstab_ros.core.reference import path_step, state_commands
 from trajstab_ros.core.schedule import path_distance
+from trajstab_ros.core.vec3 import ZERO, xyz
 
 #: Points along each path at which the step is linearised (the worst is reported).
 POINTS_PER_PATH = 8
@@ -127,7 +128,6 @@ class Translation(Coordinates):
         initial = loop.plant.initial_state
         self._quaternion = (initial.quaternion if loop.attitude is None else
                             so3.matrix_to_quat(loop.attitude.target_rotation))
-        self._zero_torque = np.zeros(3)
 
     def embed(self, x: np.ndarray) -> RigidBodyState:
         p, v = np.zeros(3), np.zeros(3)
@@ -135,16 +135,15 @@ class Translation(Coordinates):
         return make_state(p, v, self._quaternion, np.zeros(3))
 
     def extract(self, state: RigidBodyState) -> np.ndarray:
-        return np.concatenate([state.position[:self.dim], state.velocity[:self.dim]])
+        return np.array(state.position[:self.dim] + state.velocity[:self.dim])
 
     def commands(self, x: np.ndarray) -> np.ndarray:
-        return state_commands(self.loop, self.path, self.embed(x))[0][:self.dim]
+        return np.array(state_commands(self.loop, self.path, self.embed(x))[0][:self.dim])
 
     def after(self, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
         force = np.zeros(3)
         force[:self.dim] = u
-        return self.extract(step(self.embed(x), self.loop.plant.params, force,
-                                 self._zero_torque, dt))
+        return self.extract(step(self.embed(x), self.loop.plant.params, xyz(force), ZERO, dt))
 
 
 class Attitude(Coordinates):
@@ -154,7 +153,7 @@ class Attitude(Coordinates):
         super().__init__(loop, path)
         assert loop.attitude is not None
         self._target = np.asarray(loop.attitude.target_rotation, dtype=float)
-        self._position = loop.plant.initial_state.position
+        self._position = loop.plant.initial_state.position  # m, world
 
     def embed(self, x: np.ndarray) -> RigidBodyState:
         rotation = self._target @ so3.rotvec_to_matrix(np.asarray(x[:3], dtype=float))
@@ -165,10 +164,10 @@ class Attitude(Coordinates):
         return np.concatenate([so3.matrix_to_rotvec(relative), state.angular_velocity])
 
     def commands(self, x: np.ndarray) -> np.ndarray:
-        return state_commands(self.loop, self.path, self.embed(x))[1]
+        return np.array(state_commands(self.loop, self.path, self.embed(x))[1])
 
     def after(self, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
-        return self.extract(step(self.embed(x), self.loop.plant.params, np.zeros(3), u, dt))
+        return self.extract(step(self.embed(x), self.loop.plant.params, ZERO, xyz(u), dt))
 
 
 @dataclass
@@ -230,7 +229,8 @@ def steady_state(loop: LoopConfig, path: Path, point: np.ndarray) -> np.ndarray:
 
     def setpoint_velocity(q: np.ndarray) -> np.ndarray:
         x = np.concatenate([q, np.zeros(dim)])
-        return law_setpoint(loop.trajectory, path, measure(coordinates.embed(x))).velocity[:dim]
+        return np.array(law_setpoint(loop.trajectory, path,
+                                     measure(coordinates.embed(x))).velocity[:dim])
 
     if dim == 2:
         gradient = np.asarray(path.phi.gradient(base), dtype=float)

@@ -16,11 +16,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, cast
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
+from trajstab_ros.core import vec3
 from trajstab_ros.core.plant import Measurement, RigidBodyState
+from trajstab_ros.core.vec3 import Vec3, xyz
 
 # Largest accepted | ‖q‖ - 1 | of an incoming orientation. The plant renormalises every step
 # (‖q‖ = 1 to ~1e-16) and a float32 round trip stays within ~1e-7; a quaternion further off
@@ -127,11 +129,11 @@ def torque_problem(torque: Sequence[float] | np.ndarray, max_torque: float) -> s
 
 
 class CommandDecision(NamedTuple):
-    """What the plant integrates after being offered a command: ``applied`` (N or N·m; an
-    accepted tuple of floats stays that tuple) and ``problem`` (None if the offered command
-    was accepted and is ``applied``)."""
+    """What the plant integrates after being offered a command: ``applied`` (N or N·m, a
+    float 3-tuple; an accepted tuple of floats stays that tuple) and ``problem`` (None if
+    the offered command was accepted and is ``applied``)."""
 
-    applied: np.ndarray | tuple[float, ...]
+    applied: Vec3
     problem: str | None = None
 
     @property
@@ -145,22 +147,20 @@ def _check_policy(policy: str) -> None:
                          f"got {policy!r}")
 
 
-def decide_command(kind: str, command: Sequence[float] | np.ndarray,
-                   last_valid: Sequence[float] | np.ndarray, limit: float,
-                   policy: str) -> CommandDecision:
+def decide_command(kind: str, command: Sequence[float] | np.ndarray, last_valid: Vec3,
+                   limit: float, policy: str) -> CommandDecision:
     """The command to integrate: ``command`` if it passes ``command_problem`` (a tuple of
-    floats as it is, an array copied), otherwise ``last_valid`` (policy 'hold') or zero
-    (policy 'zero')."""
+    floats as it is, anything else as a float tuple), otherwise ``last_valid`` (policy
+    'hold') or zero (policy 'zero')."""
     _check_policy(policy)
     if _accepted_norm(command, limit):
         if isinstance(command, np.ndarray):
-            return CommandDecision(command.copy())
-        return CommandDecision(cast(tuple[float, ...], command))  # a float 3-tuple, checked
+            return CommandDecision(xyz(command))
+        return CommandDecision(cast(Vec3, command))  # a float 3-tuple, checked
     problem = command_problem(kind, command, limit)
     if problem is None:
-        return CommandDecision(np.array(command, dtype=float))
-    fallback = np.array(last_valid, dtype=float) if policy == HOLD else np.zeros(3)
-    return CommandDecision(fallback, problem)
+        return CommandDecision(xyz(np.asarray(command, dtype=float)))
+    return CommandDecision(last_valid if policy == HOLD else vec3.ZERO, problem)
 
 
 class CommandGate:
@@ -177,9 +177,8 @@ class CommandGate:
         self.kind = kind
         self.limit = float(limit)
         self.policy = policy
-        # arrays, or float tuples as the codec decodes them (both: the compiled build checks)
-        self.applied: Sequence[float] | np.ndarray = np.zeros(3)
-        self.last_valid: Sequence[float] | np.ndarray = np.zeros(3)
+        self.applied: Vec3 = vec3.ZERO
+        self.last_valid: Vec3 = vec3.ZERO
         self.rejected = 0
         _check_policy(policy)
 
@@ -223,11 +222,20 @@ def measurement_problem(measurement: Measurement,
                         tolerance: float = QUATERNION_NORM_TOLERANCE) -> str | None:
     """None if a measured state is usable by the controllers: position (m), linear velocity
     (m/s) and angular velocity (rad/s) finite, quaternion finite and unit within
-    ``tolerance``. The reason names the first bad field."""
-    return (vector_problem(measurement.position, "position")
-            or quaternion_problem(measurement.quaternion, "quaternion", tolerance)
-            or vector_problem(measurement.linear_velocity, "linear_velocity")
-            or vector_problem(measurement.angular_velocity, "angular_velocity"))
+    ``tolerance``. The reason names the first bad field (of whatever the fields hold:
+    arrays, a wrong size)."""
+    position, quaternion, linear, angular = _fields(measurement)
+    return (vector_problem(position, "position")
+            or quaternion_problem(quaternion, "quaternion", tolerance)
+            or vector_problem(linear, "linear_velocity")
+            or vector_problem(angular, "angular_velocity"))
+
+
+def _fields(values: RigidBodyState | Measurement) -> tuple[Any, Any, Any, Any]:
+    """The four fields as they are. The checks judge a state or measurement built from
+    anything; read through their declared float-tuple types, the compiled build would
+    raise TypeError on an array or a wrong size instead."""
+    return cast("tuple[Any, Any, Any, Any]", values)
 
 
 # --- envelope ------------------------------------------------------------------------------
@@ -290,19 +298,21 @@ def check_envelope(state: RigidBodyState | Measurement, envelope: Envelope
     """None while ``state`` (the plant's state or a measurement) is inside ``envelope``;
     else the first quantity outside (position, speed, angular rate, then a non-finite
     quaternion)."""
-    velocity = state.velocity if isinstance(state, RigidBodyState) else state.linear_velocity
+    if isinstance(state, RigidBodyState):
+        position_values, velocity, quaternion, angular_velocity = _fields(state)
+    else:
+        position_values, quaternion, velocity, angular_velocity = _fields(state)
     # Three norms and comparisons on the hot path; a Divergence only when one fails.
-    position = _norm(state.position)
+    position = _norm(position_values)
     if not position <= envelope.position:
         return Divergence("position", position, envelope.position, "m", "envelope_position")
     speed = _norm(velocity)
     if not speed <= envelope.speed:
         return Divergence("speed", speed, envelope.speed, "m/s", "envelope_speed")
-    rate = _norm(state.angular_velocity)
+    rate = _norm(angular_velocity)
     if not rate <= envelope.angular_rate:
         return Divergence("angular_rate", rate, envelope.angular_rate, "rad/s",
                           "envelope_angular_rate")
-    quaternion = state.quaternion
     if not _all_finite(quaternion.tolist() if isinstance(quaternion, np.ndarray)
                        else [float(v) for v in quaternion]):
         return Divergence("quaternion", math.nan, 1.0, "", "")

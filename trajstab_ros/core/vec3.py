@@ -2,9 +2,11 @@
 
 On single 3-vectors numpy's per-call overhead dominates the arithmetic (``np.cross`` is
 ~10x slower than these expressions, creating a (3,) array costs as much as a dozen float
-operations), so the laws compute on tuples of floats and build an array only for what
-they return. The arguments are fixed 3-tuples (``Vec3``), not any sequence: the modules
-compiled with mypyc (setup.py) then pass them as unboxed C structs, not Python objects.
+operations), so the core computes on tuples of floats and its per-step values (states,
+measurements, setpoints, commands) are float tuples too; arrays appear only at the edges
+(analysis, linearisation, a test's expectation). The arguments are fixed tuples (``Vec3``,
+``Quat``), not any sequence: the modules compiled with mypyc (setup.py) then pass them as
+unboxed C structs, not Python objects.
 """
 from __future__ import annotations
 
@@ -13,6 +15,8 @@ from collections.abc import Sequence
 import numpy as np
 
 Vec3 = tuple[float, float, float]
+# A quaternion (x, y, z, w) as 4 floats.
+Quat = tuple[float, float, float, float]
 # What the laws take as a vector: an array, or a tuple of floats as the codec decodes it (a
 # union of both, so the compiled build does not insist on one of them).
 Vector = Sequence[float] | np.ndarray
@@ -26,10 +30,13 @@ def xyz(v: Vector) -> Vec3:
     return (float(x), float(y), float(z))
 
 
-def xyzw(q: Vector) -> tuple[float, float, float, float]:
+def xyzw(q: Vector) -> Quat:
     """The four components of a quaternion (x, y, z, w) array, tuple or list as floats."""
     x, y, z, w = q.tolist() if isinstance(q, np.ndarray) else q
     return (float(x), float(y), float(z), float(w))
+
+
+ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 
 def dot(a: Vec3, b: Vec3) -> float:

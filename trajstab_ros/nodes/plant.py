@@ -53,7 +53,6 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
@@ -204,12 +203,12 @@ class PlantNode(Node):
         return self._k > 0 or self._waiting or self.finished
 
     @property
-    def applied_force(self) -> np.ndarray | tuple[float, ...]:
+    def applied_force(self) -> tuple[float, float, float]:
         """The force (N, world) the next step integrates."""
         return self._gates[FORCE].applied
 
     @property
-    def applied_torque(self) -> np.ndarray | tuple[float, ...]:
+    def applied_torque(self) -> tuple[float, float, float]:
         """The torque (N·m, body) the next step integrates."""
         return self._gates[TORQUE].applied
 
@@ -490,13 +489,13 @@ class PlantNode(Node):
         message.header.frame_id = self._config.frame_id
         message.child_frame_id = ODOMETRY_CHILD_FRAME
         pose = message.pose.pose
-        pose.position.x, pose.position.y, pose.position.z = state.position.tolist()
+        pose.position.x, pose.position.y, pose.position.z = state.position
         (pose.orientation.x, pose.orientation.y, pose.orientation.z,
-         pose.orientation.w) = state.quaternion.tolist()
+         pose.orientation.w) = state.quaternion
         linear, angular = rigid_body.body_twist(state)
         twist = message.twist.twist
-        twist.linear.x, twist.linear.y, twist.linear.z = linear.tolist()
-        twist.angular.x, twist.angular.y, twist.angular.z = angular.tolist()
+        twist.linear.x, twist.linear.y, twist.linear.z = linear
+        twist.angular.x, twist.angular.y, twist.angular.z = angular
         return serialize_message(message)
 
     def _on_state_out(self) -> None:
