@@ -36,10 +36,10 @@ the field, with ``core.validation``'s reasons, so it never reaches a law) and ou
 must be finite (no NaN leaves a node).
 
 Per step the nodes' values stay Python floats from the wire to the core and back: decoded
-vectors are the tuples ``struct`` gives (the core's laws take them as they take arrays, see
-``core.vec3``), a check is one sum and a comparison (a float sum is finite only if every
+vectors are the tuples ``struct`` gives (the core's per-step values are float tuples too,
+see ``core.vec3``), a check is one sum and a comparison (a float sum is finite only if every
 term is; ``core.validation`` looks closer only when it fails, for the message), outgoing
-arrays become floats once. Against the ndarray round trip of before, this took the nodes'
+tuples are encoded as they are. Against the ndarray round trip of before, this took the nodes'
 own work per Q2 step from ≈ 138 to ≈ 104 CPU µs (``bench.node_work``, README Performance).
 """
 from __future__ import annotations
