@@ -301,7 +301,7 @@ def stability_map(setup: RunSetup, result: dict[str, Any], path: Path,
         return path
 
     traced = [sample_path(s.path, step=0.1, extent=200.0) for s in segments]
-    start = loop.plant.initial_state.position[:2]
+    start = np.array(loop.plant.initial_state.position[:2])
     entries = list(result.get("entries", []))
     closed = [t for t in traced if len(t) > 2 and np.allclose(t[0], t[-1])]
     low, high = _square(*_box([start[None], *[np.array(e["position"][:2]) for e in entries],
