@@ -317,6 +317,195 @@ def test_ros_engine_runs_take_a_domain_per_worker_and_agree_with_the_reference(t
                            ros["curve.speed_error_mean"].iloc[1])
 
 
+# ---------------------------------------------------------------- a worker's child process
+
+def _child_facts(spec) -> dict:
+    """A run target (in the worker's child): where it ran."""
+    return {"key": spec.key, "status": "ok", "pid": os.getpid(), "parent": os.getppid(),
+            "domain": os.environ.get("ROS_DOMAIN_ID")}
+
+
+def _die(spec) -> dict:
+    """A run target whose process crashes without a word."""
+    import signal
+
+    os.kill(os.getpid(), signal.SIGKILL)
+    raise AssertionError("unreachable")
+
+
+def _hang(spec) -> dict:
+    """A run target that says it started (a file named by the spec's key), then never
+    ends."""
+    import time
+
+    Path(spec.key).write_text(str(os.getpid()))
+    time.sleep(3600)
+    raise AssertionError("unreachable")
+
+
+def _alive(pid: int) -> bool:
+    """Running (a zombie that no init reaps in a container is not)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _wait_until(condition, timeout: float = 20.0) -> bool:
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def _one_spec(tmp_path: Path):
+    from trajstab_ros.app import sweep
+
+    return sweep.plan("q2", ["trajectory_manager.speed:=4"], "reference", None, None,
+                      duration=0.3).specs[0]
+
+
+def test_each_worker_runs_in_one_child_of_its_own_on_the_worker_s_domain(tmp_path):
+    from trajstab_ros.app import sweep
+    from trajstab_ros.app.processes import DomainRange
+    from trajstab_ros.app.sweep_child import run_in_child
+
+    domains = DomainRange.parse(os.environ.get("TRAJSTAB_TEST_DOMAINS", "101:100"))
+    first = min(domains.next(), domains.first + domains.count - 2)
+    spec = _one_spec(tmp_path)
+    with sweep.dask_client(2, None, (first, 2)) as client:
+        workers = client.run(os.getpid)
+        facts = {address: [client.submit(run_in_child, spec, _child_facts, pure=False,
+                                         workers=[address]).result() for _ in range(3)]
+                 for address in workers}
+        domain = client.run(lambda: os.environ["ROS_DOMAIN_ID"])
+        children = [f["pid"] for runs in facts.values() for f in runs]
+    for address, runs in facts.items():
+        assert len({f["pid"] for f in runs}) == 1  # started once, kept
+        assert {f["parent"] for f in runs} == {workers[address]}
+        assert {f["domain"] for f in runs} == {domain[address]}
+    assert len(set(children)) == 2
+    # The cluster closed: its workers' children are gone with it.
+    assert _wait_until(lambda: not any(_alive(pid) for pid in children)), children
+
+
+def test_a_run_whose_process_dies_is_an_error_row_and_the_next_run_a_new_child(tmp_path):
+    from trajstab_ros.app import sweep
+    from trajstab_ros.app.sweep_child import run_in_child
+
+    spec = _one_spec(tmp_path)
+    with sweep.dask_client(1, None) as client:
+        before = client.submit(run_in_child, spec, _child_facts, pure=False).result()
+        crashed = client.submit(run_in_child, spec, _die, pure=False).result()
+        after = client.submit(run_in_child, spec, pure=False).result()
+        again = client.submit(run_in_child, spec, _child_facts, pure=False).result()
+    assert crashed["key"] == spec.key and crashed["status"] == sweep.ERROR
+    assert crashed["reason"] == "the run's process was killed by SIGKILL"
+    assert after["status"] == sweep.OK and math.isfinite(after["curve.speed_error_mean"])
+    assert again["pid"] != before["pid"] and not _alive(before["pid"])
+
+
+def test_a_sweep_whose_run_process_dies_has_its_row_and_goes_on(tmp_path, monkeypatch):
+    """Through ``sweep.sweep``: the dead child's run is an error row among the others."""
+    from trajstab_ros.app import sweep, sweep_child
+
+    plan = sweep.plan("q2", ["trajectory_manager.speed:=3,4,5"], "reference", None, None,
+                      duration=0.3)
+    doomed = plan.specs[1].key
+
+    def run_in_child(spec, target=sweep.execute):  # sent to the worker by value
+        return sweep_child.run_in_child(spec, _die if spec.key == doomed else target)
+
+    monkeypatch.setattr(sweep_child, "run_in_child", run_in_child)
+    with sweep.dask_client(1, None) as client:
+        frame, ran = sweep.sweep(plan, client, tmp_path)
+    assert ran == 3
+    assert list(frame["status"]) == [sweep.OK, sweep.ERROR, sweep.OK]
+    assert frame["reason"].iloc[1] == "the run's process was killed by SIGKILL"
+
+
+def test_a_child_whose_worker_is_killed_mid_run_exits(tmp_path, monkeypatch):
+    """A worker SIGKILLed (as a nanny does to one that will not stop) cannot close its
+    child's pipe; the child, in the middle of a run, sees its parent gone and exits."""
+    import signal
+
+    from trajstab_ros.app import sweep
+    from trajstab_ros.app.sweep_child import run_in_child
+
+    monkeypatch.chdir(tmp_path)  # _hang's file
+    spec = _one_spec(tmp_path)
+    with sweep.dask_client(1, None) as client:
+        worker = next(iter(client.run(os.getpid).values()))
+        future = client.submit(run_in_child, spec, _hang, pure=False)
+        started = tmp_path / spec.key
+        assert _wait_until(lambda: started.exists() and started.read_text())
+        child = int(started.read_text())
+        assert _alive(child)
+        os.kill(worker, signal.SIGKILL)
+        assert _wait_until(lambda: not _alive(child)), child
+        future.cancel()
+
+
+def _descendants(root: int) -> list[int]:
+    """Every process under ``root`` now (from /proc's parent pids)."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                parent = int((entry / "stat").read_text().rpartition(")")[2].split()[1])
+            except (OSError, IndexError, ValueError):  # gone meanwhile
+                continue
+            children.setdefault(parent, []).append(int(entry.name))
+    found, todo = [], [root]
+    while todo:
+        below = children.get(todo.pop(), [])
+        found += below
+        todo += below
+    return found
+
+
+def _is_run_process(pid: int) -> bool:
+    try:
+        return b"trajstab_ros.app.sweep_child" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
+
+
+def test_ctrl_c_on_a_sweep_leaves_no_process_behind(tmp_path):
+    """SIGINT to the command's process group (a terminal's Ctrl-C) while its workers'
+    children run: exit 130 and every process the sweep started is gone."""
+    import signal
+    import subprocess
+    import sys
+
+    from trajstab_ros.app.errors import EXIT_INTERRUPTED
+
+    out = tmp_path / "s"
+    command = subprocess.Popen(  # ~24 s of runs: still running when interrupted
+        [str(Path(sys.executable).with_name("trajstab")), "sweep", "q2", "-p",
+         "plant.initial_position[0]:=uniform(17,19)", "--samples", "20", "--seed", "1",
+         "--duration", "30", "--workers", "2", "--out", str(out)],
+        start_new_session=True, stderr=subprocess.PIPE, text=True)
+    try:
+        assert _wait_until(lambda: sum(map(_is_run_process, _descendants(command.pid))) == 2,
+                           timeout=60.0)
+        started = _descendants(command.pid)
+        os.killpg(command.pid, signal.SIGINT)
+        _, err = command.communicate(timeout=60)
+    finally:
+        if command.poll() is None:
+            os.killpg(command.pid, signal.SIGKILL)
+            command.wait()
+    assert command.returncode == EXIT_INTERRUPTED, err
+    assert "interrupted" in err.strip().splitlines()[-1]
+    assert _wait_until(lambda: not any(_alive(pid) for pid in started)), \
+        [pid for pid in started if _alive(pid)]
+
+
 # ---------------------------------------------------------------- tune
 
 @pytest.fixture(scope="module")

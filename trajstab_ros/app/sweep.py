@@ -20,7 +20,8 @@ Output directory: ``sweep.parquet`` (or ``sweep.csv`` with ``--csv``), ``figures
 (each metric against each swept parameter), ``bags/<key>/bag`` with ``--keep-bags``.
 
 The worker side (``execute``) takes a ``RunSpec`` that carries the resolved parameters, so
-a remote worker needs the package but not the scenario file.
+a remote worker needs the package but not the scenario file. A worker runs it in a child
+process of its own (``sweep_child.run_in_child``), away from the worker's event loop.
 """
 from __future__ import annotations
 
@@ -330,12 +331,15 @@ def _frame(rows: Sequence[Mapping[str, Any]], columns: Sequence[str],
 
 def run_all(client: Client, specs: Sequence[RunSpec],
             on_row: Callable[[dict[str, Any]], None]) -> None:
-    """Every spec on the cluster, ``on_row`` called with each row as it completes (a lost
-    worker or any other failure of the task itself is an error row too)."""
+    """Every spec on the cluster, each in its worker's child process
+    (``sweep_child.run_in_child``), ``on_row`` called with each row as it completes (a lost
+    worker, a dead child or any other failure of the task itself is an error row too)."""
     from distributed import as_completed
 
-    futures = {client.submit(execute, spec, key=f"trajstab-run-{spec.key}-{i}", pure=False):
-               spec for i, spec in enumerate(specs)}
+    from trajstab_ros.app.sweep_child import run_in_child
+
+    futures = {client.submit(run_in_child, spec, key=f"trajstab-run-{spec.key}-{i}",
+                             pure=False): spec for i, spec in enumerate(specs)}
     for future in as_completed(futures):
         spec = futures[future]
         if future.status == "finished":

@@ -8,7 +8,8 @@ three ways per chunk:
    thread, no Dask imported, started once);
 2. ``sweep.sweep`` of the chunk into a fresh directory on a LocalCluster of 1 worker, and
 3. of 2 workers (``sweep.dask_client``; both clusters started once, before the rounds):
-   scheduling and the Parquet table written as rows arrive included.
+   scheduling, each worker handing its runs to its child process
+   (``sweep_child.run_in_child``) and the Parquet table written as rows arrive included.
 
 The three take turns within each round, in an order that rotates from round to round, so
 that a shared machine's load changes and any order effect fall on each alike (measured in
@@ -53,6 +54,7 @@ def _bare_chunk(specs: list) -> tuple[float, list[dict]]:
 def measure(runs: int, duration: float, workers: list[int], out: Path,
             rounds: int = 10) -> dict:
     from trajstab_ros.app import sweep
+    from trajstab_ros.app.sweep_child import run_in_child
 
     plan = sweep.plan("q2", ["plant.initial_position[0]:=uniform(17,19)"], "reference",
                       samples=runs, seed=0, duration=duration)
@@ -85,7 +87,7 @@ def measure(runs: int, duration: float, workers: list[int], out: Path,
         # each, not counted.
         bare.submit(_bare_chunk, plan.specs[:1]).result()
         for client in clients.values():
-            client.run(sweep.execute, plan.specs[0])  # on every worker
+            client.run(run_in_child, plan.specs[0])  # every worker's child started
         with tempfile.TemporaryDirectory(prefix="sweep-scale-warm-", dir=out) as scratch:
             import pandas as pd
 

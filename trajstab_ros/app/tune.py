@@ -1,5 +1,6 @@
 """``trajstab tune``: Optuna (TPE) over parameter ranges, trials run concurrently on the
-same Dask cluster as ``trajstab sweep``, each trial a full run (``sweep.execute``).
+same Dask cluster as ``trajstab sweep``, each trial a full run (``sweep.execute``, in the
+worker's child process: ``sweep_child.run_in_child``).
 
     trajstab tune q3 --param attitude_controller.k_w:=0.5:30 \\
         --param attitude_controller.k_omega:=1:100:log --objective curve.attitude_error_final
@@ -246,6 +247,8 @@ def tune(tune_plan: TunePlan, client, trials: int, seed: int | None,
     import optuna
     from distributed import as_completed
 
+    from trajstab_ros.app.sweep_child import run_in_child
+
     study = open_study(tune_plan, journal, seed)
     _requeue_unfinished(study)
     todo = max(0, trials - len(_finished(study)))
@@ -262,7 +265,7 @@ def tune(tune_plan: TunePlan, client, trials: int, seed: int | None,
         asked += 1
         spec = tune_plan.spec({bound.name: _suggest(trial, bound)
                                for bound in tune_plan.bounds})
-        future = client.submit(sweep_.execute, spec, pure=False,
+        future = client.submit(run_in_child, spec, pure=False,
                                key=f"trajstab-trial-{trial.number}-{spec.key}")
         running[future] = (trial, spec)
         queue.add(future)
