@@ -475,33 +475,47 @@ def _is_run_process(pid: int) -> bool:
         return False
 
 
-def test_ctrl_c_on_a_sweep_leaves_no_process_behind(tmp_path):
+@pytest.mark.parametrize("how", ["ctrl-c", "ctrl-c, started with SIGINT ignored",
+                                 "sigterm to the command"])
+def test_an_interrupted_sweep_keeps_its_table_and_leaves_no_process_behind(tmp_path, how):
     """SIGINT to the command's process group (a terminal's Ctrl-C) while its workers'
-    children run: exit 130 and every process the sweep started is gone."""
+    children run: exit 130, the table kept, every process the sweep started gone. Also
+    when the command started with SIGINT ignored (a script's background job, as a CI
+    runner may start the suite: Python then installs no KeyboardInterrupt handler of its
+    own), and for SIGTERM to the command alone (exit 143)."""
     import signal
     import subprocess
     import sys
 
-    from trajstab_ros.app.errors import EXIT_INTERRUPTED
+    from trajstab_ros.app.errors import EXIT_INTERRUPTED, EXIT_TERMINATED
 
     out = tmp_path / "s"
+    ignore_sigint = "ignored" in how
     command = subprocess.Popen(  # ~24 s of runs: still running when interrupted
         [str(Path(sys.executable).with_name("trajstab")), "sweep", "q2", "-p",
          "plant.initial_position[0]:=uniform(17,19)", "--samples", "20", "--seed", "1",
          "--duration", "30", "--workers", "2", "--out", str(out)],
-        start_new_session=True, stderr=subprocess.PIPE, text=True)
+        start_new_session=True, stderr=subprocess.PIPE, text=True,
+        preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignore_sigint
+        else (lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)))
     try:
         assert _wait_until(lambda: sum(map(_is_run_process, _descendants(command.pid))) == 2,
                            timeout=60.0)
         started = _descendants(command.pid)
-        os.killpg(command.pid, signal.SIGINT)
+        if how.startswith("sigterm"):
+            os.kill(command.pid, signal.SIGTERM)
+        else:
+            os.killpg(command.pid, signal.SIGINT)
         _, err = command.communicate(timeout=60)
     finally:
         if command.poll() is None:
             os.killpg(command.pid, signal.SIGKILL)
             command.wait()
-    assert command.returncode == EXIT_INTERRUPTED, err
-    assert "interrupted" in err.strip().splitlines()[-1]
+    expected = EXIT_TERMINATED if how.startswith("sigterm") else EXIT_INTERRUPTED
+    assert command.returncode == expected, err
+    last = err.strip().splitlines()[-1]
+    assert ("terminated" if expected == EXIT_TERMINATED else "interrupted") in last, last
+    assert "holds the runs done" in last and (out / "sweep.parquet").exists(), last
     assert _wait_until(lambda: not any(_alive(pid) for pid in started)), \
         [pid for pid in started if _alive(pid)]
 

@@ -82,7 +82,7 @@ def _port(text: str) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from trajstab_ros.app.analysis import analyse, format_table
-    from trajstab_ros.app.engines import ENGINES, Terminated, signals_as_interrupts
+    from trajstab_ros.app.engines import ENGINES, interruption, signals_as_interrupts
     from trajstab_ros.app.overrides import build_setup
     from trajstab_ros.app.plot import make_figures
     from trajstab_ros.app.progress import RunProgress
@@ -129,10 +129,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             live = {} if args.live is None else {"live": args.live}
             result = ENGINES[engine](setup, bag, record, progress, args.verbose, **live)
     except KeyboardInterrupt as interrupt:
-        code = EXIT_TERMINATED if isinstance(interrupt, Terminated) else EXIT_INTERRUPTED
         kept = f"; {bag} holds the run up to there" if bag.exists() else ""
-        raise CliError(f"{'terminated' if code == EXIT_TERMINATED else 'interrupted'} at "
-                       f"t = {progress.sim_time:g} s{kept}", code) from None
+        raise interruption(interrupt, f" at t = {progress.sim_time:g} s{kept}") from None
     finally:
         progress.done()
     loop_wall = result.wall

@@ -24,7 +24,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from trajstab_ros.app.errors import EXIT_USAGE, CliError
+from trajstab_ros.app.errors import EXIT_INTERRUPTED, EXIT_TERMINATED, EXIT_USAGE, CliError
 from trajstab_ros.app.overrides import RunSetup
 from trajstab_ros.app.processes import DomainError, DomainRange, keep_discovery_local, pick_domain
 from trajstab_ros.app.progress import RunProgress
@@ -68,6 +68,14 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised like Ctrl-C so that the same clean-up (bag finalised) runs."""
 
 
+def interruption(interrupt: KeyboardInterrupt, detail: str) -> CliError:
+    """The command's error for a Ctrl-C (exit 130, "interrupted") or a SIGTERM (143,
+    "terminated") that stopped it: the word, then ``detail`` (what was kept)."""
+    if isinstance(interrupt, Terminated):
+        return CliError(f"terminated{detail}", EXIT_TERMINATED)
+    return CliError(f"interrupted{detail}", EXIT_INTERRUPTED)
+
+
 class _SignalState:
     """While a ROS graph spins, SIGINT/SIGTERM are only noted: raising from a Python handler
     inside rclpy's C++ spin surfaces as pybind's "Unable to convert call argument"
@@ -89,7 +97,9 @@ def _on_signal(signum, frame) -> None:
 @contextmanager
 def signals_as_interrupts() -> Iterator[None]:
     """SIGINT raises KeyboardInterrupt and SIGTERM Terminated inside the block (deferred to
-    the next tick while a graph spins); the previous handlers come back after it."""
+    the next tick while a graph spins); the previous handlers come back after it. Set here,
+    not left to Python's default: a process started with SIGINT ignored (a background job
+    of a script) gets no KeyboardInterrupt handler from Python."""
     previous_sigterm = signal.signal(signal.SIGTERM, _on_signal)
     previous_sigint = signal.signal(signal.SIGINT, _on_signal)
     try:

@@ -39,7 +39,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from trajstab_ros.app.errors import EXIT_INTERRUPTED, EXIT_USAGE, CliError
+from trajstab_ros.app.errors import EXIT_USAGE, CliError
 from trajstab_ros.app.overrides import (
     Parameters,
     RunSetup,
@@ -422,10 +422,12 @@ def sweep(plan_: Sweep, client: Client, out: Path, csv: bool = False,
 
     try:
         run_all(client, list(todo.values()), on_row)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM under signals_as_interrupts
+        from trajstab_ros.app.engines import interruption
+
         write_table(_frame(list(rows.values()), columns, order), path)
-        raise CliError(f"interrupted; {path} holds the runs done (re-run to go on)",
-                       EXIT_INTERRUPTED) from None
+        raise interruption(interrupt, f"; {path} holds the runs done (re-run to go on)"
+                           ) from None
     finally:
         if progress is not None:
             progress.done()
@@ -592,6 +594,7 @@ def cluster_options(args, out: Path) -> tuple[tuple[int, int] | None, str]:
 def cmd_sweep(args) -> int:
     """``trajstab sweep``: plan (validated), run on the cluster, table, figures, summary."""
     from trajstab_ros.app.console import text_table
+    from trajstab_ros.app.engines import signals_as_interrupts
 
     out = check_command(args, "sweep", "sweeps")
     keep = out / BAGS_DIR if args.keep_bags else None
@@ -599,7 +602,7 @@ def cmd_sweep(args) -> int:
                  args.params, (), args.duration, args.rate, keep)
     domains, where = cluster_options(args, out)
     started = time.monotonic()
-    with dask_client(args.workers, args.scheduler, domains) as client:
+    with signals_as_interrupts(), dask_client(args.workers, args.scheduler, domains) as client:
         print(f"trajstab sweep {plan_.scenario}: {len(plan_.specs)} runs "
               f"(engine {args.engine}) on {where} ({slots(client)} at once) -> {out}",
               file=sys.stderr)

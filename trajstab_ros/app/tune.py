@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from trajstab_ros.app import sweep as sweep_
-from trajstab_ros.app.errors import EXIT_INTERRUPTED, EXIT_USAGE, CliError
+from trajstab_ros.app.errors import EXIT_USAGE, CliError
 from trajstab_ros.app.overrides import RunSetup, add_scenario_argument, build_setup
 from trajstab_ros.app.sweep_spec import Bound, format_value, parse_bound
 
@@ -388,13 +388,16 @@ def cmd_tune(args) -> int:
     """``trajstab tune``: plan (validated), the study on the cluster, the outputs."""
     import pandas as pd
 
+    from trajstab_ros.app.engines import interruption, signals_as_interrupts
+
     out = sweep_.check_command(args, "tune", "tunes")
     tune_plan = plan(args)
     domains, where = sweep_.cluster_options(args, out)
     journal = out / JOURNAL_FILE
     open_study(tune_plan, journal, args.seed)  # another study there: exit 2 before a cluster
     started = time.monotonic()
-    with sweep_.dask_client(args.workers, args.scheduler, domains) as client:
+    with signals_as_interrupts(), sweep_.dask_client(args.workers, args.scheduler,
+                                                     domains) as client:
         print(f"trajstab tune {tune_plan.scenario}: {args.trials} trials, {tune_plan.direction}"
               f" {tune_plan.objective} (engine {args.engine}) on {where} "
               f"({sweep_.slots(client)} at once) -> {out}", file=sys.stderr)
@@ -402,9 +405,9 @@ def cmd_tune(args) -> int:
         try:
             study, rows, ran = tune(tune_plan, client, args.trials, args.seed, progress,
                                     journal)
-        except KeyboardInterrupt:
-            raise CliError(f"interrupted; {journal} holds the trials done (re-run to go on)",
-                           EXIT_INTERRUPTED) from None
+        except KeyboardInterrupt as interrupt:
+            raise interruption(interrupt, f"; {journal} holds the trials done (re-run to go "
+                               "on)") from None
         finally:
             progress.done()
     wall = time.monotonic() - started
