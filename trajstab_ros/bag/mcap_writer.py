@@ -197,28 +197,11 @@ class McapWriter:
         """``add_message(channel_id, log_time, data, log_time)`` of every (channel id, log
         time, data), in order, at once; returns the pending chunk's size. Stops before the
         first message with a time outside [0, 2^64) ns (ValueError)."""
-        # The channel writer's steps inlined (a batch of a whole run: no call per message).
-        chunk = self._chunk
-        sequences = self._sequences
-        chunk_index = self._chunk_index
-        indexes = self._indexes
-        pack = _MESSAGE_HEADER.pack
+        writers = self._writers
+        size = len(self._chunk)
         for channel_id, log_time, data in messages:
-            offset = len(chunk)
-            sequence = sequences[channel_id]
-            try:
-                chunk += pack(_MESSAGE_OPCODE, _MESSAGE_FIELDS + len(data), channel_id,
-                              sequence & 0xFFFFFFFF, log_time, log_time)
-            except struct.error:
-                raise ValueError(f"message times must be in [0, 2^64) ns, got log time "
-                                 f"{log_time}") from None
-            chunk += data
-            sequences[channel_id] = sequence + 1
-            index = indexes[channel_id]
-            if not index:
-                chunk_index[channel_id] = index
-            index += (log_time, offset)
-        return len(chunk)
+            size = writers[channel_id](data, log_time, log_time)
+        return size
 
     @property
     def pending(self) -> bool:
