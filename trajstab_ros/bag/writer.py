@@ -159,16 +159,19 @@ class BagWriter:
 
         ValueError (nothing written) if a time is outside [0, 2^64) ns.
         """
-        # A recording's hot path: one lookup, one append, two comparisons.
-        try:
-            channel_id = self._channel_ids[topic]
-        except KeyError:
-            self._check_open()
-            raise KeyError(f"topic {topic} was not added to the bag") from None
-        size = self._mcap.add_message(channel_id, log_time, data,
+        size = self._mcap.add_message(self._channel_id(topic), log_time, data,
                                       log_time if publish_time is None else publish_time)
         if size >= self._chunk_size or time.monotonic() >= self._flush_due:
             self.flush()
+
+    def _channel_id(self, topic: str) -> int:
+        """The MCAP channel of a declared topic; KeyError (or the closed/failed writer's
+        error) otherwise."""
+        try:
+            return self._channel_ids[topic]
+        except KeyError:
+            self._check_open()
+            raise KeyError(f"topic {topic} was not added to the bag") from None
 
     def topic_writer(self, topic: str) -> Callable[[bytes, int], None]:
         """``write(topic, data, log_time)`` of one declared topic as ``write(data,
@@ -176,12 +179,7 @@ class BagWriter:
 
         KeyError if ``topic`` was not added; the writer raises what ``write`` raises.
         """
-        try:
-            channel_id = self._channel_ids[topic]
-        except KeyError:
-            self._check_open()
-            raise KeyError(f"topic {topic} was not added to the bag") from None
-        add = self._mcap.channel_writer(channel_id)
+        add = self._mcap.channel_writer(self._channel_id(topic))
         chunk_size = self._chunk_size
         monotonic = time.monotonic
 
