@@ -569,3 +569,23 @@ def test_a_batch_writes_what_single_writes_write(tmp_path, compression):
         with pytest.raises(KeyError, match="/nowhere"):
             writer.write_many([*messages[1:3], ("/nowhere", b"", 0), messages[4]])
     assert BagReader(tmp_path / "stopped").topics["/plant/pose"].message_count == 2
+
+
+def test_a_refused_message_adds_nothing(tmp_path):
+    """A time outside [0, 2^64) ns or an undeclared topic is refused before anything is
+    added: the bag holds the messages around it, with consecutive sequence numbers."""
+    with BagWriter(tmp_path / "bag") as writer:
+        writer.add_topic("/plant/pose", "geometry_msgs/msg/PoseStamped", [LATCHED])
+        writer.write("/plant/pose", serialize_message(pose(0)), 0)
+        for log_time, publish_time in ((-1, None), (1 << 64, None), (5, -5)):
+            with pytest.raises(ValueError, match="2\\^64"):
+                writer.write("/plant/pose", serialize_message(pose(1)), log_time, publish_time)
+        with pytest.raises(KeyError, match="/nowhere"):
+            writer.write("/nowhere", b"", 1)
+        writer.write("/plant/pose", serialize_message(pose(2)), 2)
+        assert writer.message_counts == {"/plant/pose": 2}
+    (mcap_file,) = (tmp_path / "bag").glob("*.mcap")
+    with mcap_file.open("rb") as stream:
+        read = [(message.sequence, message.log_time)
+                for _, _, message in make_reader(stream).iter_messages()]
+    assert read == [(0, 0), (1, 2)]

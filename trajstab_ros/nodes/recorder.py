@@ -30,8 +30,10 @@ the graph.
   as a received one) instead of a second DDS reader per topic; the other topics stay
   subscribed. The bag is the same (tested against a DDS-recorded run); a publisher of a
   tapped topic outside ``nodes`` is not recorded (warned once).
-- A topic enters the bag with its first message, with the QoS its publishers offer (from the
-  graph; the contract's profile if the graph has not shown them yet) and its type hash.
+- A topic enters the bag with its first message (a tapped one when it is tapped: its
+  publishers are known then, and the run's first step does not pay for it), with the QoS its
+  publishers offer (from the graph; the contract's profile if the graph has not shown them
+  yet) and its type hash.
 - The run record (``contract.run_record``: every node's resolved parameters, dt, engine,
   package version, source revision) goes into the bag's ``custom_data`` and an MCAP
   Metadata record. ``trajstab run`` sets it (``set_run_record``); a recorder with
@@ -300,9 +302,11 @@ class Recorder(Node):
         for name, publishers in tapped.items():
             recording = self._recordings[name]
             recording.tapped += publishers
-            # What _add_to_bag asks the graph at the first message, asked now: the
-            # publishers are this process's, and the first message is then a step's work.
+            # Into the bag now, with the offers of this process's publishers: the first
+            # message is then a step's work like any other.
             recording.offers = self.get_publishers_info_by_topic(name)
+            if not recording.in_bag:
+                self._add_to_bag(recording)
             if recording.subscription is not None:
                 self.destroy_subscription(recording.subscription)
                 recording.subscription = None
