@@ -24,10 +24,10 @@ $(VENV)/.installed: setup.py setup.cfg package.xml pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[ros,sweep,live,test]'
 	touch $@ $(VENV)/.compiled
 
-# The install compiles the per-step core modules with mypyc (setup.py); after one of them is
+# The install compiles the per-step modules with mypyc (setup.py); after one of them is
 # edited the package runs their Python source (trajstab_ros/core/build.py) until this
 # rebuilds them.
-$(VENV)/.compiled: $(wildcard trajstab_ros/core/*.py) | $(VENV)/.installed
+$(VENV)/.compiled: $(wildcard trajstab_ros/core/*.py) trajstab_ros/bag/recording.py | $(VENV)/.installed
 	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $@
 

@@ -17,15 +17,16 @@ from setuptools.command.build_ext import build_ext
 PACKAGE = "trajstab_ros"
 
 # The core modules of the per-step loop (core.reference.run_discrete and what the nodes call
-# every step), compiled with mypyc from this same source: one implementation, whose step
-# runs ~1.9x faster compiled (README, Performance). pyproject.toml's build-system brings
+# every step) and a recording's per-message path (bag.recording), compiled with mypyc from
+# this same source: one implementation, whose step runs ~1.9x faster compiled (README,
+# Performance). pyproject.toml's build-system brings
 # mypy. Without mypyc, without a C compiler (the extensions are optional: a failed build
 # leaves the pure-Python package) or with TRAJSTAB_PURE_PYTHON=1 in the build's environment
 # the package is pure Python and computes the same numbers (test_compiled.py compares both
 # bit for bit). Which build runs is decided at import (trajstab_ros/core/build.py).
-CORE = Path(__file__).resolve().parent / PACKAGE / "core"
-BUILD = runpy.run_path(str(CORE / "build.py"))
-COMPILED = [f"{PACKAGE}/core/{name}.py" for name in BUILD["COMPILED"]]
+PACKAGE_DIR = Path(__file__).resolve().parent / PACKAGE
+BUILD = runpy.run_path(str(PACKAGE_DIR / "core" / "build.py"))
+COMPILED = [str(BUILD["source_file"](Path(PACKAGE), name)) for name in BUILD["COMPILED"]]
 
 
 # Commands that build or install the package; any other run of this file (metadata, or
@@ -70,7 +71,8 @@ class BuildExtWithManifest(build_ext):
         manifest = Path(self.get_ext_fullpath(f"{PACKAGE}.core.vec3")).parent / BUILD[
             "MANIFEST"]
         if self.extensions and all(path.exists() for path in outputs):
-            manifest.write_text(json.dumps(BUILD["source_hashes"](CORE), indent=1) + "\n")
+            manifest.write_text(json.dumps(BUILD["source_hashes"](PACKAGE_DIR), indent=1)
+                                + "\n")
         elif manifest.exists():
             manifest.unlink()
 

@@ -2,7 +2,8 @@
 
 It replaces ``mcap.writer.Writer`` on the recording's hot path: there a message costs a
 ``Message`` dataclass, six ``BytesIO`` writes and two seeks (~4.5 us); here it is one
-``struct.pack`` appended to the chunk's ``bytearray`` and one message-index entry (~0.5 us;
+``struct.pack`` appended to the pending chunk and one message-index entry
+(``recording.PendingChunk``, compiled with the rest of a recording's per-message path;
 ``add_messages`` takes a batch at once).
 Every other record is serialized by ``mcap.records``, and the layout is ``mcap.writer``'s:
 
@@ -40,13 +41,9 @@ from mcap.records import (
     SummaryOffset,
 )
 
+from trajstab_ros.bag.recording import PendingChunk
+
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-#: Message record: opcode, record length, channel id, sequence, log time, publish time.
-_MESSAGE_HEADER = struct.Struct("<BQHIQQ")
-_MESSAGE_FIELDS = 2 + 4 + 8 + 8  # the record length counts the fields after opcode/length
-#: The opcode as a plain int: an ``Opcode`` member lookup goes through Enum's descriptor
-#: (two per message cost as much as the packing).
-_MESSAGE_OPCODE = int(Opcode.MESSAGE)
 #: Record opcode and length; a Chunk's fields before its compression string (start and end
 #: time, uncompressed size and CRC, the string's length); a u64.
 _RECORD_HEAD = struct.Struct("<BQ")
@@ -75,10 +72,6 @@ def _compressor(compression: str) -> Callable[[bytes], bytes] | None:
         raise ValueError(f"{compression} compression needs the Python package "
                          f"{'zstandard' if compression == 'zstd' else 'lz4'}") from None
     raise ValueError(f"unknown MCAP compression {compression!r}")
-
-
-def _no_channel(data: bytes, log_time: int, publish_time: int) -> int:
-    raise KeyError("channel id 0 is not a channel")
 
 
 def _serialize(record: McapRecord) -> bytes:
@@ -117,17 +110,9 @@ class McapWriter:
         self._channel_counts: dict[int, int] = {}
         self._start_ns = 0
         self._end_ns = 0
-        # Messages per channel id (index 0 unused), the pending chunk's included: the next
-        # message's sequence number.
-        self._sequences: list[int] = [0]
-        # The pending chunk: its records and, per channel with a message in it (in order of
-        # the first), the message index as a flat [log time, offset, log time, ...] list.
-        # The three are cleared in place when the chunk ends, never replaced: each channel's
-        # writer (``channel_writer``) holds them.
-        self._chunk = bytearray()
-        self._chunk_index: dict[int, list[int]] = {}
-        self._indexes: list[list[int]] = [[]]  # per channel id; in _chunk_index while not empty
-        self._writers: list[Callable[[bytes, int, int], int]] = [_no_channel]
+        # The pending chunk: its records, message indexes and every channel's sequence
+        # number (the messages added to it so far, the pending chunk's included).
+        self.chunk = PendingChunk()
 
     def start(self, profile: str, library: str) -> None:
         self._stream.write(MCAP_MAGIC + _serialize(Header(profile=profile, library=library)))
@@ -135,7 +120,7 @@ class McapWriter:
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
         self._schemas.append(schema)
-        self._chunk += _serialize(schema)
+        self.chunk.add_record(_serialize(schema))
         return schema.id
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int,
@@ -144,79 +129,44 @@ class McapWriter:
                           message_encoding=message_encoding, schema_id=schema_id,
                           metadata=dict(metadata))
         self._channels.append(channel)
-        self._sequences.append(0)
-        self._indexes.append([])
-        self._writers.append(self._new_channel_writer(channel.id))
-        self._chunk += _serialize(channel)
+        if self.chunk.add_channel() != channel.id:
+            raise RuntimeError("the pending chunk's channels are not the writer's")
+        self.chunk.add_record(_serialize(channel))
         return channel.id
 
-    def channel_writer(self, channel_id: int) -> Callable[[bytes, int, int], int]:
-        """``add_message`` of channel ``channel_id`` as ``write(data, log_time,
-        publish_time)``, everything about the channel looked up once (a recording's
-        per-message path). Returns the pending chunk's size in bytes."""
-        return self._writers[channel_id]
-
-    def _new_channel_writer(self, channel_id: int) -> Callable[[bytes, int, int], int]:
-        chunk = self._chunk
-        sequences = self._sequences
-        chunk_index = self._chunk_index
-        index = self._indexes[channel_id]
-        pack = _MESSAGE_HEADER.pack
-
-        def add(data: bytes, log_time: int, publish_time: int) -> int:
-            # The hot path of a recording: one pack, two appends, one index entry; the
-            # chunk's time range is taken from its index when it ends, not kept per message.
-            nonlocal chunk, index
-            offset = len(chunk)
-            sequence = sequences[channel_id]
-            try:
-                chunk += pack(_MESSAGE_OPCODE, _MESSAGE_FIELDS + len(data), channel_id,
-                              sequence & 0xFFFFFFFF, log_time, publish_time)
-            except struct.error:
-                raise ValueError(f"message times must be in [0, 2^64) ns, got log time "
-                                 f"{log_time}, publish time {publish_time}") from None
-            chunk += data
-            sequences[channel_id] = sequence + 1
-            if not index:
-                chunk_index[channel_id] = index
-            index += (log_time, offset)
-            return len(chunk)
-
-        return add
-
     def add_message(self, channel_id: int, log_time: int, data: bytes,
-                    publish_time: int) -> int:
+                    publish_time: int) -> bool:
         """Append one message to the pending chunk; its sequence number is the channel's
-        message count. Returns the pending chunk's size in bytes.
+        message count. True if the chunk should now end (``PendingChunk.add``).
 
-        Times are unsigned 64-bit ns: ValueError (and nothing appended) otherwise.
+        KeyError for an unknown channel, ValueError for a time outside [0, 2^64) ns:
+        nothing is appended then.
         """
-        return self._writers[channel_id](data, log_time, publish_time)
+        return self.chunk.add(channel_id, log_time, publish_time, data)
 
     def add_messages(self, messages: Iterable[tuple[int, int, bytes]]) -> int:
         """``add_message(channel_id, log_time, data, log_time)`` of every (channel id, log
-        time, data), in order, at once; returns the pending chunk's size. Stops before the
-        first message with a time outside [0, 2^64) ns (ValueError)."""
-        writers = self._writers
-        size = len(self._chunk)
+        time, data), in order, at once; returns the pending chunk's size in bytes. Stops
+        before the first message ``add_message`` refuses."""
+        add = self.chunk.add
         for channel_id, log_time, data in messages:
-            size = writers[channel_id](data, log_time, log_time)
-        return size
+            add(channel_id, log_time, log_time, data)
+        return len(self.chunk.records)
 
     @property
     def pending(self) -> bool:
         """Whether the pending chunk holds a message."""
-        return bool(self._chunk_index)
+        return self.chunk.holds_messages
 
     def message_count(self, channel_id: int) -> int:
         """Messages added to channel ``channel_id`` (pending ones included)."""
-        return self._sequences[channel_id]
+        return self.chunk.sequences[channel_id]
 
     def time_range(self) -> tuple[int, int] | None:
         """(first, last) log time (ns) of every message added (pending ones included), or
         None before the first."""
         ranges = [(self._start_ns, self._end_ns)] if self._message_count else []
-        if self._chunk_index:
+        if self.chunk.holds_messages:
             ranges.append(self._pending_range())
         if not ranges:
             return None
@@ -224,7 +174,7 @@ class McapWriter:
 
     def _pending_range(self) -> tuple[int, int]:
         """(first, last) log time of the pending chunk's messages (it holds one)."""
-        times = [entries[0::2] for entries in self._chunk_index.values()]
+        times = [entries[0::2] for entries in self.chunk.indexes.values()]
         return min(min(t) for t in times), max(max(t) for t in times)
 
     def add_metadata(self, name: str, metadata: Mapping[str, str]) -> None:
@@ -236,10 +186,10 @@ class McapWriter:
 
     def end_chunk(self) -> None:
         """Write the pending chunk (if it holds a message) and its message indexes."""
-        if not self._chunk_index:
+        if not self.chunk.holds_messages:
             return
         chunk_start_ns, chunk_end_ns = self._pending_range()
-        data = self._chunk  # written as it is: no copy of up to a chunk's size
+        data = self.chunk.records  # written as it is: no copy of up to a chunk's size
         stored = self._compress(bytes(data)) if self._compress is not None else data
         compression = self._compression.encode()
         # The Chunk record (mcap.records.Chunk's layout) packed here: its RecordBuilder
@@ -254,7 +204,7 @@ class McapWriter:
         index_offsets: dict[int, int] = {}
         indexes = bytearray()
         count = 0
-        for channel_id, entries in self._chunk_index.items():
+        for channel_id, entries in self.chunk.indexes.items():
             index_offsets[channel_id] = chunk_offset + chunk_length + len(indexes)
             indexes += _message_index(channel_id, entries)
             self._channel_counts[channel_id] = (self._channel_counts.get(channel_id, 0)
@@ -276,10 +226,7 @@ class McapWriter:
             message_index_offsets=index_offsets, message_index_length=len(indexes),
             compression=self._compression, compressed_size=len(stored),
             uncompressed_size=len(data)))
-        data.clear()  # (the stream holds no reference to it once write returned)
-        for entries in self._chunk_index.values():
-            entries.clear()
-        self._chunk_index.clear()
+        self.chunk.clear()
 
     def finish(self) -> None:
         """End the pending chunk and write DataEnd, the summary and the footer."""

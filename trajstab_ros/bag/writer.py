@@ -23,7 +23,7 @@ from __future__ import annotations
 import errno
 import os
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -39,6 +39,7 @@ from trajstab_ros.bag.msgdef import (
     type_description_hash,
 )
 from trajstab_ros.bag.qos import OfferedQos, qos_list_to_yaml
+from trajstab_ros.bag.recording import PendingChunk
 
 #: mcap's C++ default chunk size, which rosbag2 uses.
 DEFAULT_CHUNK_SIZE = 768 * 1024
@@ -106,6 +107,8 @@ class BagWriter:
         # This class decides when a chunk ends, so that it can flush the file and rewrite
         # metadata.yaml right after.
         self._mcap = McapWriter(self._stream, compression=_COMPRESSIONS[compression])
+        self._mcap.chunk.size_limit = chunk_size
+        self._mcap.chunk.due = self._flush_due
         self._guard("write", self.storage_file, lambda: self._mcap.start(
             profile="ros2", library=f"trajstab_ros {__version__}"))
         self._guard("write", self.storage_file, lambda: self._mcap.add_metadata(
@@ -159,12 +162,11 @@ class BagWriter:
 
         ValueError (nothing written) if a time is outside [0, 2^64) ns.
         """
-        size = self._mcap.add_message(self._channel_id(topic), log_time, data,
-                                      log_time if publish_time is None else publish_time)
-        if size >= self._chunk_size or time.monotonic() >= self._flush_due:
+        if self._mcap.add_message(self.channel_id(topic), log_time, data,
+                                  log_time if publish_time is None else publish_time):
             self.flush()
 
-    def _channel_id(self, topic: str) -> int:
+    def channel_id(self, topic: str) -> int:
         """The MCAP channel of a declared topic; KeyError (or the closed/failed writer's
         error) otherwise."""
         try:
@@ -173,23 +175,13 @@ class BagWriter:
             self._check_open()
             raise KeyError(f"topic {topic} was not added to the bag") from None
 
-    def topic_writer(self, topic: str) -> Callable[[bytes, int], None]:
-        """``write(topic, data, log_time)`` of one declared topic as ``write(data,
-        log_time)``, its channel looked up once: a recording's per-message path.
-
-        KeyError if ``topic`` was not added; the writer raises what ``write`` raises.
-        """
-        add = self._mcap.channel_writer(self._channel_id(topic))
-        chunk_size = self._chunk_size
-        monotonic = time.monotonic
-
-        def write(data: bytes, log_time: int) -> None:
-            if not self._channel_ids:  # {} once closed or failed (see __init__)
-                self._check_open()
-            if add(data, log_time, log_time) >= chunk_size or monotonic() >= self._flush_due:
-                self.flush()
-
-        return write
+    @property
+    def pending_chunk(self) -> PendingChunk:
+        """The chunk being filled, for a recording's per-message path
+        (``recording.TopicPath``): ``add(channel_id, ...)`` (``channel_id(topic)``)
+        answers True when the chunk is full or ``flush_period`` is due, and ``flush()`` is
+        then the caller's to call. The same object for the writer's life."""
+        return self._mcap.chunk
 
     def write_many(self, messages: Iterable[tuple[str, bytes, int]]) -> None:
         """``write(topic, data, log_time)`` of every (topic, data, log time), in order,
@@ -202,7 +194,7 @@ class BagWriter:
         channel_ids = self._channel_ids
         batch: list[tuple[int, int, bytes]] = []
         # Chunk-sized batches, so a chunk ends where a message at a time would end it.
-        budget = self._chunk_size - self._mcap.add_messages(())
+        budget = self._chunk_size - len(self._mcap.chunk.records)
         for topic, data, log_time in messages:
             channel_id = channel_ids.get(topic)
             if channel_id is None:
@@ -214,7 +206,7 @@ class BagWriter:
                 self._mcap.add_messages(batch)
                 batch = []
                 self.flush()
-                budget = self._chunk_size - self._mcap.add_messages(())
+                budget = self._chunk_size - len(self._mcap.chunk.records)
         self._mcap.add_messages(batch)
 
     def flush_if_due(self) -> None:
@@ -228,7 +220,7 @@ class BagWriter:
         if self._mcap.pending:
             self._guard("write", self.storage_file, self._flush_chunk)
             self._write_metadata_file()
-        self._flush_due = self._next_flush_time()
+        self._flush_due = self._mcap.chunk.due = self._next_flush_time()
 
     def close(self) -> None:
         """Write the last chunk, the summary and the final metadata.yaml; idempotent.

@@ -75,6 +75,7 @@ from trajstab_ros.bag.msgdef import (
     normalize_type_name,
     type_description_hash,
 )
+from trajstab_ros.bag.recording import LogClock, PublisherTap, TopicPath
 from trajstab_ros.contract import codec, ports, qos, run_record, topics
 from trajstab_ros.contract.topics import CHAIN, PLANT_POSE, PLANT_TWIST, TOPICS, Topic
 from trajstab_ros.core import schema
@@ -108,9 +109,8 @@ def _recording_qos(reliable: bool, transient_local: bool) -> QoSProfile:
 class _Recording:
     """One recorded topic: its type, subscription and the QoS it was requested with;
     ``dedupe`` (chain topics): skip a message with the header stamp of the last one written
-    (the plant's re-send of a state); ``record``: what each message goes through
-    (``Recorder._message_path``; the state it keeps is here, shared by a resubscription
-    and every tapped publisher of the topic)."""
+    (the plant's re-send of a state); ``path``: what each message goes through (its state
+    is shared by a resubscription and every tapped publisher of the topic)."""
 
     topic: str
     type_name: str
@@ -120,10 +120,8 @@ class _Recording:
     subscription: object = None
     in_bag: bool = False
     dedupe: bool = False
-    duplicates: int = 0
-    record: Callable[[bytes], None] | None = None
-    last_key: bytes | None = None  # the encapsulation and stamp of the last one written
-    write: Callable[[bytes, int], None] | None = None  # the bag's, once the topic is in it
+    path: TopicPath | None = None  # what each message goes through (``Recorder._path``)
+    record: Callable[[bytes], None] | None = None  # the subscription's callback
     tapped: int = 0  # publishers handing their messages over directly (``Recorder.tap``)
     offers: list | None = None  # the publishers' endpoint infos, when known before the first
 
@@ -166,11 +164,11 @@ class Recorder(Node):
         self._pending: list[str] = []
         # Log time source (see the module docstring): refreshed on use_sim_time changes.
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
-        self._sim_time_ns = 0  # the latest /clock received by the recording subscription
-        self._cached_log_time = False
-        self._now: Callable[[], int] = time.time_ns
+        # The log time and "still recording" (the bag is open and no write failed), read
+        # by every message's path.
+        self._log_clock = LogClock(time.time_ns)
+        self._log_clock.live = False
         self._update_log_time_source()
-        self._live = False  # recording: the bag is open and no write failed
         self.add_post_set_parameters_callback(self._on_parameters_set)
         try:
             self.writer = BagWriter(Path(output) if output else Path(default_bag_name()),
@@ -180,7 +178,7 @@ class Recorder(Node):
             self.destroy_node()
             raise
         self.bag_path = self.writer.path
-        self._live = True
+        self._log_clock.live = True
         self._run_record_given = False
         self.parameter_collector = (ParameterCollector(self, schema.NODE_NAMES)
                                     if run_record else None)
@@ -239,8 +237,8 @@ class Recorder(Node):
     @property
     def duplicates(self) -> dict[str, int]:
         """Re-sent chain messages not written (same stamp as the previous), per topic."""
-        return {name: rec.duplicates for name, rec in self._recordings.items()
-                if rec.duplicates}
+        return {name: rec.path.duplicates for name, rec in self._recordings.items()
+                if rec.path is not None and rec.path.duplicates}
 
     def set_custom_data(self, custom_data: Mapping[str, str]) -> None:
         """Strings to store in the bag metadata's ``custom_data`` (at the next flush/close)."""
@@ -297,7 +295,8 @@ class Recorder(Node):
                         or recording.contract.role not in TAPPED_ROLES):
                     continue
                 # (publish: the bound method of the class, called first by the path)
-                publisher.publish = self._message_path(recording, publisher.publish)
+                publisher.publish = PublisherTap(publisher.publish, self._path(recording),
+                                                 serialize_message)
                 tapped[recording.topic] = tapped.get(recording.topic, 0) + 1
         for name, publishers in tapped.items():
             recording = self._recordings[name]
@@ -313,56 +312,47 @@ class Recorder(Node):
         return sorted(tapped)
 
     # ------------------------------------------------------------------ callbacks
-    def _message_path(self, recording: _Recording,
-                      publish: Callable[[object], None] | None = None
-                      ) -> Callable[[object], None]:
-        """``record(data)``: write one serialized message of ``recording``'s topic with the
-        node clock's time as log time (/clock: after taking its time as the latest
-        simulated time): a subscription's callback. With ``publish`` (``tap``), a
-        publisher's ``publish(message)`` that then records what it published (CDR bytes).
-        What is per topic (clock or chain, the bag's writer of the topic) is decided here
-        once, so that a message pays one Python call on top of the bag's."""
-        is_clock = recording.topic == CLOCK
-        dedupe = recording.dedupe
-        stamp_end = codec.STAMP_END
+    def _path(self, recording: _Recording) -> TopicPath:
+        """The path of ``recording``'s messages (made once per topic): the /clock topic sets
+        the simulated time; a chain topic drops a re-send; the topic enters the bag with
+        its first message; log time from ``_log_clock``."""
+        if recording.path is None:
+            recording.path = TopicPath(
+                self._log_clock, self.writer.pending_chunk,
+                enter=lambda: self._enter(recording), chunk_due=self._chunk_due,
+                is_clock=recording.topic == CLOCK, clock_time=codec.decode_clock,
+                dedupe_prefix=codec.STAMP_END if recording.dedupe else 0,
+                has_stamp=codec.has_stamp)
+        return recording.path
 
-        def record(message: object) -> None:
-            if publish is not None:
-                publish(message)  # raises (nothing sent, e.g. a lagging reader): not recorded
-                data = message if isinstance(message, bytes) else serialize_message(message)
-            else:
-                data = message
-            # The per-message path: one flag for "still recording", the cached log time.
-            if not self._live:
-                return
-            if is_clock:
-                stamp = codec.decode_clock(data)
-                if stamp is not None:
-                    self._sim_time_ns = stamp
-            elif dedupe:
-                key = data[:stamp_end]
-                if key == recording.last_key and codec.has_stamp(key):
-                    recording.duplicates += 1
-                    return
-                recording.last_key = key
-            log_time = self._sim_time_ns if self._cached_log_time else self._now()
-            try:
-                if recording.write is None:
-                    if not recording.in_bag:
-                        self._add_to_bag(recording)
-                    recording.write = self.writer.topic_writer(recording.topic)
-                recording.write(data, log_time)
-            except BagWriteError as error:
-                self._fail(error)
+    def _message_path(self, recording: _Recording) -> Callable[[bytes], None]:
+        """A subscription's callback: ``record(data)`` of ``_path(recording)``."""
+        return self._path(recording).record
 
-        return record
+    def _enter(self, recording: _Recording) -> int:
+        """Put ``recording``'s topic into the bag (at its first message): its channel id, or
+        0 if the bag failed (the recording then stops)."""
+        try:
+            if not recording.in_bag:
+                self._add_to_bag(recording)
+            return self.writer.channel_id(recording.topic)
+        except BagWriteError as error:
+            self._fail(error)
+            return 0
+
+    def _chunk_due(self) -> None:
+        """The pending chunk is full or due: write it (a failure stops the recording)."""
+        try:
+            self.writer.flush()
+        except BagWriteError as error:
+            self._fail(error)
 
     def _update_log_time_source(self) -> None:
         """The log time's source: the cached /clock (sim time with /clock recorded), the
         system clock rclpy's ROS time reads (no sim time), or the node clock."""
-        self._cached_log_time = self._use_sim_time and CLOCK in self._recordings
-        self._now = (time.time_ns if not self._use_sim_time
-                     else lambda: self.get_clock().now().nanoseconds)
+        self._log_clock.cached = self._use_sim_time and CLOCK in self._recordings
+        self._log_clock.now = (time.time_ns if not self._use_sim_time
+                               else lambda: self.get_clock().now().nanoseconds)
 
     def _on_parameters_set(self, parameters: list[Parameter]) -> None:
         for parameter in parameters:
@@ -478,7 +468,7 @@ class Recorder(Node):
         if self.error is not None:
             return
         self.error = error
-        self._live = False
+        self._log_clock.live = False
         self.get_logger().error(f"recording stopped: {error}")
         try:
             self.writer.close()
@@ -492,7 +482,7 @@ class Recorder(Node):
         if self._closed:
             return
         self._closed = True
-        self._live = False
+        self._log_clock.live = False
         if self.error is None:
             try:
                 if (self.parameter_collector is not None and not self._run_record_given
@@ -574,10 +564,8 @@ class _RecorderTool(Recorder):
                          flush_period=args.flush_period, on_failure=lambda _: self.done.set(),
                          run_record=args.run_record)
 
-    def _message_path(self, recording: _Recording,
-                      publish: Callable[[object], None] | None = None
-                      ) -> Callable[[object], None]:
-        record = super()._message_path(recording, publish)
+    def _message_path(self, recording: _Recording) -> Callable[[bytes], None]:
+        record = super()._message_path(recording)
         until = self._until_stamp
         if until is None or not recording.dedupe:
             return record
@@ -585,7 +573,7 @@ class _RecorderTool(Recorder):
 
         def record_until(data: object) -> None:
             record(data)
-            if self.done.is_set() or not self._live:
+            if self.done.is_set() or not self._log_clock.live:
                 return
             try:
                 stamp = codec.decode_stamp(data)
