@@ -8,8 +8,9 @@ interpreted otherwise, ``core.build``), with what is ROS-specific handed in as c
 
 - ``PendingChunk``: the MCAP chunk being filled. Each Message record is packed the moment it
   is added (header, data, message-index entry), and ``add`` says when the chunk should end:
-  its size reached ``size_limit`` or the monotonic clock passed ``due`` (the bag writer sets
-  both; ``mcap_writer.McapWriter`` writes the chunk).
+  its size reached ``size_limit`` or the monotonic clock passed ``due`` (read every
+  ``DUE_CHECK_EVERY`` messages; the bag writer sets both; ``mcap_writer.McapWriter`` writes
+  the chunk).
 - ``LogClock``: one per recorder: whether it still records, and the log time's source (the
   latest simulated time received on /clock, or a clock function).
 - ``TopicPath``: one per recorded topic: the /clock topic sets the simulated time; a lockstep
@@ -32,6 +33,10 @@ MESSAGE_OPCODE: Final = 0x05
 #: The record length counts the fields after the opcode and the length.
 MESSAGE_FIELDS: Final = 2 + 4 + 8 + 8
 TIME_END: Final = 1 << 64
+#: ``PendingChunk.add`` reads the clock for ``due`` at every this many messages: a clock
+#: read cost a recorded lockstep step as much as the rest of its MCAP work (README,
+#: Performance), and a flush_period is then late by 16 messages at most.
+DUE_CHECK_EVERY: Final = 16
 
 
 class PendingChunk:
@@ -46,8 +51,9 @@ class PendingChunk:
         self.indexes: dict[int, list[int]] = {}
         #: ``add`` answers True once the records reach this many bytes ...
         self.size_limit = 1 << 62
-        #: ... or once ``time.monotonic()`` reaches this.
+        #: ... or once ``time.monotonic()`` reaches this (read every DUE_CHECK_EVERY).
         self.due = float("inf")
+        self._until_due_check = 0
         self._pack = MESSAGE_HEADER.pack
 
     def add_channel(self) -> int:
@@ -61,9 +67,9 @@ class PendingChunk:
         self.records += record
 
     def add(self, channel_id: int, log_time: int, publish_time: int, data: bytes) -> bool:
-        """Append one Message record; True if the chunk should now end (``size_limit``,
-        ``due``). KeyError for an unknown channel, ValueError for a time outside
-        [0, 2^64) ns: nothing is added then."""
+        """Append one Message record; True if the chunk should now end (``size_limit``, or
+        ``due`` at a message that reads the clock). KeyError for an unknown channel,
+        ValueError for a time outside [0, 2^64) ns: nothing is added then."""
         if not 0 < channel_id < len(self.sequences):
             raise KeyError(f"channel id {channel_id} is not a channel")
         if not (0 <= log_time < TIME_END and 0 <= publish_time < TIME_END):
@@ -82,7 +88,13 @@ class PendingChunk:
             self.indexes[channel_id] = index
         index.append(log_time)
         index.append(offset)
-        return len(records) >= self.size_limit or time.monotonic() >= self.due
+        if len(records) >= self.size_limit:
+            return True
+        self._until_due_check -= 1
+        if self._until_due_check > 0:
+            return False
+        self._until_due_check = DUE_CHECK_EVERY
+        return time.monotonic() >= self.due
 
     @property
     def holds_messages(self) -> bool:

@@ -162,8 +162,9 @@ class BagWriter:
 
         ValueError (nothing written) if a time is outside [0, 2^64) ns.
         """
-        if self._mcap.add_message(self.channel_id(topic), log_time, data,
-                                  log_time if publish_time is None else publish_time):
+        if (self._mcap.add_message(self.channel_id(topic), log_time, data,
+                                   log_time if publish_time is None else publish_time)
+                or time.monotonic() >= self._flush_due):  # (at every write, not every 16th)
             self.flush()
 
     def channel_id(self, topic: str) -> int:
