@@ -95,6 +95,27 @@ class Spinner:
             self.executor.spin_once(timeout_sec=0.05)
         return True
 
+    def call_until_answered(self, call: Callable[[], object], timeout: float = 30.0,
+                            resend_after: float = 5.0):
+        """Send ``call()`` (a service request: it returns the rclpy Future) and spin until
+        it is answered, sending it again when ``resend_after`` seconds pass without an
+        answer; returns the done Future, or None at ``timeout``.
+
+        A server that has not yet discovered its client's response reader drops the
+        response after 100 ms (rmw_fastrtps, ros2/rmw_fastrtps#390 and #467), while
+        ``wait_for_service`` looks only at the client's side: a first request can go
+        unanswered when a loaded machine is slow at discovery. (For idempotent requests.)
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            future = call()
+            answered = self.spin_until(
+                future.done, timeout=min(resend_after, deadline - time.monotonic()))
+            if answered:
+                return future
+            if time.monotonic() >= deadline:
+                return None
+
     def close(self) -> None:
         for node in self.nodes:
             try:

@@ -112,8 +112,8 @@ def test_every_node_exits_cleanly_on_sigint_and_sigterm(
     for name, sig in started:
         client = AsyncParameterClient(client_node, f"/{sig.name.lower()}/{name}")
         assert client.wait_for_services(timeout_sec=60.0), (name, sig)
-        future = client.list_parameters([], 1)
-        assert spinner.spin_until(future.done, timeout=30.0), (name, sig)
+        assert spinner.call_until_answered(lambda c=client: c.list_parameters([], 1)), (
+            name, sig)
 
     for (_, sig), process in started.items():
         process.popen.send_signal(sig)
@@ -186,8 +186,8 @@ def test_a_hanging_ros_teardown_ends_the_process_with_its_code_and_the_stacks(
     client_node = spinner.add(Node("teardown_test", context=spinner.context))
     client = AsyncParameterClient(client_node, "/translational_controller")
     assert client.wait_for_services(timeout_sec=60.0)
-    future = client.list_parameters([], 1)
-    assert spinner.spin_until(future.done, timeout=30.0)  # spinning, handlers installed
+    # spinning, handlers installed
+    assert spinner.call_until_answered(lambda: client.list_parameters([], 1))
     signalled = time.monotonic()
     process.popen.send_signal(signal.SIGINT)
     code = process.wait(timeout=30.0)
