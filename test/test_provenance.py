@@ -300,6 +300,35 @@ def test_overrides_over_a_record_are_validated_and_the_source_is_kept(q2_runs, t
     assert (bag / "metadata.yaml").is_file()
 
 
+def test_the_parameter_collector_asks_again_when_an_answer_is_lost(spinner) -> None:
+    """A node whose parameter services are up but whose first answer never comes (here:
+    a node nobody spins, gone with the request, and a spinning one of the same name in its
+    place; on a loaded machine, rmw_fastrtps dropping a response to a client it has not yet
+    discovered): the collector asks again and gets the values."""
+    from rclpy.node import Node
+
+    from trajstab_ros.nodes import run_info
+
+    owner = spinner.add(Node("collector_owner", context=spinner.context))
+    collector = run_info.ParameterCollector(owner, [schema.PLANT])
+    silent = Node(schema.PLANT, context=spinner.context)  # not spun: it never answers
+    silent.declare_parameter("dt", 0.002)
+
+    def polled(predicate):
+        collector.poll()
+        return predicate()
+
+    remote = collector._remotes[schema.PLANT]
+    assert spinner.spin_until(lambda: polled(lambda: remote.pending is not None), timeout=30)
+    silent.destroy_node()
+    answering = spinner.add(Node(schema.PLANT, context=spinner.context))
+    answering.declare_parameter("dt", 0.004)
+    assert spinner.spin_until(lambda: polled(lambda: schema.PLANT in collector.parameters),
+                              timeout=30 + run_info.RESEND_AFTER)
+    assert collector.parameters[schema.PLANT]["dt"] == 0.004  # the answering node's
+    collector.destroy()
+
+
 def test_a_recorder_collects_the_parameters_and_notes_a_change_during_the_run(
         spinner, tmp_path, subprocess_env) -> None:
     """A recorder that makes its own record (as the ``recorder`` executable does), beside

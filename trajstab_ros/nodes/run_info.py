@@ -5,7 +5,10 @@
   services (``rcl_interfaces`` ListParameters, then GetParameters), for a recorder that
   runs beside a graph it did not build (``ros2 launch ... record:=true``).
 
-Why the parameter services, asked once per node as soon as the node's services are up:
+Why the parameter services, asked per node as soon as the node's services are up (a request
+unanswered after ``RESEND_AFTER`` seconds is sent again: rmw_fastrtps drops a response
+when the server has not yet discovered the client's response reader, which the client's
+``service_is_ready`` cannot see, ros2/rmw_fastrtps#390 and #467):
 the values are the nodes' own (params files, ``-p``, defaults and rclpy's built-ins, after
 every validation), which no file the recorder could read gives; the requests are
 asynchronous (the recorder's executor is never blocked) and each node answers two small
@@ -23,6 +26,7 @@ traffic at the moment the lockstep chain waits for its matches.
 """
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -46,16 +50,22 @@ def node_parameters(node: Node) -> dict[str, Any]:
 _LIST, _GET, _EVENTS = "list_parameters", "get_parameters", "/parameter_events"
 
 
+#: Seconds after which an unanswered request is sent again (a lost response; see above).
+RESEND_AFTER = 2.0
+
+
 @dataclass
 class _Remote:
-    """One node being asked: its two clients, and its values once in."""
+    """One node being asked: its two clients, the request in flight, its values once in."""
 
     full_name: str
     list_client: Any
     get_client: Any
-    requested: bool = False
     values: dict[str, Any] | None = None
     error: str | None = None
+    pending: Any = None  # the Future of the request in flight
+    sent_at: float = 0.0  # (monotonic s)
+    names: list[str] | None = None  # listed: the GetParameters request's names
 
 
 @dataclass
@@ -100,32 +110,50 @@ class ParameterCollector:
         return [name for name in expected if name not in have]
 
     def poll(self) -> None:
-        """Send the first request to each node whose services are up (no waiting)."""
+        """Send each node whose services are up its next request, or an unanswered one
+        again after RESEND_AFTER s (no waiting)."""
+        now = time.monotonic()
         for remote in self._remotes.values():
-            if remote.requested or not (remote.list_client.service_is_ready()
-                                        and remote.get_client.service_is_ready()):
+            if remote.values is not None or remote.error is not None:
                 continue
-            remote.requested = True
+            if remote.pending is not None:
+                if remote.pending.done() or now - remote.sent_at < RESEND_AFTER:
+                    continue
+                client = remote.list_client if remote.names is None else remote.get_client
+                client.remove_pending_request(remote.pending)  # its answer is not awaited
+            elif not (remote.list_client.service_is_ready()
+                      and remote.get_client.service_is_ready()):
+                continue
+            self._send(remote, now)
+
+    def _send(self, remote: _Remote, now: float) -> None:
+        """The next request of ``remote``: ListParameters, then GetParameters of the
+        names it listed."""
+        if remote.names is None:
             request = ListParameters.Request(depth=ListParameters.Request.DEPTH_RECURSIVE)
             future = remote.list_client.call_async(request)
-            future.add_done_callback(lambda f, r=remote: self._on_list(r, f))
+        else:
+            future = remote.get_client.call_async(GetParameters.Request(names=remote.names))
+        remote.pending, remote.sent_at = future, now
+        future.add_done_callback(lambda f, r=remote: self._on_answer(r, f))
 
-    def _on_list(self, remote: _Remote, future) -> None:
+    def _on_answer(self, remote: _Remote, future) -> None:
+        if future is not remote.pending:
+            return  # a request sent again since; this one is not awaited
+        remote.pending = None
         response = future.result()
-        if response is None:
-            remote.error = "ListParameters failed"
+        if remote.names is None:
+            if response is None:
+                remote.error = "ListParameters failed"
+                return
+            remote.names = sorted(response.result.names)
+            self._send(remote, time.monotonic())
             return
-        names = sorted(response.result.names)
-        request = remote.get_client.call_async(GetParameters.Request(names=names))
-        request.add_done_callback(lambda f: self._on_get(remote, names, f))
-
-    def _on_get(self, remote: _Remote, names: list[str], future) -> None:
-        response = future.result()
-        if response is None or len(response.values) != len(names):
+        if response is None or len(response.values) != len(remote.names):
             remote.error = "GetParameters failed"
             return
         remote.values = {name: json_value(parameter_value_to_python(value))
-                         for name, value in zip(names, response.values, strict=True)}
+                         for name, value in zip(remote.names, response.values, strict=True)}
 
     def _on_event(self, event: ParameterEvent) -> None:
         node = self._by_full_name.get(event.node)
