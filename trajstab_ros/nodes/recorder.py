@@ -40,8 +40,8 @@ the graph.
   ``run_record=True`` (the ``recorder`` executable, unless ``--no-run-record``) makes it
   itself from the parameters it fetches from the loop's nodes in its namespace
   (``nodes.run_info.ParameterCollector``: their parameter services, asked as each node
-  appears and again if a response is lost, never waited on) and writes it when it finalises (no record when it saw
-  none of them: a recording of something else).
+  appears and again if a response is lost, never waited on) and writes it when it
+  finalises (no record when it saw none of them: a recording of something else).
 - On SIGINT/SIGTERM/``close()``/``destroy_node()`` the bag is finalised (summary, metadata).
   A write error (disk full, unwritable directory) ends the recording with one error line;
   the bag stays readable up to the last flushed chunk.
