@@ -125,12 +125,10 @@ class McapWriter:
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int,
                          metadata: Mapping[str, str]) -> int:
-        channel = Channel(id=len(self._channels) + 1, topic=topic,
+        channel = Channel(id=self.chunk.add_channel(), topic=topic,
                           message_encoding=message_encoding, schema_id=schema_id,
                           metadata=dict(metadata))
         self._channels.append(channel)
-        if self.chunk.add_channel() != channel.id:
-            raise RuntimeError("the pending chunk's channels are not the writer's")
         self.chunk.add_record(_serialize(channel))
         return channel.id
 
@@ -144,14 +142,13 @@ class McapWriter:
         """
         return self.chunk.add(channel_id, log_time, publish_time, data)
 
-    def add_messages(self, messages: Iterable[tuple[int, int, bytes]]) -> int:
+    def add_messages(self, messages: Iterable[tuple[int, int, bytes]]) -> None:
         """``add_message(channel_id, log_time, data, log_time)`` of every (channel id, log
-        time, data), in order, at once; returns the pending chunk's size in bytes. Stops
-        before the first message ``add_message`` refuses."""
+        time, data), in order, at once. Stops before the first message ``add_message``
+        refuses."""
         add = self.chunk.add
         for channel_id, log_time, data in messages:
             add(channel_id, log_time, log_time, data)
-        return len(self.chunk.records)
 
     @property
     def pending(self) -> bool:

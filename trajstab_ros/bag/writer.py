@@ -79,7 +79,6 @@ class BagWriter:
             raise ValueError("chunk_size must be positive")
         self.path = Path(path)
         self.storage_file = self.path / f"{self.path.name}_0.mcap"
-        self._chunk_size = chunk_size
         self._flush_period = flush_period
         self._custom_data = dict(custom_data or {})
         self._metadata_records: dict[str, dict[str, str]] = {}
@@ -195,7 +194,7 @@ class BagWriter:
         channel_ids = self._channel_ids
         batch: list[tuple[int, int, bytes]] = []
         # Chunk-sized batches, so a chunk ends where a message at a time would end it.
-        budget = self._chunk_size - len(self._mcap.chunk.records)
+        budget = self._mcap.chunk.size_limit - len(self._mcap.chunk.records)
         for topic, data, log_time in messages:
             channel_id = channel_ids.get(topic)
             if channel_id is None:
@@ -207,7 +206,7 @@ class BagWriter:
                 self._mcap.add_messages(batch)
                 batch = []
                 self.flush()
-                budget = self._chunk_size - len(self._mcap.chunk.records)
+                budget = self._mcap.chunk.size_limit - len(self._mcap.chunk.records)
         self._mcap.add_messages(batch)
 
     def flush_if_due(self) -> None:
