@@ -32,7 +32,6 @@ from __future__ import annotations
 # Only what the signal handlers need is imported here: a console script installs them
 # before anything else is imported (argparse, re, rclpy come later, inside the functions).
 import faulthandler
-import gc
 import signal
 import sys
 from collections.abc import Callable, Sequence
@@ -102,9 +101,6 @@ class StopSignals:
 
 
 STOP = StopSignals()
-#: Set by a console script's entry (``_entry``): the process ends with ``os._exit`` once
-#: ``run_node`` returns; what ``run_node`` keeps here lives until then (never torn down).
-_ENDS_PROCESS: list[object] | None = None
 
 
 def split_ros_args(args: Sequence[str]) -> tuple[list[str], list[str]]:
@@ -222,15 +218,6 @@ def run_node(executable: str, description: str, make_node: Callable[..., Node],
             node.destroy_node()
         rclpy.try_shutdown()
         _TEARDOWN.disarm()
-        if _ENDS_PROCESS is not None:
-            # The process ends once this returns (``_entry``): nothing of ROS may be torn
-            # down on the way there. A CI run caught an attitude controller, its node
-            # destroyed and its Context shut down, stuck in C++ as main() returned (12 s,
-            # until the backstop: releasing the last references runs rclpy's and Fast DDS's
-            # destructors, and a collection can run others), so the node is kept and the
-            # collector stopped until os._exit.
-            gc.disable()
-            _ENDS_PROCESS.append(node)
 
 
 class _TeardownWatchdog:
@@ -337,9 +324,7 @@ def _entry(module: str) -> Callable[[], int]:
     """A console script's target: the handlers first, then the executable's module."""
 
     def main() -> int:
-        global _ENDS_PROCESS
         STOP.install()
-        _ENDS_PROCESS = []
         try:
             import importlib
 
