@@ -23,6 +23,7 @@ from trajstab_ros.core.config import loop_config_from_parameters
 from trajstab_ros.core.reference import run_discrete
 from trajstab_ros.nodes.collector import CollectorNode
 from trajstab_ros.nodes.graph import build_graph, run_lockstep
+from trajstab_ros.nodes.runner import STOP_BACKSTOP
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "q2.yaml"
@@ -117,9 +118,12 @@ def test_every_node_exits_cleanly_on_sigint_and_sigterm(
 
     for (_, sig), process in started.items():
         process.popen.send_signal(sig)
+    # A process not gone 2 s before its own backstop (which exits 1 with only the Python
+    # stack) is looked at while it still hangs: its native stack goes into the report.
+    deadline = time.monotonic() + STOP_BACKSTOP - 2.0
     for (name, sig), process in started.items():
         try:
-            code = process.wait(timeout=15.0)
+            code = process.wait(timeout=max(0.1, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:  # where it hangs, for the report
             stack = subprocess.run([str(Path(sys.executable).parent / "py-spy"), "dump",
                                     "--native", "--pid", str(process.popen.pid)],
