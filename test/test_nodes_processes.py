@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from conftest import NodeProcess
 from rclpy.node import Node
 from rclpy.parameter_client import AsyncParameterClient
@@ -165,26 +166,30 @@ def test_configuration_errors_give_one_line_and_exit_code_2(
 
 
 HANGING_TEARDOWN = """
-import sys, time
-import rclpy
+import ctypes, sys, time
+from rclpy.node import Node
 from trajstab_ros.nodes import runner
-# The ROS tear-down hangs, as Fast DDS's participant deletion can.
-rclpy.try_shutdown = lambda *args, **kwargs: time.sleep(3600)
+# The ROS tear-down hangs, as Fast DDS's participant deletion could: in Python (the GIL is
+# free) or in C with the GIL held (ctypes.PyDLL keeps it during the call).
+hang = {"python": lambda: time.sleep(3600), "gil": lambda: ctypes.PyDLL(None).sleep(3600)}
+Node.destroy_node = lambda self, hang=hang[sys.argv[2]]: hang()
 sys.argv = ["translational_controller", "--ros-args", "--params-file", sys.argv[1]]
 sys.exit(runner.translational_controller())
 """
 
 
-def test_a_hanging_ros_teardown_ends_the_process_with_its_code_and_the_stacks(
-        spinner, subprocess_env, tmp_path, processes) -> None:
-    """After SIGINT, a tear-down that never returns (rclpy.try_shutdown made to hang) is
-    given TEARDOWN_TIMEOUT s: then one line, every thread's stack, and exit 0 (the run's
-    code), well before launch's SIGTERM (5 s) and SIGKILL (15 s)."""
-    from trajstab_ros.nodes.runner import TEARDOWN_TIMEOUT
+@pytest.mark.parametrize(("hang", "code"), [("python", 0), ("gil", 1)])
+def test_a_hanging_ros_teardown_ends_the_process_with_the_native_stacks(
+        hang, code, spinner, subprocess_env, tmp_path, processes) -> None:
+    """After SIGINT, a tear-down that never returns is ended: its native stacks are printed
+    (py-spy) first; then, if the GIL is free, one line, the Python stacks and the run's
+    code (0) at TEARDOWN_TIMEOUT s; else faulthandler's thread (which needs no GIL) exits 1
+    a second later. Both well before launch's SIGKILL (15 s)."""
+    from trajstab_ros.nodes.teardown import LAST_RESORT_DELAY, TEARDOWN_TIMEOUT
 
     script = tmp_path / "hanging.py"
     script.write_text(HANGING_TEARDOWN)
-    process = NodeProcess("translational_controller", [str(CONFIG)], subprocess_env,
+    process = NodeProcess("translational_controller", [str(CONFIG), hang], subprocess_env,
                           tmp_path, command=[sys.executable, str(script)])
     processes.append(process)
     client_node = spinner.add(Node("teardown_test", context=spinner.context))
@@ -194,10 +199,14 @@ def test_a_hanging_ros_teardown_ends_the_process_with_its_code_and_the_stacks(
     assert spinner.call_until_answered(lambda: client.list_parameters([], 1))
     signalled = time.monotonic()
     process.popen.send_signal(signal.SIGINT)
-    code = process.wait(timeout=30.0)
+    assert process.wait(timeout=30.0) == code, process.stderr
     took = time.monotonic() - signalled
-    assert code == 0, process.stderr
-    assert TEARDOWN_TIMEOUT <= took < 5.0, took
-    assert "the ROS tear-down had not returned" in process.stderr, process.stderr
-    assert "most recent call first" in process.stderr  # faulthandler's stacks
-    assert "Traceback" not in process.stderr, process.stderr
+    due = TEARDOWN_TIMEOUT + (LAST_RESORT_DELAY if hang == "gil" else 0.0)
+    assert due <= took < due + 2.0, took
+    stderr = process.stderr
+    assert "tear-down still running; native stacks:" in stderr, stderr
+    assert "leave_graph" in stderr.split("native stacks:")[1], stderr  # py-spy's frames
+    assert "most recent call first" in stderr  # faulthandler's Python stacks
+    if hang == "python":
+        assert "the ROS tear-down had not returned" in stderr, stderr
+    assert "Traceback" not in stderr, stderr

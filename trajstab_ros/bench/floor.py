@@ -241,4 +241,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from trajstab_ros.nodes.teardown import exit_now
+
+    exit_now(main())

@@ -127,4 +127,6 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from trajstab_ros.nodes.teardown import exit_now
+
+    exit_now(main())

@@ -49,7 +49,6 @@ the graph.
 from __future__ import annotations
 
 import argparse
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -603,4 +602,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from trajstab_ros.nodes.teardown import exit_now
+
+    exit_now(main())

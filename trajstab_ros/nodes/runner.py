@@ -6,14 +6,15 @@ rclpy, numpy or the node's module are imported, so a signal at any moment after 
 interpreter started the script ends the process cleanly with exit code 0 and no traceback.
 Once the executable's ``main()`` has returned, further SIGINT/SIGTERM are ignored (see
 ``StopSignals.ignore_from_now``): a second Ctrl-C cannot turn a clean stop into -SIGINT; the
-process then ends with ``os._exit`` (see ``_exit_after_clean_shutdown``).
+process then ends with ``os._exit`` (``nodes.teardown.exit_now``).
 
 Why not rclpy's own handlers: they shut the Context down from a signal thread while the
 executor may be inside a callback that uses it (the plant's 10 ms watchdog queries the
 graph), which surfaces as ``RCLError: ... rcl node's context is invalid`` and exit 1. Here a
 handler only notes the signal; a steady-clock timer on the node turns the note into the end
-of the spin; the executor, the node and then the Context are shut down in that order, on
-the main thread, when nothing else uses them. A handler never raises (a Python exception
+of the spin; the executor is shut down and the node leaves the graph (``nodes.teardown``:
+its Context's participant is kept and goes with the process), on the main thread, when
+nothing else uses them. A handler never raises (a Python exception
 raised inside rclpy's C++ spin surfaces as pybind's RuntimeError) and never takes a lock
 (it runs on the main thread, possibly in the middle of code that holds one).
 
@@ -42,15 +43,14 @@ if TYPE_CHECKING:
 
     from rclpy.node import Node
 
+    from trajstab_ros.nodes.teardown import TeardownWatchdog
+
 EXIT_OK = 0
 EXIT_RUNTIME_ERROR = 1
 EXIT_CONFIG_ERROR = 2
 SPIN_SLICE = 0.1  # s wall; longest spin between two looks at the stop flag
 STOP_POLL_PERIOD = 0.02  # s wall (steady clock); how soon a signal ends a busy spin
 FLUSH_TIMEOUT = 1.0  # s wall; longest wait for the last messages to be acknowledged
-# s wall; longest the ROS tear-down (executor, node, Context) may take once the node's work
-# is done (launch sends SIGTERM 5 s after its SIGINT, SIGKILL 10 s later)
-TEARDOWN_TIMEOUT = 3.0
 #: s after the first SIGINT/SIGTERM after which a process that is still alive dumps every
 #: thread's stack and exits 1 (``StopSignals``).
 STOP_BACKSTOP = 12.0
@@ -190,6 +190,9 @@ def run_node(executable: str, description: str, make_node: Callable[..., Node],
         print(f"{executable}: error: {_one_line(error)}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     parsed = parser.parse_args(own_args)  # --help exits 0 here, before rclpy starts
+    from trajstab_ros.nodes.teardown import TeardownWatchdog, leave_graph
+
+    watchdog = TeardownWatchdog()
 
     node = None
     code = EXIT_RUNTIME_ERROR  # the exit code so far (the tear-down watchdog exits with it)
@@ -204,7 +207,8 @@ def run_node(executable: str, description: str, make_node: Callable[..., Node],
             print(f"{executable}: error: {_one_line(error)}", file=sys.stderr)
             code = EXIT_CONFIG_ERROR
             return code
-        code = EXIT_OK if STOP else _spin(node)  # STOP: a signal while the node was built
+        # STOP: a signal came while the node was built
+        code = EXIT_OK if STOP else _spin(node, watchdog)
         finish = getattr(node, "finish", None)
         if finish is not None:
             code = int(finish())
@@ -213,55 +217,12 @@ def run_node(executable: str, description: str, make_node: Callable[..., Node],
             print(f"{executable}: error: {failure}", file=sys.stderr)
         return code
     finally:
-        _TEARDOWN.arm(executable, code)
+        # The participant is kept (see nodes.teardown): the caller ends the process with
+        # exit_now, which the console scripts and ``python -m`` do.
+        watchdog.arm(executable, code)
         if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        _TEARDOWN.disarm()
-
-
-class _TeardownWatchdog:
-    """Ends the process if the ROS tear-down hangs after the node's work is done.
-
-    In about 1 of 10 CI runs a node stopped together with others (a launch's end, eleven
-    processes signalled at once) did not exit: launch escalated to SIGTERM and then SIGKILL
-    (exit -9). Where it hung was not captured. Armed once nothing of the node's work is left
-    (the recorder's bag is closed, the player's summary printed), it waits on a thread of
-    its own; if the executor's, the node's or the Context's shutdown has not returned after
-    ``TEARDOWN_TIMEOUT`` s it says so in one line, prints every thread's stack (faulthandler:
-    where the hang is, for the next look) and exits with the code the run had. Fast DDS is
-    known to hang in participant deletion (e.g. eProsima/Fast-DDS#1921)."""
-
-    def __init__(self) -> None:
-        self._timer = None
-
-    def arm(self, executable: str, code: int) -> None:
-        import threading
-
-        self.disarm()
-        self._timer = threading.Timer(TEARDOWN_TIMEOUT, self._expire, (executable, code))
-        self._timer.daemon = True
-        self._timer.start()
-
-    def disarm(self) -> None:
-        if self._timer is not None:
-            self._timer.cancel()
-            self._timer = None
-
-    @staticmethod
-    def _expire(executable: str, code: int) -> None:
-        import faulthandler
-        import os
-
-        print(f"{executable}: the ROS tear-down had not returned {TEARDOWN_TIMEOUT:g} s after "
-              f"the node's work was done; exiting without it (stacks follow)", file=sys.stderr,
-              flush=True)
-        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
-        sys.stderr.flush()
-        os._exit(code)
-
-
-_TEARDOWN = _TeardownWatchdog()
+            leave_graph(node)
+        watchdog.disarm()
 
 
 def _one_line(error: BaseException) -> str:
@@ -277,7 +238,7 @@ def _is_done(done: object) -> bool:
     return done.done() if hasattr(done, "done") else done.is_set()
 
 
-def _spin(node: Node) -> int:
+def _spin(node: Node, watchdog: TeardownWatchdog) -> int:
     """Spin ``node`` until ``STOP`` or its ``done``; its exit code (0 on a signal)."""
     from rclpy.clock import Clock, ClockType
     from rclpy.executors import ExternalShutdownException
@@ -307,11 +268,11 @@ def _spin(node: Node) -> int:
         pass
     finally:
         if getattr(node, "finish", None) is None:  # nothing of the node's left to do
-            _TEARDOWN.arm(node.get_name(), EXIT_OK if STOP and not _is_done(done)
+            watchdog.arm(node.get_name(), EXIT_OK if STOP and not _is_done(done)
                           else int(getattr(node, "exit_code", EXIT_OK)))
         executor.shutdown()
         node.destroy_timer(stop_timer)
-        _TEARDOWN.disarm()
+        watchdog.disarm()
     if STOP and not _is_done(done):
         return EXIT_OK
     return int(getattr(node, "exit_code", EXIT_OK))
@@ -331,32 +292,13 @@ def _entry(module: str) -> Callable[[], int]:
             code = int(importlib.import_module(module).main() or 0)
         finally:
             STOP.ignore_from_now()
-        _exit_after_clean_shutdown(code)
+        from trajstab_ros.nodes.teardown import exit_now
+
+        exit_now(code)
         return code  # not reached
 
     main.__doc__ = f"Entry point: ``{module}.main()`` with the stop handlers installed first."
     return main
-
-
-def _exit_after_clean_shutdown(code: int) -> None:
-    """End the process now: the node's work is complete (bag finalised, node destroyed,
-    Context shut down, see ``run_node``), so skip the interpreter's finalization and the C++
-    libraries' static destructors.
-
-    That tear-down is where Fast DDS is known to hang at exit (its DomainParticipantFactory
-    and shared-memory watchdog singletons joining threads; e.g. eProsima/Fast-DDS#1921). In
-    about 1 of 8 CI runs here a node signalled with eleven others at once had not exited 15 s
-    later; where it hung was not captured (test_nodes_processes now dumps the native stack if
-    it happens again), and this is the one part of the exit that is neither ours nor needed.
-    Only an exception from main() takes the ordinary exit path (its traceback is printed)."""
-    import os
-
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):  # a closed pipe: nothing more can be said
-            pass
-    os._exit(code)
 
 
 plant = _entry("trajstab_ros.nodes.plant")
