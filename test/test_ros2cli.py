@@ -14,7 +14,7 @@ import signal
 from collections.abc import Iterator
 
 import pytest
-from conftest import Ros2, Ros2Process, next_domain_id
+from conftest import Ros2, Ros2Process, next_domain_id, skip_or_fail
 
 RATE_HZ = 100.0
 TIMEOUT = "10"  # s the ros2 param verbs wait for the node to show up in the graph
@@ -51,13 +51,13 @@ def param(tool: Ros2, verb: str, node: str, *args: str) -> str:
 
 
 def require_rosidl_runtime_py() -> None:
-    """`ros2 topic` imports rosidl_runtime_py; it is neither among the ros-tools wheels nor on
-    PyPI, so this skip stays a skip under CI (see README, Known limitations)."""
+    """`ros2 topic` and `ros2 interface` import rosidl_runtime_py (among the ROS 2 tools
+    that `make ros-tools` installs): a skip without it, a failure under CI."""
     import importlib.util
 
     if importlib.util.find_spec("rosidl_runtime_py") is None:
-        pytest.skip("`ros2 topic` needs rosidl_runtime_py, which ../shared/ros-tools does not "
-                    "ship and PyPI does not have; a ROS 2 Jazzy install has it")
+        skip_or_fail("`ros2 topic` needs rosidl_runtime_py; install the ROS 2 tools with "
+                     "make ros-tools, or source a ROS 2 Jazzy install")
 
 
 def test_ros2_run_plant_help(ros2) -> None:
@@ -98,7 +98,10 @@ def test_param_set_refuses_an_invalid_value_with_the_reason(live) -> None:
 def test_topic_echo_once(live) -> None:
     require_rosidl_runtime_py()
     tool, _ = live
-    done = tool.run("topic", "echo", "--no-daemon", "--once", f"{NS}/plant/pose")
+    # The type given: a fresh --no-daemon process that has not yet discovered the publisher
+    # would otherwise fail at once ("Could not determine the type").
+    done = tool.run("topic", "echo", "--no-daemon", "--once", "--timeout", "30",
+                    f"{NS}/plant/pose", "geometry_msgs/msg/PoseStamped")
     assert done.returncode == 0, done.stdout + done.stderr
     assert "frame_id: world" in done.stdout and "orientation:" in done.stdout, done.stdout
 
@@ -106,9 +109,12 @@ def test_topic_echo_once(live) -> None:
 def test_topic_hz(live) -> None:
     require_rosidl_runtime_py()
     tool, _ = live
-    hz = tool.start("topic", "hz", f"{NS}/plant/twist", name="hz")
-    hz.wait_for(lambda: "average rate:" in hz.output, 30.0, "a rate from ros2 topic hz")
+    # A window of 2 s of messages; the third report's window holds none of the first ones.
+    hz = tool.start("topic", "hz", "--window", str(int(2 * RATE_HZ)), f"{NS}/plant/twist",
+                    name="hz")
+    hz.wait_for(lambda: hz.output.count("average rate:") >= 4, 60.0,
+                "four rate reports from ros2 topic hz")
     hz.popen.send_signal(signal.SIGINT)
     hz.wait(timeout=30.0)
-    rate = float(re.search(r"average rate: ([0-9.]+)", hz.output).group(1))
-    assert 0.5 * RATE_HZ < rate < 1.5 * RATE_HZ, hz.output
+    rates = [float(rate) for rate in re.findall(r"average rate: ([0-9.]+)", hz.output)]
+    assert 0.9 * RATE_HZ < rates[3] < 1.1 * RATE_HZ, hz.output
