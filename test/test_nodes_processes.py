@@ -39,11 +39,15 @@ def test_four_processes_close_the_loop_and_reproduce_the_in_process_run(
     samples = int(round(duration * 1e9 / DT_NS)) + 1
     collector = spinner.add(CollectorNode(context=spinner.context))
     common = ["--ros-args", "--params-file", str(CONFIG)]
+    # Each node holds its first answer until its outputs have two matched readers (the
+    # next node and this test's collector): the collector's side of a match (below) does
+    # not mean the writer's side has matched too, and a volatile writer never sends a
+    # sample to a reader it matched later.
     for name in ("trajectory_manager", "translational_controller", "attitude_controller"):
-        processes.append(NodeProcess(name, common, subprocess_env, tmp_path))
-    # The plant only waits for its own subscribers: the collector's subscriptions to the
-    # controllers' topics must be matched before it starts, or their first answers are
-    # missed (a late match gets only the latest sample).
+        processes.append(NodeProcess(name, [*common, "-p", "wait_for_subscribers:=2"],
+                                     subprocess_env, tmp_path))
+    # The collector's subscriptions to the controllers' topics are matched before the plant
+    # starts (its first state is the run's t_0).
     answers = (topics.PATH_ERROR, topics.FORCE, topics.TORQUE)
     assert spinner.spin_until(lambda: all(
         collector.subscriptions_by_topic[topic].get_publisher_count() >= 1
