@@ -481,3 +481,68 @@ def test_a_recorder_process_killed_mid_run_leaves_a_readable_prefix(
     assert sum(map(len, stamps.values())) >= flushed_count(bag) > 0
     for topic, got in stamps.items():
         assert got == [k * DT_NS for k in range(len(got))], topic  # a prefix, no gap
+
+
+CHAIN_TOPICS = ("plant/pose", "plant/twist", "trajectory/error", "control/force", "control/torque")
+
+
+@pytest.mark.parametrize("when", ["before", "with", "after"])
+def test_a_recorder_process_started_before_with_or_after_the_graph_records_every_stamp(
+        spinner, tmp_path, subprocess_env, processes, when: str) -> None:
+    """The four nodes and the recorder, each in a process of its own, with the waits that
+    sim.launch.py gives them (the plant waits for its three plant/pose readers, the recorder
+    among them; every other node holds its first answer until its outputs have two matched
+    readers: the next node and the recorder). Whether the recorder starts before the
+    nodes, with them or once they are all up, the bag holds every chain stamp once, from
+    t_0 on."""
+    from conftest import NodeProcess
+
+    duration = 0.5
+    samples = int(round(duration * 1e9 / DT_NS)) + 1
+    config = Path(__file__).resolve().parents[1] / "config" / "q2.yaml"
+    bag = tmp_path / "bag"
+    watcher = make_node(spinner, "watcher")
+
+    def start_recorder() -> NodeProcess:
+        process = NodeProcess("recorder", ["-o", str(bag), "--topics", *CHAIN_TOPICS],
+                              subprocess_env, tmp_path)
+        processes.append(process)
+        return process
+
+    def start_nodes() -> NodeProcess:
+        common = ["--ros-args", "--params-file", str(config)]
+        for name in ("trajectory_manager", "translational_controller", "attitude_controller"):
+            processes.append(NodeProcess(name, [*common, "-p", "wait_for_subscribers:=2"],
+                                         subprocess_env, tmp_path))
+        plant = NodeProcess("plant", [*common, "-p", f"duration:={duration}",
+                                      "-p", "wait_for_subscribers:=3"], subprocess_env, tmp_path)
+        processes.append(plant)
+        return plant
+
+    def visible() -> set[str]:
+        return {name for name, _ in watcher.get_node_names_and_namespaces()}
+
+    if when == "before":
+        recorder = start_recorder()
+        assert spinner.spin_until(lambda: "recorder" in visible(), timeout=60.0)
+        plant = start_nodes()
+    elif when == "with":
+        recorder = start_recorder()
+        plant = start_nodes()
+    else:
+        plant = start_nodes()
+        assert spinner.spin_until(lambda: {"plant", "trajectory_manager",
+                                           "translational_controller",
+                                           "attitude_controller"} <= visible(), timeout=60.0)
+        recorder = start_recorder()
+    assert plant.wait(timeout=90.0) == 0, plant.stderr
+    assert spinner.spin_until(lambda: flushed_count(bag) == len(CHAIN_TOPICS) * samples,
+                              timeout=60.0), (flushed_count(bag), recorder.stderr)
+    recorder.popen.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=30.0) == 0, recorder.stderr
+    stamps: dict[str, list[int]] = {f"/{topic}": [] for topic in CHAIN_TOPICS}
+    for message in BagReader(bag).messages():
+        stamps[message.topic].append(codec.decode_stamp(message.data))
+    everything = [k * DT_NS for k in range(samples)]
+    for topic, values in stamps.items():
+        assert values == everything, (topic, len(values))
