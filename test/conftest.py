@@ -33,9 +33,18 @@ _processes.keep_discovery_local()
 _DOMAINS = _processes.DomainRange.parse(os.environ.get("TRAJSTAB_TEST_DOMAINS", "101:100"))
 
 
+_HANDED_OUT = [0]
+
+
 def next_domain_id() -> int:
     """A ROS domain id not used by any earlier test of this session."""
+    _HANDED_OUT[0] += 1
     return _DOMAINS.next()
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    terminalreporter.write_line(f"ROS domains handed out: {_HANDED_OUT[0]} of "
+                                f"{_DOMAINS.count}")
 
 
 @pytest.fixture
