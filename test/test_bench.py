@@ -65,16 +65,20 @@ def test_quick_benchmark_writes_every_field(tmp_path, subprocess_env, domain_id)
         samples[f"{metrics.EVENTS}/lockstep_inprocess_steps_per_s"]
         / samples["floor_raw_steps_per_s"], rel=1e-12)
     # The speed-up's baseline: this run's own measurement of the commit, from a checkout
-    # that holds it (as here: the tests run from the repository), else the recorded figure.
+    # that holds it (as here: the tests run from the repository); without it, no speed-up.
     baseline = document["settings"]["baseline"]
     assert baseline["commit"] == BASELINE_COMMIT
     in_history = subprocess.run(["git", "-C", str(Path(__file__).parent), "cat-file", "-e",
                                  f"{BASELINE_COMMIT}^{{commit}}"]).returncode == 0
-    assert baseline["source"] == ("this_run" if in_history else "recorded")
-    baseline_rate = (samples["baseline_monolithic_cpu_steps_per_s"] if in_history
-                     else baseline["monolithic_steps_per_s"])
-    assert document["monolithic_speedup_vs_baseline"] == pytest.approx(
-        samples["monolithic_cpu_steps_per_s"] / baseline_rate, rel=1e-12)
+    if in_history:
+        assert baseline["source"] == "this_run"
+        assert document["monolithic_speedup_vs_baseline"] == pytest.approx(
+            samples["monolithic_cpu_steps_per_s"]
+            / samples["baseline_monolithic_cpu_steps_per_s"], rel=1e-12)
+    else:
+        assert baseline["source"] == "absent"
+        assert "monolithic_speedup_vs_baseline" not in document
+        assert f"monolithic_speedup_vs_baseline: {baseline['why']}" in result.stdout
     # The build of the core that ran: the one this interpreter selects (same environment).
     assert document["settings"]["core_build"] == {"active": core_build.ACTIVE,
                                                   "reason": core_build.REASON}
@@ -212,3 +216,55 @@ def test_ab_refuses_what_is_not_a_checkout(tmp_path) -> None:
     assert result.returncode == 2
     assert f"not a source tree: {tmp_path}" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_the_raw_floor_runs_no_function_of_the_codec(domain_id, monkeypatch) -> None:
+    """The raw floor is the denominator of ``inprocess_over_raw_floor``: with every function
+    of ``contract.codec`` made to raise, it still runs its steps (prebuilt bytes out, stamp
+    bytes in), so a change of the codec's cost moves the nodes' figure and not the floor."""
+    import inspect
+
+    from trajstab_ros.bench.cases import bench_floor
+    from trajstab_ros.bench.metrics import EVENTS
+    from trajstab_ros.contract import codec
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the raw floor called the package's codec")
+
+    functions = [name for name, value in vars(codec).items()
+                 if inspect.isfunction(value) and value.__module__ == codec.__name__]
+    assert {"encode", "decode", "decode_stamp", "encode_clock"} <= set(functions)
+    for name in functions:
+        monkeypatch.setattr(codec, name, refuse)
+    assert bench_floor(EVENTS, 200, domain_id, raw=True) > 0
+
+
+GOALS_MET = {"lockstep_inprocess_steps_per_s": 4000.0, "recording_overhead": 1.1,
+             "inprocess_over_raw_floor": 0.7, "monolithic_speedup_vs_baseline": 6.0,
+             "settings": {"cases": ["monolithic", "inprocess"],
+                          "baseline": {"commit": BASELINE_COMMIT, "source": "this_run"}}}
+
+
+@pytest.mark.parametrize(("change", "named"), [
+    ({}, None),
+    ({"recording_overhead": 1.2}, "recording_overhead = 1.2 x, goal <= 1.15"),
+    ({"inprocess_over_raw_floor": 0.45}, "inprocess_over_raw_floor = 0.45 x, goal >= 0.5"),
+    ({"settings": {"cases": ["monolithic"], "baseline": {
+        "commit": BASELINE_COMMIT, "source": "absent", "why": "not measured: reason"}}},
+     "monolithic_speedup_vs_baseline not measured: reason"),
+], ids=["met", "overhead", "floor_ratio", "no_baseline"])
+def test_check_exits_1_naming_the_goal_a_run_missed(change, named, monkeypatch, tmp_path,
+                                                     capsys) -> None:
+    """``trajstab bench --check``: exit 0 when every goal is met, else 1 with one line per
+    missed goal naming the figure, its value and the goal."""
+    document = {**GOALS_MET, **change}
+    document["settings"] = {**document["settings"], "repeats": 1, "wall_s": 1.0,
+                            "cpu_count": 2, "load_average_1min_before_after": [0.0, 0.0]}
+    if document["settings"]["baseline"]["source"] == "absent":
+        document.pop("monolithic_speedup_vs_baseline")
+    monkeypatch.setattr("trajstab_ros.bench.cli.run_benchmark", lambda options: document)
+    code = bench_main(["--check", "--out", str(tmp_path / "bench.json")])
+    err = capsys.readouterr().err
+    assert code == (0 if named is None else 1), err
+    if named is not None:
+        assert err.strip().splitlines() == [f"trajstab bench: goal not met: {named}"]

@@ -1,25 +1,14 @@
-"""The recorded baseline of ``monolithic_speedup_vs_baseline`` (issue 14).
+"""The baseline of ``monolithic_speedup_vs_baseline``: the commit before the core's
+plain-float rewrite, measured in the same run.
 
 ``core.reference.run_discrete`` on the Q2 preset, 5 s at 1 kHz (what ``bench_monolithic``
-times), at the commit before the core's plain-float rewrite. Measured in CPU time of the
-thread (on an idle machine the same as wall time; on a shared one far steadier), five
-rounds interleaved with a later commit, medians:
-
-    git worktree add /tmp/baseline 962fca0
-    for tree in /tmp/baseline .; do
-        PYTHONPATH=$tree python trajstab_ros/bench/baseline.py; done   # five times
-
-gave 11,122 steps/s at 962fca0 and 24,003 steps/s at 1981b49 (2.16x), load average 0.5 (an
-earlier measurement under a load average of 9 gave 9,124 and 21,884, 2.40x). A speed-up the
-bench reports against it (its thread CPU time, as here) is a ratio across two runs of a
-shared machine: read it as ±20 %.
-
-The recorded figure is from another machine than yours. ``trajstab bench`` therefore
-measures the baseline commit itself in every round when it runs from a git checkout that
-holds it (``baseline_tree``: the commit's source extracted with ``git archive``; then
-``measure_tree`` in a child interpreter with only that source on its path), so the speed-up
-is a ratio of one run; the recorded figure is the fallback (an installed wheel, a shallow
-clone), and the JSON says which it used.
+times), in CPU time of the thread (on a shared machine far steadier than wall time).
+``trajstab bench`` measures the baseline commit itself in every round when it runs from a
+git checkout that holds it (``baseline_tree``: the commit's source extracted with ``git
+archive``; then ``measure_tree`` in a child interpreter with only that source on its path),
+so the speed-up is a ratio of one run. Without that commit (an installed wheel, a shallow
+clone) there is no speed-up: a figure measured on another machine is no denominator, and
+the document says why (``BASELINE_ABSENT``).
 """
 from __future__ import annotations
 
@@ -32,11 +21,9 @@ from pathlib import Path
 
 #: The source revision the baseline figure was measured on (git commit).
 BASELINE_COMMIT = "962fca0"
-#: Median steps/s (CPU time) of the Q2 monolithic loop at BASELINE_COMMIT.
-BASELINE_MONOLITHIC_STEPS_PER_S = 11122.0
-#: Where, when and how.
-BASELINE_MEASURED = ("2026-12-16, 2-core x86_64 VM, Python 3.11, thread CPU time, medians "
-                     "of 5 rounds interleaved with 1981b49 (24,003 steps/s), load average 0.5")
+#: Why a run has no speed-up when the baseline's source is not at hand.
+BASELINE_ABSENT = (f"not measured: the baseline commit {BASELINE_COMMIT} is not in this "
+                   "checkout's git history (an installed package or a shallow clone)")
 
 
 def baseline_tree(into: Path) -> Path | None:

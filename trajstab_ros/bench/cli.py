@@ -1,5 +1,6 @@
 """``trajstab bench`` (and ``python -m trajstab_ros.bench``): options, the run, the table
-on stdout and the JSON file. Exit 0, 1 if a case could not run, 2 for bad options."""
+on stdout and the JSON file. Exit 0, 1 if a case could not run (or, with ``--check``, a
+figure missed its goal), 2 for bad options."""
 from __future__ import annotations
 
 import argparse
@@ -13,7 +14,7 @@ from trajstab_ros.app.processes import DomainError, check_domain, pick_domain
 from trajstab_ros.bench.harness import BENCH_DOMAINS, BenchError
 from trajstab_ros.bench.metrics import CASES, EXECUTORS
 from trajstab_ros.bench.run import BenchOptions, run_benchmark
-from trajstab_ros.bench.table import format_table
+from trajstab_ros.bench.table import format_table, unmet_goals
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -34,6 +35,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="comma-separated subset of the cases (default: all)")
     parser.add_argument("--executors", type=_choices(EXECUTORS), default=EXECUTORS,
                         help="comma-separated executors for the in-process cases")
+    parser.add_argument("--check", action="store_true",
+                        help="exit 1, naming each, when a figure misses its goal")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS domain of the in-process cases (default $ROS_DOMAIN_ID or "
                              "one of 201..230); multi-process cases use the next two")
@@ -89,6 +92,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"\n{settings['repeats']} round(s) in {settings['wall_s']:.0f} s on "
           f"{settings['cpu_count']} CPUs (load average {before:.1f} before, {after:.1f} "
           f"after); JSON: {options.out}")
+    if args.check:
+        unmet = unmet_goals(document)
+        for line in unmet:
+            print(f"trajstab bench: goal not met: {line}", file=sys.stderr)
+        if unmet:
+            return 1
     return 0
 
 

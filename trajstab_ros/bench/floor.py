@@ -4,18 +4,23 @@ Bare nodes with the real nodes' topics, types, QoS and fan-out (all from the con
 ``contract.topics`` and ``contract.ports``) answer every state stamp with prebuilt messages,
 inputs joined by stamp as the real nodes pair them. What they cost is the middleware alone.
 
-Two wires: typed (``raw=False``: rclpy builds a Python message per delivery and converts
-each published one, the cost of a typed node design) and raw (informational: CDR bytes in
-and out through ``contract.codec``, as the real nodes exchange them).
+Two wires: typed (``raw=False``, informational: rclpy builds a Python message per delivery
+and converts each published one, the cost of a typed node design) and raw (the denominator
+of ``inprocess_over_raw_floor``: CDR bytes in and out, as the real nodes exchange them, with
+none of the package's codec in the per-message path: each topic's bytes are serialized once
+by rclpy, only their 8 stamp bytes are written per message, and only the stamp bytes of
+what arrives are read).
 """
 from __future__ import annotations
 
+import struct
 import time
 from typing import Any
 
 from builtin_interfaces.msg import Time
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 from rclpy.task import Future
 
 from trajstab_ros.contract import codec, ports, topics
@@ -24,6 +29,11 @@ from trajstab_ros.nodes.lockstep import OutputGate
 
 FRAME = "world"
 START_SETTLE = 0.05  # s wall, as nodes.lockstep.OutputGate's settle
+NS_PER_S = 1_000_000_000
+#: The header stamp (int32 sec, uint32 nanosec) of a little-endian CDR message: right after
+#: its 4-byte encapsulation (rosgraph_msgs/Clock's ``clock`` sits there too).
+_STAMP = struct.Struct("<iI")
+_STAMP_AT = 4
 
 
 class _Wire:
@@ -34,12 +44,15 @@ class _Wire:
         self.raw = raw
 
     def stamp_of(self, message: Any) -> Any:
-        return codec.decode_stamp(message) if self.raw else message.header.stamp
+        if self.raw:
+            sec, nanosec = _STAMP.unpack_from(message, _STAMP_AT)
+            return sec * NS_PER_S + nanosec
+        return message.header.stamp
 
     def stamp(self, t_ns: int) -> Any:
         if self.raw:
             return t_ns
-        sec, nanosec = divmod(t_ns, codec.NS_PER_S)
+        sec, nanosec = divmod(t_ns, NS_PER_S)
         return Time(sec=sec, nanosec=nanosec)
 
     def key(self, stamp: Any) -> Any:
@@ -66,8 +79,8 @@ class _Outgoing:
     """One prebuilt message of ``topic`` (zero values), sent with a given stamp.
 
     Typed: the stamp goes into the message object (``header.stamp``, or rosgraph_msgs/Clock's
-    ``clock``) and the object is published. Raw: the codec encodes the message with the
-    stamp and the bytes are published."""
+    ``clock``) and the object is published. Raw: the message is serialized once (rclpy);
+    per message its stamp bytes are overwritten and the bytes are published."""
 
     def __init__(self, node: Node, topic: Topic, wire: _Wire) -> None:
         self._publisher = ports.publisher(node, topic)
@@ -77,7 +90,7 @@ class _Outgoing:
         self._clock = topic.type == codec.CLOCK_TYPE
         if not self._clock:
             self._msg.header.frame_id = FRAME
-            self._zeros = (0.0,) * codec.doubles_of(topic)
+        self._bytes = bytearray(serialize_message(self._msg))
 
     @property
     def publisher(self):
@@ -89,8 +102,8 @@ class _Outgoing:
 
     def send(self, stamp: Any) -> None:
         if self._raw:
-            self._publisher.publish(codec.encode_clock(stamp) if self._clock else
-                                    codec.encode(self.topic, stamp, FRAME, self._zeros))
+            _STAMP.pack_into(self._bytes, _STAMP_AT, *divmod(stamp, NS_PER_S))
+            self._publisher.publish(bytes(self._bytes))
         elif self._clock:
             self._msg.clock = stamp
             self._publisher.publish(self._msg)

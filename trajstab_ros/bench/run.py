@@ -16,9 +16,8 @@ from typing import Any
 
 from trajstab_ros.app.processes import domain_after
 from trajstab_ros.bench.baseline import (
+    BASELINE_ABSENT,
     BASELINE_COMMIT,
-    BASELINE_MEASURED,
-    BASELINE_MONOLITHIC_STEPS_PER_S,
     baseline_tree,
     measure_tree,
 )
@@ -96,7 +95,9 @@ def run_benchmark(options: BenchOptions) -> dict[str, Any]:
     finally:
         shutil.rmtree(work_root, ignore_errors=True)
     document = _document(options, sizes, samples, time.monotonic() - started,
-                         baseline is not None)
+                         None if baseline is not None else
+                         BASELINE_ABSENT if "monolithic" in options.cases else
+                         "not measured: the monolithic case did not run")
     # Other work on the machine shifts every figure: say how busy it was.
     document["settings"]["load_average_1min_before_after"] = [load_before[0],
                                                              os.getloadavg()[0]]
@@ -167,12 +168,12 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
             samples.add(prefix + "floor_over_inprocess", floor / inprocess)
     monolithic = samples.last("monolithic_steps_per_s")
     events_inprocess = samples.last(f"{EVENTS}/lockstep_inprocess_steps_per_s")
-    if "monolithic" in cases:
-        # CPU time, as the baseline; the baseline commit of this round, else the recorded one
-        baseline_rate = (BASELINE_MONOLITHIC_STEPS_PER_S if baseline is None
-                         else samples.last("baseline_monolithic_cpu_steps_per_s"))
+    if "monolithic" in cases and baseline is not None:
+        # CPU time, both sides measured in this round; without the baseline commit's source
+        # there is no speed-up (a figure of another machine is no denominator)
         samples.add("monolithic_speedup_vs_baseline",
-                    samples.last("monolithic_cpu_steps_per_s") / baseline_rate)
+                    samples.last("monolithic_cpu_steps_per_s")
+                    / samples.last("baseline_monolithic_cpu_steps_per_s"))
     if "monolithic" in cases and "inprocess" in cases and EVENTS in options.executors:
         samples.add("monolithic_over_inprocess", monolithic / events_inprocess)
     if "floor" in cases and "inprocess" in cases and EVENTS in options.executors:
@@ -200,7 +201,7 @@ def _run_round(options: BenchOptions, sizes: Sizes, samples: Samples, work: Path
 
 
 def _document(options: BenchOptions, sizes: Sizes, samples: Samples,
-              wall: float, baseline_measured: bool) -> dict[str, Any]:
+              wall: float, baseline_absent: str | None) -> dict[str, Any]:
     """Medians at the top level (EventsExecutor for the in-process figures), per-executor
     medians, every sample, and the settings."""
     document: dict[str, Any] = {}
@@ -231,10 +232,9 @@ def _document(options: BenchOptions, sizes: Sizes, samples: Samples,
         "rmw_implementation": os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
         "wall_s": wall,
         # source "this_run": the speed-up's baseline is this run's own measurement of the
-        # commit (baseline_monolithic_cpu_steps_per_s); "recorded": the figure below
-        "baseline": {"commit": BASELINE_COMMIT,
-                     "source": "this_run" if baseline_measured else "recorded",
-                     "monolithic_steps_per_s": BASELINE_MONOLITHIC_STEPS_PER_S,
-                     "measured": BASELINE_MEASURED},
+        # commit (baseline_monolithic_cpu_steps_per_s); "absent": no speed-up, ``why`` says
+        "baseline": ({"commit": BASELINE_COMMIT, "source": "this_run"}
+                     if baseline_absent is None else
+                     {"commit": BASELINE_COMMIT, "source": "absent", "why": baseline_absent}),
     }
     return document

@@ -38,7 +38,29 @@ def format_table(document: Mapping[str, Any]) -> str:
         for metric in METRICS:
             if metric.name in PER_EXECUTOR:
                 row(f"  {executor}: {metric.name}", metric, f"{executor}/{metric.name}")
-    return text_table(HEADER, rows)
+    table = text_table(HEADER, rows)
+    baseline = document.get("settings", {}).get("baseline", {})
+    if baseline.get("source") == "absent":
+        table += f"\nmonolithic_speedup_vs_baseline: {baseline['why']}"
+    return table
+
+
+def unmet_goals(document: Mapping[str, Any]) -> list[str]:
+    """One line per goal this run did not meet (``trajstab bench --check``): a ratio with a
+    goal below it, or a goal figure that ran without its denominator (the speed-up with no
+    baseline measured in this run)."""
+    unmet = []
+    for metric in METRICS:
+        value = document.get(metric.name)
+        if value is not None and metric.meets(value) is False:
+            unit = f" {metric.unit}" if metric.unit else ""
+            unmet.append(f"{metric.name} = {_fmt(value)}{unit}, goal "
+                         f"{'>=' if metric.higher_is_better else '<='} {_fmt(metric.goal)}")
+    settings = document.get("settings", {})
+    if "monolithic" in settings.get("cases", ()) and \
+            settings.get("baseline", {}).get("source") == "absent":
+        unmet.append(f"monolithic_speedup_vs_baseline {settings['baseline']['why']}")
+    return unmet
 
 
 def _fmt(value: float) -> str:
