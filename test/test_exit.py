@@ -80,7 +80,8 @@ def stop_round(index: int, spinner, peer: Node, client: AsyncParameterClient,
                               timeout=GONE_WITHIN), (index, visible_nodes(peer),
                                                      endpoints(peer))
     took = time.monotonic() - exited
-    churn.kill()
+    churn.popen.send_signal(signal.SIGTERM)
+    assert churn.wait(timeout=30.0) == 0, churn.stderr
     return took
 
 
@@ -103,5 +104,6 @@ def test_nodes_stopping_together_under_writer_churn_exit_0_and_leave_the_graph(
 
 
 @pytest.mark.stress
+@pytest.mark.timeout(STRESS_ROUNDS * 30)
 def test_stress_nodes_stopping_together(spinner, subprocess_env, tmp_path, processes) -> None:
     run_rounds(STRESS_ROUNDS, spinner, subprocess_env, tmp_path, processes)

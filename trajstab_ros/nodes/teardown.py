@@ -48,6 +48,9 @@ def leave_graph(node: Any) -> None:
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
+    if not node.context.ok():  # shut down by someone else: the graph is gone already
+        node.destroy_node()
+        return
     keeper = Node(f"_exit_keeper_{os.getpid()}", context=node.context,
                   use_global_arguments=False,  # no remap of the node's (__node:=, __ns:=)
                   enable_rosout=False, start_parameter_services=False,
