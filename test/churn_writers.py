@@ -13,6 +13,7 @@ import signal
 
 import rclpy
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
 BATCH = 10  # publishers created, then destroyed, per cycle
@@ -21,7 +22,7 @@ BATCH = 10  # publishers created, then destroyed, per cycle
 def main() -> None:
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
-    rclpy.init()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)  # SIGTERM is the loop's
     node = Node("_churn_writers")
     print("churning", flush=True)
     cycle = 0
