@@ -103,11 +103,11 @@ def test_run_at_the_presets_rate_gives_no_warning(tmp_path, capsys, scenario):
     assert ": warning: " not in capsys.readouterr().err
 
 
-def test_the_readme_shows_the_presets_analysis_table_and_the_q1_map():
+def test_the_stability_page_shows_the_presets_analysis_table_and_the_q1_map():
     from trajstab_ros.app.analyze import readme_table
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    assert readme_table() in readme, (
-        "README's analysis table is stale: paste `python -m trajstab_ros.app.analyze --table`")
-    assert "## Stability analysis (`trajstab analyze`)" in readme
-    assert "](docs/figures/q1_stability_map.png)" in readme
+    page = (Path(__file__).resolve().parents[1] / "docs" / "stability.md").read_text()
+    assert readme_table() in page, ("docs/stability.md's analysis table is stale: paste "
+                                    "`python -m trajstab_ros.app.analyze --table`")
+    assert page.startswith("# Stability analysis (`trajstab analyze`)")
+    assert "](figures/q1_stability_map.png)" in page

@@ -1,9 +1,9 @@
-"""The README's derived numbers ("What the laws imply", the tracking table's steady states,
+"""The derived numbers of docs/scenarios.md ("What the laws imply", the tracking table's
 the Q3 force) against simulations of the presets.
 
 Every expected value is derived here from the seed's equations and gains, never read off a
 run; each tolerance says what it allows for. Long preset runs are replaced by the shortest
-run that reaches the steady state in question (the full-length figures in the README's
+run that reaches the steady state in question (the full-length figures in docs/scenarios.md's
 tracking table are measurements, labelled as such there).
 """
 from __future__ import annotations
@@ -43,7 +43,7 @@ def steady_state(speed: float, path: str) -> tuple[float, float]:
 
 
 def test_the_derived_q1_steady_states_are_the_readmes_numbers() -> None:
-    """The arithmetic behind the README's offsets, distances d = |φ*|/‖∇φ‖ and speeds (to
+    """The arithmetic behind docs/scenarios.md's offsets, distances d = |φ*|/‖∇φ‖ and speeds (to
     its digits), and the speed error ṡ_d(1 − cos θ) = 0.586."""
     readme = {  # ṡ_d: (φ*, d, ‖q̇‖) on φ1, φ2, φ3
         2.0: ([-0.00566, -0.1414, -0.00098], [0.00113, 0.1414, 8.2e-5], [0.2830, 1.414, 0.1179]),
@@ -241,7 +241,7 @@ def test_q3_preset_attitude_follows_the_reduced_loop() -> None:
 
 
 def test_q3_attitude_levels_off_at_one_minus_the_norm_of_n() -> None:
-    """The README's numbers from the reduced loop: ‖n‖ → 0.989, so the angle tends to
+    """The numbers of docs/scenarios.md from the reduced loop: ‖n‖ → 0.989, so the angle tends to
     1 − ‖n‖ = 0.0109 rad, and at 160 s (the preset's end) it is 0.0153, still above."""
     model = q3_attitude_model()
     norm = np.linalg.norm(model(160.0))

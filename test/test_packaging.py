@@ -43,7 +43,7 @@ ROSDEP_KEYS = {
     "matplotlib": "python3-matplotlib",
     "rich": "python3-rich",
 }
-# Imports with no rosdep key: installed with pip on a ROS machine (README says so);
+# Imports with no rosdep key: installed with pip on a ROS machine (docs/limitations.md says so);
 # zstandard and lz4 (MCAP chunk compression) come with `pip install mcap`.
 PIP_ONLY = {"mcap", "zstandard", "lz4"}
 #: Imports of optional features, from pip, by the setup.py extra that installs them

@@ -1,7 +1,7 @@
 """``core.stability`` against the laws' closed forms and against the sampled loop itself.
 
 - The chain-rule Jacobian is the Jacobian of the very step ``run_discrete`` takes.
-- Its continuous-time poles are the rates the laws imply (README "What the laws imply").
+- Its continuous-time poles are the rates the laws imply (docs/scenarios.md, "What the laws imply").
 - At 0.8x the predicted largest stable dt the reference loop converges on each preset's
   segments (and attitude), at 1.25x it diverges, starting near the steady motion.
 - The predicted steady offsets and speeds, and the decay rates, are what the loop does.

@@ -270,7 +270,7 @@ def test_sweep_and_tune_connect_to_a_cluster_by_address(cluster, tmp_path, capsy
 
 def test_the_local_cluster_s_workers_keep_glibc_s_own_trim_threshold(monkeypatch):
     """The nanny's MALLOC_TRIM_THRESHOLD_=65536 doubled a run's page faults in a worker
-    (README "Scale"); the cluster sweep starts leaves it out. (A nanny started earlier in
+    (docs/sweeps.md, "Scale"); the cluster sweep starts leaves it out. (A nanny started earlier in
     this process leaves it in os.environ, where a later worker would inherit it.)"""
     from trajstab_ros.app import sweep
 

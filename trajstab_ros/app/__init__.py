@@ -14,7 +14,7 @@ nodes and bag; nothing below imports it).
 - ``plot``: the seed's figures; ``progress``, ``console``: status line and text tables
   (rich); ``errors``: exit codes;
 - ``processes``: DDS hygiene, ROS domains, node processes (shared with the bench and the
-  tests); ``docs``: the README's and docs/ARCHITECTURE.md's generated tables;
+  tests); ``docs``: the generated tables of docs/parameters.md and docs/ARCHITECTURE.md;
 - ``launch_plan``: what ``launch/sim.launch.py`` starts for its arguments (no launch, no
   rclpy: unit-tested without the ROS 2 tools).
 """

@@ -379,12 +379,12 @@ def _square(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return centre - side / 2.0, centre + side / 2.0
 
 
-# ---------------------------------------------------------------- README material
+# ---------------------------------------------------------------- docs/stability.md material
 
 
 def alternative_entries(setup: RunSetup, count: int = 8, outside: float = 0.5
                         ) -> list[tuple[str, np.ndarray, bool, bool]]:
-    """For the README's map: the robot's position at the last switch from ``count`` other
+    """For docs/stability.md's map: the robot's position at the last switch from ``count`` other
     starts (at rest, ``outside`` m outside the first path's circle, evenly round it; the
     first path must be a circle), each with whether the configured dt is stable there
     (``core.stability.segment_entries``) and whether the reference loop then diverged.
@@ -413,7 +413,7 @@ def alternative_entries(setup: RunSetup, count: int = 8, outside: float = 0.5
 
 
 def readme_table(names: Sequence[str] = ("q1", "q1_fast", "q2", "q3")) -> str:
-    """The README's table of the presets' on-path analysis at their configured dt."""
+    """docs/stability.md's table of the presets' on-path analysis at their configured dt."""
     from trajstab_ros.app.overrides import build_setup
 
     header = ["preset", "loop", "stable at the preset's rate", "spectral radius",
@@ -448,8 +448,8 @@ def readme_table(names: Sequence[str] = ("q1", "q1_fast", "q2", "q3")) -> str:
 
 
 def _main(argv: Sequence[str] | None = None) -> int:
-    """``python -m trajstab_ros.app.analyze --table``: the README table;
-    ``--figure PATH``: the README's Q1 map (with the switch points of other starts)."""
+    """``python -m trajstab_ros.app.analyze --table``: docs/stability.md's table;
+    ``--figure PATH``: docs/stability.md's Q1 map (with the switch points of other starts)."""
     import argparse
 
     from trajstab_ros.app.overrides import build_setup

@@ -1,10 +1,9 @@
-"""Reference tables for the docs, generated from the code: the parameter tables of the
-README (from ``core.schema``), the topic contract and the QoS roles of
+"""Reference tables for the docs, generated from the code: the parameter tables of
+docs/parameters.md (from ``core.schema``), the topic contract and the QoS roles of
 docs/ARCHITECTURE.md (from ``contract.topics`` and ``contract.qos``).
 
 ``python -m trajstab_ros.app.docs`` prints the parameter tables, ``--topics`` the topic
-table, ``--qos`` the QoS table; test_readme.py keeps the README and docs/ARCHITECTURE.md
-equal to them.
+table, ``--qos`` the QoS table; test_readme.py keeps the pages equal to them.
 """
 from __future__ import annotations
 

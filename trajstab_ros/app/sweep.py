@@ -181,11 +181,11 @@ def default_domains() -> tuple[int, int]:
     return first, min(20, 232 - first + 1)
 
 
-#: Dask settings of the workers of the LocalCluster ``dask_client`` starts (README "Sweeps
-#: and tuning" gives them for a ``--scheduler`` cluster). The nanny's default
+#: Dask settings of the workers of the LocalCluster ``dask_client`` starts (docs/sweeps.md
+#: gives them for a ``--scheduler`` cluster). The nanny's default
 #: MALLOC_TRIM_THRESHOLD_=65536 makes glibc hand freed memory back to the OS at once and
 #: fault it in again: a run in a worker took twice the page faults of a bare process and
-#: ~4 % more CPU (interleaved runs, README); unset, the worker's glibc keeps its default.
+#: ~4 % more CPU (interleaved runs, docs/sweeps.md); unset, the worker's glibc keeps its default.
 WORKER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 
 

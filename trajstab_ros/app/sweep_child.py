@@ -5,7 +5,7 @@ hands the run to a plain child process of that worker (spawned on the first run,
 the next ones) and waits for its row. The run's thread then has an interpreter of its own,
 not shared with the worker's event loop, heartbeats, profiler and their allocations: a
 run in a worker's own thread cost +12 % CPU and +20 % wall against the same run in a
-plain process (README "Sweeps and tuning" -> "Scale"); in the child it costs what bare does.
+plain process (docs/sweeps.md, "Scale"); in the child it costs what bare does.
 
 A child that dies (a crash, a kill) is the run's error row, and the next run gets a new
 child. The child exits when its worker closes their socket (atexit, or the worker's

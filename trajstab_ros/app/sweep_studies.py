@@ -1,8 +1,8 @@
-"""The seed's three studies with ``trajstab sweep`` / ``trajstab tune``, as in the README
+"""The seed's three studies with ``trajstab sweep`` / ``trajstab tune``, as in docs/sweeps.md
 ("Sweeps and tuning"): ``python -m trajstab_ros.app.sweep_studies q1|q3|q2mc|all
 [--out sweeps] [--figures docs/figures] [--workers N]``.
 
-Each study is the ``trajstab`` command the README shows (run here through ``cli.main``),
+Each study is the ``trajstab`` command docs/sweeps.md shows (run here through ``cli.main``),
 then one figure that sets the table beside what the laws imply:
 
 - ``q1``: ``sweep q1`` over ṡ_d = 0.5 … 5 (10 values, 90 s: φ1, φ2, 10 s of φ3, the speed

@@ -1,8 +1,8 @@
 """A recording's per-message path into a bag, as one unit that setup.py compiles with mypyc.
 
 Per message of a recorded lockstep step (eight of them), the interpreter's calls and
-attribute lookups, not the arithmetic, were most of what recording cost (README,
-Performance). So everything a message goes through once it is published or received is
+attribute lookups, not the arithmetic, were most of what recording cost
+(docs/performance.md). So everything a message goes through once it is published or received is
 here, in native classes that call each other directly when compiled (the same source runs
 interpreted otherwise, ``core.build``), with what is ROS-specific handed in as callables:
 
@@ -34,8 +34,8 @@ MESSAGE_OPCODE: Final = 0x05
 MESSAGE_FIELDS: Final = 2 + 4 + 8 + 8
 TIME_END: Final = 1 << 64
 #: ``PendingChunk.add`` reads the clock for ``due`` at every this many messages: a clock
-#: read cost a recorded lockstep step as much as the rest of its MCAP work (README,
-#: Performance), and a flush_period is then late by 16 messages at most.
+#: read cost a recorded lockstep step as much as the rest of its MCAP work
+#: (docs/performance.md), and a flush_period is then late by 16 messages at most.
 DUE_CHECK_EVERY: Final = 16
 
 

@@ -40,7 +40,7 @@ vectors are the tuples ``struct`` gives (the core's per-step values are float tu
 see ``core.vec3``), a check is one sum and a comparison (a float sum is finite only if every
 term is; ``core.validation`` looks closer only when it fails, for the message), outgoing
 tuples are encoded as they are. Against the ndarray round trip of before, this took the nodes'
-own work per Q2 step from ≈ 138 to ≈ 104 CPU µs (``bench.node_work``, README Performance).
+own work per Q2 step from ≈ 138 to ≈ 104 CPU µs (``bench.node_work``, docs/performance.md).
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
 setup.py compiles ``COMPILED`` (the per-step core and a recording's per-message path,
 ``bag.recording``) with mypyc from this same source when it can (one implementation; the
-compiled step is ~1.9x faster, README Performance) and, after a successful build, writes
+compiled step is ~1.9x faster, docs/performance.md) and, after a successful build, writes
 ``MANIFEST`` beside the core: the SHA-256 of each source it compiled. At the first import
 of ``trajstab_ros`` (whose ``__init__`` imports ``trajstab_ros.core``), ``select`` decides
 for all of them at once (compiled modules call each other directly in C, so a mix would
