@@ -1,5 +1,5 @@
 """The derived numbers of docs/scenarios.md ("What the laws imply", the tracking table's
-the Q3 force) against simulations of the presets.
+steady states, the Q3 force) against simulations of the presets.
 
 Every expected value is derived here from the seed's equations and gains, never read off a
 run; each tolerance says what it allows for. Long preset runs are replaced by the shortest
