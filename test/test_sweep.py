@@ -194,11 +194,11 @@ def test_a_diverged_run_is_a_row_with_its_reason_and_the_sweep_goes_on(tmp_path)
 def test_a_run_whose_commands_the_plant_rejects_is_not_ok():
     """q3's first torque is ≈ 10 N·m: with max_torque 1e-9 the plant rejects every torque
     (holding no valid one, it integrates zero), so the attitude never converges."""
-    from trajstab_ros.app import sweep
+    from trajstab_ros.app import sweep, sweep_run
 
     plan = sweep.plan("q3", ["plant.max_torque:=1e-9,1e4"], "reference", None, None,
                       duration=float(SHORT))
-    rejected, accepted = (sweep.execute(spec) for spec in plan.specs)
+    rejected, accepted = (sweep_run.execute(spec) for spec in plan.specs)
     assert rejected["status"] == "rejected"
     assert "rejected" in rejected["reason"] and "max_torque" in rejected["reason"]
     assert rejected["rejected_commands"] == rejected["curve.samples"]  # every sample's
@@ -394,7 +394,7 @@ def test_each_worker_runs_in_one_child_of_its_own_on_the_worker_s_domain(tmp_pat
 
 
 def test_a_run_whose_process_dies_is_an_error_row_and_the_next_run_a_new_child(tmp_path):
-    from trajstab_ros.app import sweep
+    from trajstab_ros.app import sweep, sweep_run
     from trajstab_ros.app.sweep_child import run_in_child
 
     spec = _one_spec(tmp_path)
@@ -403,28 +403,28 @@ def test_a_run_whose_process_dies_is_an_error_row_and_the_next_run_a_new_child(t
         crashed = client.submit(run_in_child, spec, _die, pure=False).result()
         after = client.submit(run_in_child, spec, pure=False).result()
         again = client.submit(run_in_child, spec, _child_facts, pure=False).result()
-    assert crashed["key"] == spec.key and crashed["status"] == sweep.ERROR
+    assert crashed["key"] == spec.key and crashed["status"] == sweep_run.ERROR
     assert crashed["reason"] == "the run's process was killed by SIGKILL"
-    assert after["status"] == sweep.OK and math.isfinite(after["curve.speed_error_mean"])
+    assert after["status"] == sweep_run.OK and math.isfinite(after["curve.speed_error_mean"])
     assert again["pid"] != before["pid"] and not _alive(before["pid"])
 
 
 def test_a_sweep_whose_run_process_dies_has_its_row_and_goes_on(tmp_path, monkeypatch):
     """Through ``sweep.sweep``: the dead child's run is an error row among the others."""
-    from trajstab_ros.app import sweep, sweep_child
+    from trajstab_ros.app import sweep, sweep_child, sweep_run
 
     plan = sweep.plan("q2", ["trajectory_manager.speed:=3,4,5"], "reference", None, None,
                       duration=0.3)
     doomed = plan.specs[1].key
 
-    def run_in_child(spec, target=sweep.execute):  # sent to the worker by value
+    def run_in_child(spec, target=sweep_run.execute):  # sent to the worker by value
         return sweep_child.run_in_child(spec, _die if spec.key == doomed else target)
 
     monkeypatch.setattr(sweep_child, "run_in_child", run_in_child)
     with sweep.dask_client(1, None) as client:
         frame, ran = sweep.sweep(plan, client, tmp_path)
     assert ran == 3
-    assert list(frame["status"]) == [sweep.OK, sweep.ERROR, sweep.OK]
+    assert list(frame["status"]) == [sweep_run.OK, sweep_run.ERROR, sweep_run.OK]
     assert frame["reason"].iloc[1] == "the run's process was killed by SIGKILL"
 
 

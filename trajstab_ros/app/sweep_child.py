@@ -29,7 +29,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from trajstab_ros.app.processes import DOMAIN_ID
-from trajstab_ros.app.sweep import ERROR, RunSpec, execute
+from trajstab_ros.app.sweep_run import ERROR, RunSpec, execute
 
 #: The worker's environment a run reads when it starts rclpy (the ROS domain the worker's
 #: ``RosDomainPlugin`` set, localhost discovery): sent with every run, so the child follows
@@ -134,7 +134,7 @@ atexit.register(_close_children)
 
 
 def run_in_child(spec: RunSpec, target: RunTarget = execute) -> dict[str, Any]:
-    """On a Dask worker: the run's row (``target``, default ``sweep.execute``) from a
+    """On a Dask worker: the run's row (``target``, default ``sweep_run.execute``) from a
     child of this process, started on the first call and kept for the next. A child that
     died is an error row and is not used again."""
     with _lock:

@@ -4,7 +4,7 @@ The same RUNS reference runs of Q2 (DURATION simulated s each; the start's x dra
 uniformly in [17, 19] m, seed 0, so that no two runs are equal), cut into ROUNDS chunks,
 three ways per chunk:
 
-1. bare: ``sweep.execute`` of each run of the chunk in turn, in a plain child process (one
+1. bare: ``sweep_run.execute`` of each run of the chunk in turn, in a plain child process (one
    thread, no Dask imported, started once);
 2. ``sweep.sweep`` of the chunk into a fresh directory on a LocalCluster of 1 worker, and
 3. of 2 workers (``sweep.dask_client``; both clusters started once, before the rounds):
@@ -44,16 +44,16 @@ def _load() -> str:
 
 def _bare_chunk(specs: list) -> tuple[float, list[dict]]:
     """In the bare child: each run in turn; (wall s, rows)."""
-    from trajstab_ros.app import sweep
+    from trajstab_ros.app import sweep_run
 
     started = time.perf_counter()
-    rows = [sweep.execute(spec) for spec in specs]
+    rows = [sweep_run.execute(spec) for spec in specs]
     return time.perf_counter() - started, rows
 
 
 def measure(runs: int, duration: float, workers: list[int], out: Path,
             rounds: int = 10) -> dict:
-    from trajstab_ros.app import sweep
+    from trajstab_ros.app import sweep, sweep_run
     from trajstab_ros.app.sweep_child import run_in_child
 
     plan = sweep.plan("q2", ["plant.initial_position[0]:=uniform(17,19)"], "reference",
@@ -104,7 +104,7 @@ def measure(runs: int, duration: float, workers: list[int], out: Path,
                         frame, _ = sweep.sweep(chunk_r, clients[mode], Path(scratch))
                         wall = time.perf_counter() - started
                     rows = frame.to_dict("records")
-                ok[mode] += sum(row["status"] == sweep.OK for row in rows)
+                ok[mode] += sum(row["status"] == sweep_run.OK for row in rows)
                 walls[mode].append(wall)
                 cpus[mode].append(sum(row["cpu_time"] for row in rows))
             print(f"  round {r + 1}/{rounds}: " + ", ".join(

@@ -1,5 +1,5 @@
 """``trajstab tune``: Optuna (TPE) over parameter ranges, trials run concurrently on the
-same Dask cluster as ``trajstab sweep``, each trial a full run (``sweep.execute``, in the
+same Dask cluster as ``trajstab sweep``, each trial a full run (``sweep_run.execute``, in the
 worker's child process: ``sweep_child.run_in_child``).
 
     trajstab tune q3 --param attitude_controller.k_w:=0.5:30 \\

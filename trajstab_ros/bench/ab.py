@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
                         help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     from trajstab_ros.app.processes import DomainError, pick_domain
-    from trajstab_ros.bench.harness import BENCH_DOMAINS
+    from trajstab_ros.bench.metrics import BENCH_DOMAINS
 
     try:
         domain_id = args.domain_id if args.domain_id is not None else pick_domain(BENCH_DOMAINS)

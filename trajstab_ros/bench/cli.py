@@ -11,8 +11,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from trajstab_ros.app.processes import DomainError, check_domain, pick_domain
-from trajstab_ros.bench.harness import BENCH_DOMAINS, BenchError
-from trajstab_ros.bench.metrics import CASES, EXECUTORS
+from trajstab_ros.bench.harness import BenchError
+from trajstab_ros.bench.metrics import BENCH_DOMAINS, CASES, EXECUTORS
 from trajstab_ros.bench.run import BenchOptions, run_benchmark
 from trajstab_ros.bench.table import format_table, unmet_goals
 

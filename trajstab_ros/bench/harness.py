@@ -10,12 +10,9 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from trajstab_ros.app.processes import DomainRange, keep_discovery_local
+from trajstab_ros.app.processes import keep_discovery_local
 from trajstab_ros.bench.metrics import EVENTS, SCENARIO
 
-#: Where the benchmark takes its first ROS domain when neither --domain-id nor
-#: $ROS_DOMAIN_ID is given (it uses that one and the next two).
-BENCH_DOMAINS = DomainRange(201, 30)
 CROSS_TALK_HINT = ("; is another ROS graph on this domain? (set ROS_DOMAIN_ID or "
                    "--domain-id to a free one)")
 

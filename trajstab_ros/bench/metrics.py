@@ -7,7 +7,12 @@ import statistics
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from trajstab_ros.app.processes import DomainRange
+
 SCENARIO = "q2"
+#: Where the benchmark takes its first ROS domain when neither --domain-id nor
+#: $ROS_DOMAIN_ID is given (it uses that one and the next two).
+BENCH_DOMAINS = DomainRange(201, 30)
 REALTIME_RATE = 500.0  # Hz
 EVENTS = "EventsExecutor"
 SINGLE_THREADED = "SingleThreadedExecutor"

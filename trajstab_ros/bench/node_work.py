@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         print("node_work: --steps and --rounds must be at least 1", file=sys.stderr)
         return 2
     from trajstab_ros.app.processes import DomainError, pick_domain
-    from trajstab_ros.bench.harness import BENCH_DOMAINS
+    from trajstab_ros.bench.metrics import BENCH_DOMAINS
     from trajstab_ros.core import scenarios
 
     try:

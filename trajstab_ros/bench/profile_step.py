@@ -187,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         print(report(read_raw(args.analyse)))
         return 0
     if args.domain_id is None:
-        from trajstab_ros.bench.harness import BENCH_DOMAINS
+        from trajstab_ros.bench.metrics import BENCH_DOMAINS
 
         try:
             args.domain_id = pick_domain(BENCH_DOMAINS)

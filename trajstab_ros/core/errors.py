@@ -3,12 +3,9 @@ only a few built-in exceptions (not RuntimeError), so they live in this module, 
 interpreted (setup.py's COMPILED list does not name it)."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any
 
 from trajstab_ros.core.validation import Divergence, divergence_message
-
-if TYPE_CHECKING:
-    from trajstab_ros.core.reference import Run
 
 
 class LoopDiverged(RuntimeError):
@@ -17,7 +14,8 @@ class LoopDiverged(RuntimeError):
     which quantity left which limit. Raised by ``reference.run_discrete`` (and importable
     from there)."""
 
-    def __init__(self, t: float, run: Run, divergence: Divergence) -> None:
+    # ``run`` is a ``core.reference.Run``, not imported here: reference imports this module.
+    def __init__(self, t: float, run: Any, divergence: Divergence) -> None:
         super().__init__(divergence_message(t, divergence))
         self.t = t
         self.run = run
