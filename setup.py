@@ -95,6 +95,17 @@ CONSOLE_SCRIPTS = [
     "live_view = trajstab_ros.nodes.runner:live_view",
     "trajstab = trajstab_ros.app.cli:main",
 ]
+#: The ``trajstab`` subcommands (``trajstab_ros.app.command``): name = module:Command.
+COMMANDS = [
+    "run = trajstab_ros.app.cli:RUN",
+    "analyze = trajstab_ros.app.cli:ANALYZE",
+    "report = trajstab_ros.app.cli:REPORT",
+    "plot = trajstab_ros.app.cli:PLOT",
+    "compare = trajstab_ros.app.cli:COMPARE",
+    "sweep = trajstab_ros.app.sweep:COMMAND",
+    "tune = trajstab_ros.app.tune:COMMAND",
+    "bench = trajstab_ros.bench.cli:COMMAND",
+]
 
 setup(
     name=PACKAGE,
@@ -160,7 +171,7 @@ setup(
     maintainer_email="trajstab@example.com",
     description="Stabilisation of motion on implicitly defined paths, as ROS 2 nodes.",
     license="Apache-2.0",
-    entry_points={"console_scripts": CONSOLE_SCRIPTS},
+    entry_points={"console_scripts": CONSOLE_SCRIPTS, "trajstab.commands": COMMANDS},
     ext_modules=compiled_extensions(),
     cmdclass={"build_ext": BuildExtWithManifest},
 )

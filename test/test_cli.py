@@ -8,6 +8,7 @@ one-line errors are checked in subprocesses of the installed console script.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import signal
@@ -383,25 +384,65 @@ def test_overrides_reach_every_node_that_declares_them():
     assert parameters["plant"]["initial_position"] == [1, 2, 3]
 
 
-def test_bench_hook_calls_the_benchmark_main(monkeypatch, capsys):
-    import types
-
-    calls = []
-    module = types.ModuleType("trajstab_ros.bench")
-    module.main = lambda args: calls.append(args) or 0
-    monkeypatch.setitem(sys.modules, "trajstab_ros.bench", module)
-    assert _main(["bench", "--quick", "-n", "3"]) == 0
-    assert calls == [["--quick", "-n", "3"]]
-
-    monkeypatch.setitem(sys.modules, "trajstab_ros.bench", None)  # not installed
-    assert _main(["bench"]) == cli.EXIT_USAGE
-    assert "trajstab_ros.bench" in capsys.readouterr().err
+REGISTERED = ("analyze", "bench", "compare", "plot", "report", "run", "sweep", "tune")
 
 
-@pytest.mark.parametrize("command", [[], ["run"], ["report"], ["plot"]])
+def test_every_command_comes_from_the_one_registry() -> None:
+    """The parser's subcommands are exactly the ``trajstab.commands`` entry points, each a
+    Command of that name (setup.py lists them; app never imports bench for it)."""
+    from trajstab_ros.app.command import Command, commands
+
+    registered = commands()
+    assert [command.name for command in registered] == list(REGISTERED)
+    assert all(isinstance(command, Command) for command in registered)
+    subparsers = next(action for action in cli.build_parser()._actions
+                      if isinstance(action, argparse._SubParsersAction))
+    assert sorted(subparsers.choices) == list(REGISTERED)
+
+
+def test_a_registered_command_is_parsed_and_run(monkeypatch, capsys) -> None:
+    """A command added to the registry is all it takes: its arguments parsed, its run's
+    code returned, its CliError one line."""
+    from trajstab_ros.app import command as command_module
+    from trajstab_ros.app.errors import CliError
+
+    def run(args):
+        if args.fail:
+            raise CliError("it failed", cli.EXIT_RUNTIME)
+        print(f"ran with {args.value}")
+        return 0
+
+    extra = command_module.Command(
+        "extra", "a command of another package",
+        lambda parser: (parser.add_argument("value"),
+                        parser.add_argument("--fail", action="store_true")), run)
+    registered = command_module.commands()
+    monkeypatch.setattr(cli, "commands", lambda: [*registered, extra])
+    assert _main(["extra", "42"]) == 0
+    assert capsys.readouterr().out == "ran with 42\n"
+    assert _main(["extra", "1", "--fail"]) == cli.EXIT_RUNTIME
+    assert capsys.readouterr().err == "trajstab extra: error: it failed\n"
+
+
+def test_bench_is_the_benchmark_command(monkeypatch, tmp_path) -> None:
+    """``trajstab bench`` runs ``bench.cli.run`` with the benchmark's own options."""
+    seen = []
+
+    def fake(options):
+        seen.append(options)
+        raise SystemExit(0)
+
+    monkeypatch.setattr("trajstab_ros.bench.cli.run_benchmark", fake)
+    with pytest.raises(SystemExit):
+        _main(["bench", "--quick", "--repeats", "3", "--cases", "monolithic",
+               "--out", str(tmp_path / "b.json")])
+    assert seen[0].quick and seen[0].repeats == 3 and seen[0].cases == ("monolithic",)
+
+
+@pytest.mark.parametrize("command", [[], *([name] for name in REGISTERED)])
 def test_help_on_every_command(command, capsys):
     assert _main([*command, "--help"]) == 0
-    assert "usage: trajstab" in capsys.readouterr().out
+    assert capsys.readouterr().out.startswith(" ".join(["usage: trajstab", *command]))
 
 
 # ---------------------------------------------------------------- bad input (subprocess)

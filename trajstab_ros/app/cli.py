@@ -10,6 +10,9 @@
     trajstab compare runs/q2/bag runs/q2_ks20/bag [--out DIR] [--json]
                                            # two runs side by side, figures overlaid
     trajstab bench                         # the benchmark (trajstab_ros.bench)
+
+Every subcommand is a ``Command`` registered in setup.py's ``trajstab.commands`` entry
+points (``app.command``); this module declares run, analyze, report, plot and compare.
     trajstab sweep q1 -p trajectory_manager.speed:=1,2,5   # many runs on Dask (app.sweep)
     trajstab tune q3 --param attitude_controller.k_w:=0.5:20 --objective curve.attitude_error_final
                                            # Optuna TPE on Dask -> a params file (app.tune)
@@ -44,6 +47,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
+from trajstab_ros.app.command import Command, commands
 from trajstab_ros.app.errors import (
     EXIT_INTERRUPTED,
     EXIT_OK,
@@ -272,45 +276,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def cmd_bench(bench_args: Sequence[str]) -> int:
-    """``trajstab bench ARGS``: ``trajstab_ros.bench.main(ARGS)`` (the benchmark owns its
-    options, --help included)."""
-    import importlib
-
-    try:
-        # import_module looks in sys.modules first (`import a.b as c` takes the package
-        # attribute instead, which a test's stand-in module would not replace)
-        bench = importlib.import_module("trajstab_ros.bench")
-    except ModuleNotFoundError as error:
-        if error.name not in ("trajstab_ros.bench",):
-            raise
-        raise CliError("the benchmark is not installed (no module trajstab_ros.bench)",
-                       EXIT_USAGE) from None
-    return int(bench.main(list(bench_args)) or 0)
-
-
 # ---------------------------------------------------------------- parser and main
 
-def build_parser() -> argparse.ArgumentParser:
+def add_run_arguments(run: argparse.ArgumentParser) -> None:
     from trajstab_ros.app.engines import ENGINES
-    from trajstab_ros.app.overrides import add_scenario_argument
     from trajstab_ros.core.scenarios import SCENARIOS
 
-    parser = _Parser(prog=PROGRAM, description=(
-        "Run the seed's trajectory-stabilisation scenarios through the ROS 2 graph, record "
-        "them as rosbag2 MCAP bags, report how well they tracked and draw the figures."),
-        epilog="Exit codes: 0 ok, 1 runtime failure, 2 usage error, 130 interrupted, "
-               "143 terminated.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    sub.required = True
-
-    run = sub.add_parser("run", help="run a scenario, record it, report and plot it",
-                         description=(
-        "Run SCENARIO (a preset or a ROS parameter file) in lockstep and write into DIR: "
-        "the bag (DIR/bag), the figures (DIR/*.png) and DIR/summary.json."),
-        epilog="Examples: trajstab run q2 --out runs/q2 | trajstab run q1 --duration 100 "
-               "-p speed:=5 | trajstab run q3 --engine reference -p attitude_controller."
-               "k_w:=5")
     run.add_argument("scenario", metavar="SCENARIO", nargs="?",
                      help=f"one of {', '.join(SCENARIOS)} or a parameter file (.yaml); "
                           "not with --from")
@@ -340,17 +311,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="serve every topic over the Foxglove WebSocket protocol on "
                           "localhost:PORT while it runs (default 8765; 0 = any free port; "
                           "engine ros)")
-    run.set_defaults(func=cmd_run)
 
-    analyze = sub.add_parser(
-        "analyze", help="predict stability, rates and steady state of the sampled loop",
-        description=(
-            "Linearise the sampled closed loop (one lockstep step at the configured dt) "
-            "about the steady motion on each segment's path: eigenvalues, spectral radius, "
-            "the largest stable dt, the predicted steady offset, speed and settle time; "
-            "and whether the start and every switch lie inside the stable region."),
-        epilog="Examples: trajstab analyze q1 | trajstab analyze q1 -p plant.dt:=0.002 | "
-               "trajstab analyze q2 --json --out runs/q2_analysis")
+
+def add_analyze_arguments(analyze: argparse.ArgumentParser) -> None:
+    from trajstab_ros.app.overrides import add_scenario_argument
+
     add_scenario_argument(analyze)
     analyze.add_argument("--params", metavar="FILE",
                          help="a ROS parameter file merged over the scenario")
@@ -359,58 +324,84 @@ def build_parser() -> argparse.ArgumentParser:
                          help="override a parameter (repeatable), as for `trajstab run`")
     analyze.add_argument("--json", action="store_true", help="print JSON instead of the report")
     analyze.add_argument("--out", metavar="DIR",
-                         help=f"also write DIR/{'stability.json'} and DIR/stability_map.png")
-    analyze.set_defaults(func=cmd_analyze)
+                         help="also write DIR/stability.json and DIR/stability_map.png")
 
-    report = sub.add_parser("report", help="tracking metrics of a bag",
-                            description="Per-segment tracking metrics of a bag with our "
-                                        "topics (plant/pose, plant/twist, trajectory/error).")
+
+def add_report_arguments(report: argparse.ArgumentParser) -> None:
     report.add_argument("bag", metavar="BAG", help="rosbag2 directory or .mcap file")
     report.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    report.set_defaults(func=cmd_report)
 
-    plot = sub.add_parser("plot", help="figures from a bag",
-                          description="Draw the seed's figures from a bag; reference curves "
-                                      "come from trajectory/markers when present.")
+
+def add_plot_arguments(plot: argparse.ArgumentParser) -> None:
     plot.add_argument("bag", metavar="BAG", help="rosbag2 directory or .mcap file")
     plot.add_argument("--out", metavar="DIR",
                       help="directory for the PNGs (default: the directory holding BAG)")
-    plot.set_defaults(func=cmd_plot)
 
-    compare = sub.add_parser(
-        "compare", help="two runs side by side: metrics, parameters, topics, figures",
-        description="Compare two bags: per-segment metrics of both with B − A, the "
-                    "parameters that differ (from the run records), the largest "
-                    "difference per chain topic at common stamps, and the seed's figures "
-                    "with both runs overlaid.")
+
+def add_compare_arguments(compare: argparse.ArgumentParser) -> None:
     compare.add_argument("bag_a", metavar="BAG_A", help="rosbag2 directory or .mcap file")
     compare.add_argument("bag_b", metavar="BAG_B", help="rosbag2 directory or .mcap file")
     compare.add_argument("--out", metavar="DIR", help="directory for the overlaid figures "
                          "(default runs/compare_A_vs_B)")
     compare.add_argument("--json", action="store_true", help="print JSON instead of tables")
-    compare.set_defaults(func=cmd_compare)
 
-    from trajstab_ros.app import sweep, tune
 
-    sweep.add_parser(sub)
-    tune.add_parser(sub)
+RUN = Command(
+    "run", "run a scenario, record it, report and plot it", add_run_arguments, cmd_run,
+    description="Run SCENARIO (a preset or a ROS parameter file) in lockstep and write into "
+                "DIR: the bag (DIR/bag), the figures (DIR/*.png) and DIR/summary.json.",
+    epilog="Examples: trajstab run q2 --out runs/q2 | trajstab run q1 --duration 100 "
+           "-p speed:=5 | trajstab run q3 --engine reference -p attitude_controller.k_w:=5")
+ANALYZE = Command(
+    "analyze", "predict stability, rates and steady state of the sampled loop",
+    add_analyze_arguments, cmd_analyze,
+    description="Linearise the sampled closed loop (one lockstep step at the configured dt) "
+                "about the steady motion on each segment's path: eigenvalues, spectral "
+                "radius, the largest stable dt, the predicted steady offset, speed and settle "
+                "time; and whether the start and every switch lie inside the stable region.",
+    epilog="Examples: trajstab analyze q1 | trajstab analyze q1 -p plant.dt:=0.002 | "
+           "trajstab analyze q2 --json --out runs/q2_analysis")
+REPORT = Command(
+    "report", "tracking metrics of a bag", add_report_arguments, cmd_report,
+    description="Per-segment tracking metrics of a bag with our topics (plant/pose, "
+                "plant/twist, trajectory/error).")
+PLOT = Command(
+    "plot", "figures from a bag", add_plot_arguments, cmd_plot,
+    description="Draw the seed's figures from a bag; reference curves come from "
+                "trajectory/markers when present.")
+COMPARE = Command(
+    "compare", "two runs side by side: metrics, parameters, topics, figures",
+    add_compare_arguments, cmd_compare,
+    description="Compare two bags: per-segment metrics of both with B − A, the parameters "
+                "that differ (from the run records), the largest difference per chain "
+                "topic at common stamps, and the seed's figures with both runs overlaid.")
 
-    # Listed for the overview only: main() hands everything after 'bench' to the benchmark.
-    sub.add_parser("bench", help="benchmarks (trajstab_ros.bench; its own --help)",
-                   add_help=False)
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``trajstab`` parser: one subparser per registered command (``app.command``)."""
+    parser = _Parser(prog=PROGRAM, description=(
+        "Run the seed's trajectory-stabilisation scenarios through the ROS 2 graph, record "
+        "them as rosbag2 MCAP bags, report how well they tracked and draw the figures."),
+        epilog="Exit codes: 0 ok, 1 runtime failure, 2 usage error, 130 interrupted, "
+               "143 terminated.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for command in commands():
+        subparser = sub.add_parser(command.name, help=command.help,
+                                   description=command.description or None,
+                                   epilog=command.epilog or None)
+        command.add_arguments(subparser)
+        subparser.set_defaults(func=command.run)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``trajstab`` console script; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["bench"]:
-        args = argparse.Namespace(command="bench", func=lambda _: cmd_bench(argv[1:]))
-    else:
-        try:
-            args = build_parser().parse_args(argv)
-        except SystemExit as exit_:
-            return int(exit_.code or 0)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exit_:
+        return int(exit_.code or 0)
     try:
         return args.func(args)
     except CliError as error:

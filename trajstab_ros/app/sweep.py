@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from trajstab_ros.app.command import Command
 from trajstab_ros.app.errors import EXIT_USAGE, CliError
 from trajstab_ros.app.overrides import (
     add_scenario_argument,
@@ -537,19 +538,8 @@ def add_run_options(parser, engine_default: str = "reference") -> None:
                         help="a ROS parameter file merged over the scenario")
 
 
-def add_parser(sub) -> None:
-    """The ``sweep`` subcommand on ``cli``'s subparsers."""
-    parser = sub.add_parser(
-        "sweep", help="many runs over a grid or random design of parameters (Dask)",
-        description=(
-            "Run SCENARIO once per point of the design given by the -p SPECs (their "
-            "product; uniform() axes drawn --samples times), on a Dask cluster, into "
-            "DIR/sweep.parquet (a row per run: swept values, per-segment metrics, status, "
-            "wall time, key) and DIR/figures/*.png. Re-running into DIR skips the runs "
-            "already done."),
-        epilog="SPEC: 1,2,5 | linspace(a,b,n) | logspace(a,b,n) | uniform(a,b). Example: "
-               "trajstab sweep q1 -p trajectory_manager.speed:=linspace(0.5,5,10) "
-               "--duration 100")
+def add_arguments(parser) -> None:
+    """The ``sweep`` subcommand's arguments."""
     add_scenario_argument(parser)
     parser.add_argument("-p", dest="parameter", action="append", metavar="NODE.NAME:=SPEC",
                         help="a swept parameter (repeatable; NODE.NAME[i] for an element "
@@ -564,4 +554,16 @@ def add_parser(sub) -> None:
                         help="keep each run's bag in DIR/bags/KEY/bag")
     add_run_options(parser)
     add_cluster_options(parser)
-    parser.set_defaults(func=cmd_sweep)
+
+
+COMMAND = Command(
+    "sweep", "many runs over a grid or random design of parameters (Dask)", add_arguments,
+    cmd_sweep,
+    description=(
+        "Run SCENARIO once per point of the design given by the -p SPECs (their product; "
+        "uniform() axes drawn --samples times), on a Dask cluster, into DIR/sweep.parquet "
+        "(a row per run: swept values, per-segment metrics, status, wall time, key) and "
+        "DIR/figures/*.png. Re-running into DIR skips the runs already done."),
+    epilog="SPEC: 1,2,5 | linspace(a,b,n) | logspace(a,b,n) | uniform(a,b). Example: "
+           "trajstab sweep q1 -p trajectory_manager.speed:=linspace(0.5,5,10) --duration 100")
+

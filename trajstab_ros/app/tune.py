@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from trajstab_ros.app import sweep as sweep_
+from trajstab_ros.app.command import Command
 from trajstab_ros.app.errors import EXIT_USAGE, CliError
 from trajstab_ros.app.overrides import RunSetup, add_scenario_argument, build_setup
 from trajstab_ros.app.sweep_spec import Bound, format_value, parse_bound
@@ -435,18 +436,8 @@ def cmd_tune(args) -> int:
     return 0
 
 
-def add_parser(sub) -> None:
-    """The ``tune`` subcommand on ``cli``'s subparsers."""
-    parser = sub.add_parser(
-        "tune", help="tune parameters with Optuna (TPE), trials on Dask",
-        description=(
-            "Search the --param ranges for the runs of SCENARIO that minimise (or maximise) "
-            "--objective, a metric <segment>.<metric> of the run (e.g. "
-            "curve.attitude_error_final), with Optuna's TPE sampler; trials run at once on "
-            "a Dask cluster. Writes DIR/best.yaml (runs with trajstab run), "
-            "DIR/study.parquet, DIR/objective.png and DIR/importance.png."),
-        epilog="Example: trajstab tune q3 --param attitude_controller.k_w:=0.5:30 --param "
-               "attitude_controller.k_omega:=1:100:log --objective curve.attitude_error_final")
+def add_arguments(parser) -> None:
+    """The ``tune`` subcommand's arguments."""
     add_scenario_argument(parser)
     parser.add_argument("--param", action="append", metavar="NODE.NAME:=LOW:HIGH[:log]",
                         help="a tuned parameter and its range (repeatable)")
@@ -468,4 +459,16 @@ def add_parser(sub) -> None:
     parser.add_argument("--csv", action="store_true", help="the study table as CSV")
     sweep_.add_run_options(parser)
     sweep_.add_cluster_options(parser)
-    parser.set_defaults(func=cmd_tune)
+
+
+COMMAND = Command(
+    "tune", "tune parameters with Optuna (TPE), trials on Dask", add_arguments, cmd_tune,
+    description=(
+        "Search the --param ranges for the runs of SCENARIO that minimise (or maximise) "
+        "--objective, a metric <segment>.<metric> of the run (e.g. "
+        "curve.attitude_error_final), with Optuna's TPE sampler; trials run at once on a "
+        "Dask cluster. Writes DIR/best.yaml (runs with trajstab run), DIR/study.parquet, "
+        "DIR/objective.png and DIR/importance.png."),
+    epilog="Example: trajstab tune q3 --param attitude_controller.k_w:=0.5:30 --param "
+           "attitude_controller.k_omega:=1:100:log --objective curve.attitude_error_final")
+

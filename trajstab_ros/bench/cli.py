@@ -10,20 +10,21 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from trajstab_ros.app.command import Command
 from trajstab_ros.app.processes import DomainError, check_domain, pick_domain
 from trajstab_ros.bench.harness import BenchError
 from trajstab_ros.bench.metrics import BENCH_DOMAINS, CASES, EXECUTORS
 from trajstab_ros.bench.run import BenchOptions, run_benchmark
 from trajstab_ros.bench.table import format_table, unmet_goals
 
+DESCRIPTION = ("Benchmarks of the trajstab_ros graph: monolithic loop, middleware floor, "
+               "in-process and multi-process lockstep, recording, realtime latency, bag "
+               "writing. Prints a table of medians, writes JSON.")
+EPILOG = f"cases: {', '.join(CASES)}; executors: {', '.join(EXECUTORS)}"
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="trajstab bench",
-        description="Benchmarks of the trajstab_ros graph (issue 7): monolithic loop, "
-                    "middleware floor, in-process and multi-process lockstep, recording, "
-                    "realtime latency, bag writing. Prints a table of medians, writes JSON.",
-        epilog=f"cases: {', '.join(CASES)}; executors: {', '.join(EXECUTORS)}")
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The benchmark's options (``trajstab bench`` and ``python -m trajstab_ros.bench``)."""
     parser.add_argument("--repeats", type=_positive_int, default=None,
                         help="rounds; every case runs once per round (default 5, --quick 1)")
     parser.add_argument("--quick", action="store_true",
@@ -40,7 +41,6 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS domain of the in-process cases (default $ROS_DOMAIN_ID or "
                              "one of 201..230); multi-process cases use the next two")
-    return parser
 
 
 def _positive_int(text: str) -> int:
@@ -65,9 +65,15 @@ def _choices(known: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``trajstab bench`` and ``python -m trajstab_ros.bench``."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = _parser().parse_args(argv)
+    """``python -m trajstab_ros.bench``: the options of ``trajstab bench``, then ``run``."""
+    parser = argparse.ArgumentParser(prog="trajstab bench", description=DESCRIPTION,
+                                     epilog=EPILOG)
+    add_arguments(parser)
+    return run(parser.parse_args(list(sys.argv[1:] if argv is None else argv)))
+
+
+def run(args: argparse.Namespace) -> int:
+    """The benchmark for parsed options; the exit code."""
     repeats = args.repeats if args.repeats is not None else (1 if args.quick else 5)
     try:
         try:
@@ -110,3 +116,7 @@ def _check_writable(path: Path) -> None:
     if path.is_dir() or not os.access(path.parent, os.W_OK) or \
             (path.exists() and not os.access(path, os.W_OK)):
         raise BenchError(f"cannot write {path}: not a writable file")
+
+
+COMMAND = Command("bench", "benchmarks of the graph: rates and the ratios with goals",
+                  add_arguments, run, description=DESCRIPTION, epilog=EPILOG)
