@@ -8,7 +8,7 @@ Stamps are integer nanoseconds everywhere (t_k = k·dt_ns), so the graph and the
 loop see identical times. Incoming vectors are checked with ``core.validation`` (the checks
 the reference loop uses too): a NaN, an inf or a non-unit quaternion raises
 ``InvalidMessage`` naming the message field, so it never reaches a law. Outgoing vectors
-are checked too (``require_finite``): no NaN leaves a node.
+are checked too (``require_finite``), as the nodes' encoders check theirs.
 """
 from __future__ import annotations
 

@@ -8,6 +8,7 @@ import messages as conversions
 import numpy as np
 import pytest
 
+from trajstab_ros.contract import codec
 from trajstab_ros.core import schema
 from trajstab_ros.core.curves import sample_path
 from trajstab_ros.core.guidance import MotionSetpoint
@@ -103,8 +104,8 @@ def test_setpoint_messages_carry_the_stamp_and_refuse_nan() -> None:
     bad = MotionSetpoint(np.array([1.0, math.inf, 0.0]), np.zeros(3), 0.0, 0.0, 0.0)
     with pytest.raises(conversions.InvalidMessage, match="velocity setpoint"):
         conversions.setpoint_to_msgs(bad, 0, "world")
-    with pytest.raises(conversions.InvalidMessage, match="torque"):
-        conversions.torque_to_msg(np.array([math.nan, 0.0, 0.0]), 0, "body")
+    with pytest.raises(codec.InvalidMessage, match="torque is not finite"):
+        codec.torque_to_cdr(np.array([math.nan, 0.0, 0.0]), 0, "body")
 
 
 # --------------------------------------------------------------------------- markers

@@ -23,6 +23,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from messages import InvalidMessage  # noqa: E402
 
+from trajstab_ros.contract import codec
 from trajstab_ros.core import attitude, guidance, plant, validation
 from trajstab_ros.core.guidance import (
     SETPOINT_ACCEL_LIMIT,
@@ -113,10 +114,11 @@ def test_vectors_round_trip_exactly(values):
 def test_non_finite_vectors_are_refused_both_ways(values):
     with pytest.raises(InvalidMessage, match="not finite"):
         conversions.vector3_to_array(conversions.array_to_vector3(values), "twist.linear")
-    with pytest.raises(InvalidMessage):
-        conversions.force_to_msg(values, 0, "world")
-    with pytest.raises(InvalidMessage):
-        conversions.torque_to_msg(values, 0, "body")
+    # the encoders the controllers publish with
+    with pytest.raises(InvalidMessage, match="force is not finite"):
+        codec.force_to_cdr(values, 0, "world")
+    with pytest.raises(InvalidMessage, match="torque is not finite"):
+        codec.torque_to_cdr(values, 0, "body")
 
 
 @FAST

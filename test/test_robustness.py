@@ -25,7 +25,7 @@ from geometry_msgs.msg import (
     Vector3Stamped,
     WrenchStamped,
 )
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -33,7 +33,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 
-from trajstab_ros.contract import codec, qos
+from trajstab_ros.contract import codec, qos, topics
 from trajstab_ros.core import attitude, scenarios
 from trajstab_ros.core import plant as rigid_body
 from trajstab_ros.core.config import ConfigError, loop_config_from_parameters
@@ -551,6 +551,44 @@ def test_bad_attitude_setpoint_is_ignored(spinner) -> None:
     assert listener.non_finite(lambda topic, stamp: topic == "attitude/setpoint") == []
 
 
+def test_a_force_that_overflows_is_reported_and_not_published(spinner) -> None:
+    """Finite inputs whose force overflows (m·a_ff with a_ff = 1.7e308 m/s² is inf): an
+    invalid_force ERROR and nothing on control/force for that stamp; the next stamp, with
+    a finite force, is answered (so the first answer, had it gone out, would be there:
+    one reliable writer delivers in order)."""
+    listener = spinner.add(Listener(spinner.context))
+    source = spinner.add(Node("overflow_source", context=spinner.context))
+    inputs = {topic: source.create_publisher(CHAIN[topic], topic, qos.CHAIN_PUBLISHER)
+              for topic in ("plant/twist", "trajectory/velocity_setpoint",
+                            "trajectory/accel_setpoint")}
+    controller = spinner.add(TranslationalControllerNode(
+        context=spinner.context, parameter_overrides=to_ros_parameters(
+            scenario_parameters("q2")["translational_controller"])))
+    assert spinner.spin_until(lambda: all(p.get_subscription_count() >= 1
+                                          for p in inputs.values())
+                              and controller.count_subscribers("control/force") >= 1)
+    mass = scenario_parameters("q2")["translational_controller"]["mass"]
+    huge = 1.7e308
+    assert math.isfinite(huge) and not math.isfinite(mass * huge)  # the premise
+    bad_ns, good_ns = 3 * DT_NS, 4 * DT_NS
+    for t_ns, accel in ((bad_ns, huge), (good_ns, 1.0)):
+        for topic, publisher in inputs.items():
+            msg = CHAIN[topic]()
+            msg.header.stamp = conversions.ns_to_stamp(t_ns)
+            msg.header.frame_id = "world"
+            if topic == "trajectory/accel_setpoint":
+                msg.accel.linear.x = accel
+            publisher.publish(msg)
+    assert spinner.spin_until(lambda: listener.stamps["control/force"] == [good_ns]
+                              and listener.reports("translational_controller: invalid_force")
+                              ), (listener.stamps["control/force"], controller.answered)
+    (fault,) = listener.reports("translational_controller: invalid_force")
+    assert fault.level == ERROR and fault.stamp_ns == bad_ns
+    assert "not published: force is not finite" in fault.message, fault.message
+    np.testing.assert_array_equal(listener.values("control/force")[0, :3], [mass, 0.0, 0.0])
+    assert listener.non_finite() == []
+
+
 # --------------------------------------------------------------------------- geometry
 
 
@@ -737,15 +775,22 @@ def test_state_adapter_rejects_or_returns_finite_unit_states(position, quaternio
 
 @settings(max_examples=200, deadline=None)
 @given(values=st.lists(anything, min_size=3, max_size=3), t_ns=st.integers(0, 2**40))
-def test_command_adapters_never_publish_a_non_finite_value(values, t_ns) -> None:
-    array = np.array(values)
-    for to_msg in (conversions.force_to_msg, conversions.torque_to_msg):
+@example(values=[1.0, math.nan, 0.0], t_ns=0)
+@example(values=[math.inf, -math.inf, 0.0], t_ns=1)  # their sum is NaN
+@example(values=[0.0, 0.0, -math.inf], t_ns=2)
+@example(values=[1e308, 1e308, 0.0], t_ns=3)  # finite, though their sum overflows
+def test_command_encoders_never_publish_a_non_finite_value(values, t_ns) -> None:
+    """The controllers' own encoders (codec.force_to_cdr / torque_to_cdr): a NaN or inf
+    anywhere raises InvalidMessage; anything else goes out unchanged, with its stamp."""
+    for encode, topic, ours, zero in ((codec.force_to_cdr, topics.FORCE, 0, 3),
+                                      (codec.torque_to_cdr, topics.TORQUE, 3, 0)):
         try:
-            msg = to_msg(array, t_ns, "world")
-        except conversions.InvalidMessage:
-            assert not np.all(np.isfinite(array))
+            data = encode(np.array(values), t_ns, "world")
+        except codec.InvalidMessage as refused:
+            assert not all(map(math.isfinite, values)), refused
             continue
-        assert conversions.stamp_to_ns(msg.header.stamp) == t_ns
-        out = np.concatenate([conversions.force_values(msg), conversions.torque_values(msg)])
-        assert np.all(np.isfinite(out))
-        np.testing.assert_array_equal(out[:3] + out[3:], array)
+        assert all(map(math.isfinite, values)), f"{encode.__name__} sent {values}"
+        sent = codec.decode(topic, data)
+        assert sent.stamp_ns == t_ns
+        assert sent.values[ours:ours + 3] == tuple(values)
+        assert sent.values[zero:zero + 3] == (0.0, 0.0, 0.0)

@@ -400,7 +400,9 @@ def require_finite(values: np.ndarray | Sequence[float], what: str
                    ) -> np.ndarray | Sequence[float]:
     """``values`` unchanged if all finite; else InvalidMessage naming ``what``.
 
-    Nodes call this on every computed output before publishing (no NaN leaves a node)."""
+    For code that builds typed messages (the tests' helpers); the nodes' outputs are
+    checked where they are encoded (``force_to_cdr``, ``torque_to_cdr``,
+    ``setpoint_to_cdr``), so no NaN leaves a node."""
     if not _finite(values.ravel().tolist() if isinstance(values, np.ndarray) else values):
         raise InvalidMessage(f"{what} is not finite: {np.asarray(values).tolist()}")
     return values
