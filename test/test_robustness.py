@@ -10,7 +10,9 @@ throttle, not the machine's speed, decides what is published.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
+import time
 from collections.abc import Callable
 
 import messages as conversions
@@ -27,6 +29,7 @@ from geometry_msgs.msg import (
 )
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -41,6 +44,7 @@ from trajstab_ros.core.reference import LoopDiverged, run_discrete
 from trajstab_ros.core.vec3 import xyz, xyzw
 from trajstab_ros.nodes.diagnostics import DiagnosticsReporter
 from trajstab_ros.nodes.graph import Graph, build_graph, run_lockstep, to_ros_parameters
+from trajstab_ros.nodes.lockstep import OutputGate
 from trajstab_ros.nodes.plant import PlantNode
 from trajstab_ros.nodes.trajectory_manager import TrajectoryManagerNode
 from trajstab_ros.nodes.translational_controller import TranslationalControllerNode
@@ -386,7 +390,8 @@ def test_realtime_stale_commands_are_detected_by_their_stamps(spinner) -> None:
 def test_a_restarted_controller_holds_its_first_answer_until_its_subscribers_match(
         spinner) -> None:
     """wait_for_subscribers = 2 on control/force: with one subscription the answer is held
-    (not published into a graph that would miss it), with the second it goes out."""
+    (not published into a graph that would miss it) for longer than the gate's settle time,
+    with the second it goes out, once, to both."""
     listener = spinner.add(Listener(spinner.context))  # subscription 1 on control/force
     source = spinner.add(Node("state_source", context=spinner.context))
     inputs = {topic: source.create_publisher(message_type, topic, qos.CHAIN_PUBLISHER)
@@ -399,22 +404,35 @@ def test_a_restarted_controller_holds_its_first_answer_until_its_subscribers_mat
             "wait_for_subscribers": 2})))
     # Volatile chain: the inputs reach the controller only once its subscriptions matched.
     assert spinner.spin_until(lambda: all(p.get_subscription_count() >= 1
-                                          for p in inputs.values()), timeout=10.0)
+                                          for p in inputs.values())
+                              and controller.count_subscribers("control/force") == 1,
+                              timeout=10.0)
     t_ns = 7 * DT_NS
     for topic, publisher in inputs.items():
         msg = CHAIN[topic]()
         msg.header.stamp = conversions.ns_to_stamp(t_ns)
         publisher.publish(msg)
-    gate = controller._output_gate
-    assert spinner.spin_until(lambda: gate._held is not None, timeout=10.0)
-    assert controller.answered == 0 and listener.stamps["control/force"] == []
+    # Reliable: once acknowledged, every input is in the controller's readers, so the
+    # spinning below hands it the complete set at once.
+    for publisher in inputs.values():
+        assert publisher.wait_for_all_acked(Duration(seconds=10.0))
+    settle = inspect.signature(OutputGate).parameters["settle"].default  # the node's (wall s)
+    held_until = time.monotonic() + settle + 0.2
+    spinner.spin_until(lambda: listener.stamps["control/force"]
+                       or time.monotonic() > held_until, timeout=10.0)
+    assert listener.stamps["control/force"] == [] and controller.answered == 0, \
+        "answered with one of the two subscriptions"
 
     plant_side = spinner.add(Node("second_subscriber", context=spinner.context))
-    plant_side.create_subscription(WrenchStamped, "control/force", lambda msg: None,
-                                   qos.CHAIN_SUBSCRIPTION)
-    assert spinner.spin_until(lambda: listener.stamps["control/force"] == [t_ns],
+    second: list[int] = []
+    plant_side.create_subscription(
+        WrenchStamped, "control/force",
+        lambda msg: second.append(conversions.stamp_to_ns(msg.header.stamp)),
+        qos.CHAIN_SUBSCRIPTION)
+    assert spinner.spin_until(lambda: listener.stamps["control/force"] and second,
                               timeout=10.0)
-    assert controller.answered == 1
+    assert listener.stamps["control/force"] == [t_ns] == second
+    assert listener.resent["control/force"] == 0 and controller.answered == 1
 
 
 # --------------------------------------------------------------------------- divergence
