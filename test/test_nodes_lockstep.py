@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 
+from trajstab_ros.contract import codec, ports, topics
 from trajstab_ros.core import attitude, scenarios
 from trajstab_ros.core.config import loop_config_from_parameters
 from trajstab_ros.core.plant import make_state, rotate_inverse
@@ -201,14 +203,28 @@ def test_q1_seed_law_passes_both_switches_in_the_graph(spinner) -> None:
 
 
 def test_realtime_mode_steps_on_the_wall_timer_with_the_same_nodes(spinner) -> None:
-    parameters = scenario_parameters("q2", 0.2, plant={"mode": "realtime", "rate": 500.0})
+    """200 steps of 1 ms at rate 200 Hz: the states go out 1/rate wall s apart (the run
+    takes 1 s, within 10 %), stamped k·dt all the same."""
+    rate = 200.0
+    parameters = scenario_parameters("q2", 0.2, plant={"mode": "realtime", "rate": rate})
     graph = start_graph(spinner, parameters)
+    arrivals: dict[int, float] = {}  # pose stamp (ns) -> monotonic wall s it first arrived
+    clock = spinner.add(Node("wall_clock", context=spinner.context))
+    ports.subscription(clock, topics.PLANT_POSE, lambda data: arrivals.setdefault(
+        codec.decode_stamp(data), time.monotonic()))
     result = run_lockstep(graph, spinner.executor, timeout=30.0)
     data = result.data
     assert result.steps == 200
     # Stamps are still k·dt: realtime changes when the plant steps, not the time base.
     np.testing.assert_array_equal(data.pose_stamps, np.arange(201) * DT_NS)
     assert np.all(np.isfinite(data.position))
+    # The pace: from the first state this subscription saw to the last, one step per tick.
+    first, last = min(arrivals), max(arrivals)
+    assert last == 200 * DT_NS
+    steps = (last - first) // DT_NS
+    assert steps >= 150, sorted(arrivals)[:3]
+    wall = arrivals[last] - arrivals[first]
+    assert wall == pytest.approx(steps / rate, rel=0.10), (steps, wall)
     # The controllers answered (almost) every state; the plant measured their latency.
     assert len(data.force_stamps) >= 190 and len(data.torque_stamps) >= 190
     assert graph.plant.stats.latency_count > 0
