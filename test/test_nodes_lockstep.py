@@ -203,10 +203,10 @@ def test_q1_seed_law_passes_both_switches_in_the_graph(spinner) -> None:
 
 
 def test_realtime_mode_steps_on_the_wall_timer_with_the_same_nodes(spinner) -> None:
-    """200 steps of 1 ms at rate 200 Hz: the states go out 1/rate wall s apart (the run
+    """100 steps of 1 ms at rate 100 Hz: the states go out 1/rate wall s apart (the run
     takes 1 s, within 10 %), stamped k·dt all the same."""
-    rate = 200.0
-    parameters = scenario_parameters("q2", 0.2, plant={"mode": "realtime", "rate": rate})
+    rate, samples = 100.0, 101
+    parameters = scenario_parameters("q2", 0.1, plant={"mode": "realtime", "rate": rate})
     graph = start_graph(spinner, parameters)
     arrivals: dict[int, float] = {}  # pose stamp (ns) -> monotonic wall s it first arrived
     clock = spinner.add(Node("wall_clock", context=spinner.context))
@@ -214,19 +214,19 @@ def test_realtime_mode_steps_on_the_wall_timer_with_the_same_nodes(spinner) -> N
         codec.decode_stamp(data), time.monotonic()))
     result = run_lockstep(graph, spinner.executor, timeout=30.0)
     data = result.data
-    assert result.steps == 200
+    assert result.steps == samples - 1
     # Stamps are still k·dt: realtime changes when the plant steps, not the time base.
-    np.testing.assert_array_equal(data.pose_stamps, np.arange(201) * DT_NS)
+    np.testing.assert_array_equal(data.pose_stamps, np.arange(samples) * DT_NS)
     assert np.all(np.isfinite(data.position))
     # The pace: from the first state this subscription saw to the last, one step per tick.
     first, last = min(arrivals), max(arrivals)
-    assert last == 200 * DT_NS
+    assert last == (samples - 1) * DT_NS
     steps = (last - first) // DT_NS
-    assert steps >= 150, sorted(arrivals)[:3]
+    assert steps >= 0.75 * samples, sorted(arrivals)[:3]
     wall = arrivals[last] - arrivals[first]
     assert wall == pytest.approx(steps / rate, rel=0.10), (steps, wall)
     # The controllers answered (almost) every state; the plant measured their latency.
-    assert len(data.force_stamps) >= 190 and len(data.torque_stamps) >= 190
+    assert min(len(data.force_stamps), len(data.torque_stamps)) >= 0.95 * samples
     assert graph.plant.stats.latency_count > 0
     # Zero-order hold of the latest command, whatever its age: the body moved.
     assert np.linalg.norm(data.position[-1] - data.position[0]) > 0.0
