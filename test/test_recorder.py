@@ -402,9 +402,23 @@ def _recorder_beside_a_graph(spinner, tmp_path, subprocess_env, processes, name:
     return recorder, bag, graph, absolute, parameters
 
 
-# Stopped: the recorder is held until a writer refuses a sample (Fast DDS usually does once
-# 5000 wait for the recorder) or the run has ended (in some runs here the writers kept all
-# 12,000 without refusing any): either way the bag must have every sample afterwards.
+#: A participant lease (s) longer than any stop below. The writers drop a reader whose
+#: participant stays silent for its lease (Fast DDS's default: 20 s), and with it the
+#: samples it has not acknowledged; a stopped recorder slows the writers (their unacknowledged
+#: history grows), so with the default lease the run may lose the reader before 5000
+#: samples wait for it (seen here: still no refusal after 24 s, then 1402 of 84,007 samples
+#: in the bag).
+LONG_LEASE_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="stopped_recorder" is_default_profile="true">
+    <rtps><builtin><discovery_config>
+      <leaseDuration><sec>600</sec></leaseDuration>
+    </discovery_config></builtin></rtps>
+  </participant>
+</profiles>
+"""
+
+
 @pytest.mark.parametrize("duration, stop", [(2.0, False), (12.0, True)],
                          ids=["full_speed", "recorder_stopped_mid_run"])
 def test_a_recorder_process_records_every_sample_of_a_full_speed_lockstep_run(
@@ -412,13 +426,18 @@ def test_a_recorder_process_records_every_sample_of_a_full_speed_lockstep_run(
     """The four nodes at full speed in this process, the recorder in its own, started before
     the first state: every stamp of every chain topic is in the bag exactly once, in order.
     Undisturbed, the run is the core's discrete loop. In the second case the recorder
-    process is stopped (SIGSTOP: it acknowledges nothing) at step 200 until a writer is
-    full and refuses a sample (the run then waits for the recorder) or the run is over:
-    the bag still has everything."""
+    process (its participant's lease longer than the stop) is stopped (SIGSTOP: it
+    acknowledges nothing) at step 200 until a writer holds 5000 unacknowledged samples and
+    refuses one (Outbox's back-pressure: the run waits for the recorder); continued, the
+    recorder gets everything: the bag still has every sample."""
     from trajstab_ros.core.config import loop_config_from_parameters
     from trajstab_ros.core.reference import run_discrete
     from trajstab_ros.nodes.graph import run_lockstep
 
+    if stop:
+        profile = tmp_path / "long_lease.xml"
+        profile.write_text(LONG_LEASE_PROFILE)
+        subprocess_env = {**subprocess_env, "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)}
     recorder, bag, graph, absolute, parameters = _recorder_beside_a_graph(
         spinner, tmp_path, subprocess_env, processes, "recorded", duration, [])
     outboxes = [node.outbox for node in graph.nodes if hasattr(node, "outbox")]
@@ -426,9 +445,10 @@ def test_a_recorder_process_records_every_sample_of_a_full_speed_lockstep_run(
         assert spinner.spin_until(lambda: graph.plant.step_count >= 200, timeout=60.0)
         recorder.popen.send_signal(signal.SIGSTOP)
         try:
-            assert spinner.spin_until(lambda: any(o.stalls for o in outboxes)
-                                      or graph.plant.finished, timeout=90.0), \
-                graph.plant.step_count
+            # (a safety net; the refusal comes after 5000 steps, 5 to 25 s here)
+            assert spinner.spin_until(lambda: any(o.stalls for o in outboxes), timeout=120.0), \
+                (graph.plant.step_count, graph.plant.finished)
+            assert not graph.plant.finished  # the back-pressure holds the run
         finally:
             recorder.popen.send_signal(signal.SIGCONT)
     result = run_lockstep(graph, spinner.executor, timeout=120.0)
