@@ -203,8 +203,12 @@ def colcon_workspace(tmp_path_factory) -> tuple[Path, dict[str, str]]:
         [str(colcon), "build", "--base-paths", "src"], cwd=ws, capture_output=True, text=True,
         timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
+    # The venv is the underlay (what /opt/ros/jazzy is on a ROS 2 install, sourced first):
+    # its prefix holds the message packages' ament index, which `ros2 interface` reads.
+    underlay = os.pathsep.join(filter(None, (sys.prefix, os.environ.get("AMENT_PREFIX_PATH"))))
     dump = subprocess.run(
-        ["sh", "-c", ". install/setup.sh && env -0"], cwd=ws, capture_output=True, timeout=60)
+        ["sh", "-c", ". install/setup.sh && env -0"], cwd=ws, capture_output=True, timeout=60,
+        env={**os.environ, "AMENT_PREFIX_PATH": underlay})
     assert dump.returncode == 0, dump.stderr
     env = dict(item.split("=", 1) for item in dump.stdout.decode().split("\0") if "=" in item)
     return ws, env

@@ -1,5 +1,6 @@
-"""The `ros2` command line on the colcon-built package: `ros2 run`, and `ros2 param` /
-`ros2 topic` on a live graph.
+"""The `ros2` command line on the colcon-built package: `ros2 run`, `ros2 param` /
+`ros2 topic` (echo, hz, pub) on a live graph, and `ros2 interface show` of the contract's
+message types.
 
 The live graph is one `ros2 launch ... sim.launch.py` for the module, in the namespace
 robot1, endless, in real-time mode at 100 Hz (light on a shared machine, and a rate that
@@ -9,12 +10,14 @@ instead under CI.
 """
 from __future__ import annotations
 
+import math
 import re
 import signal
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
-from conftest import Ros2, Ros2Process, next_domain_id, skip_or_fail
+from conftest import Ros2, Ros2Process, Spinner, next_domain_id, skip_or_fail
 
 RATE_HZ = 100.0
 TIMEOUT = "10"  # s the ros2 param verbs wait for the node to show up in the graph
@@ -118,3 +121,85 @@ def test_topic_hz(live) -> None:
     hz.wait(timeout=30.0)
     rates = [float(rate) for rate in re.findall(r"average rate: ([0-9.]+)", hz.output)]
     assert 0.9 * RATE_HZ < rates[3] < 1.1 * RATE_HZ, hz.output
+
+
+def test_interface_show_knows_every_message_type_of_the_contract(live) -> None:
+    require_rosidl_runtime_py()
+    from trajstab_ros.contract import topics
+
+    tool, _ = live
+    for message_type in sorted({topic.type for topic in topics.TOPICS}):
+        done = tool.run("interface", "show", message_type)
+        assert done.returncode == 0, (message_type, done.stdout + done.stderr)
+        assert done.stdout.strip() and "Traceback" not in done.stderr, message_type
+
+
+def test_topic_pub_of_an_attitude_setpoint_changes_the_torque(live) -> None:
+    """`ros2 topic pub --once` of a target into the running graph: every torque the test
+    sees is the core's attitude law for its state (pose + twist of that stamp) and either the
+    scenario's target or the published one, the old one up to a stamp, the new one from
+    there on, and the switch comes after the publication started."""
+    require_rosidl_runtime_py()
+    import rclpy
+    from rclpy.node import Node
+
+    from trajstab_ros.contract import codec, ports, topics
+    from trajstab_ros.core import attitude, scenarios
+    from trajstab_ros.core.config import attitude_config_from_parameters
+    from trajstab_ros.core.controllers import attitude_command
+
+    tool, _ = live
+    config = attitude_config_from_parameters(
+        scenarios.get_scenario("q2").parameters["attitude_controller"])
+    half = math.sqrt(0.5)
+    new_target = attitude.quat_to_matrix(np.array([0.0, 0.0, half, half]))  # 90° about z
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(tool.env["ROS_DOMAIN_ID"]))
+    spinner = Spinner(context)
+    try:
+        seen: dict[topics.Topic, dict[int, codec.Stamped]] = {
+            topic: {} for topic in (topics.PLANT_POSE, topics.PLANT_TWIST, topics.TORQUE)}
+        listener = spinner.add(Node("torque_listener", namespace=NS, context=context))
+        for topic, by_stamp in seen.items():
+            ports.subscription(listener, topic, lambda data, topic=topic, by_stamp=by_stamp:
+                               by_stamp.setdefault(codec.decode_stamp(data),
+                                                   codec.decode(topic, data)))
+
+        classified: dict[int, str] = {}
+
+        def targets() -> list[str]:
+            """Per stamp with pose, twist and torque, in order: which target the torque
+            is the law's for ("old", "new"; each must be exactly one)."""
+            for stamp in seen[topics.TORQUE].keys() - classified.keys():
+                if stamp not in seen[topics.PLANT_POSE] or stamp not in seen[topics.PLANT_TWIST]:
+                    continue
+                state = codec.measurement_from_stamped(seen[topics.PLANT_POSE][stamp],
+                                                       seen[topics.PLANT_TWIST][stamp])
+                torque = np.array(seen[topics.TORQUE][stamp].values[3:6])
+                old = np.asarray(attitude_command(config, state).torque)
+                new = np.asarray(attitude_command(config, state, new_target).torque)
+                assert np.linalg.norm(old - new) > 1e-3, (stamp, old, new)  # distinguishable
+                matches = [name for name, law in (("old", old), ("new", new))
+                           if np.allclose(torque, law, rtol=0, atol=1e-9)]
+                assert len(matches) == 1, (stamp, torque.tolist(), old.tolist(), new.tolist())
+                classified[stamp] = matches[0]
+            return [classified[stamp] for stamp in sorted(classified)]
+
+        assert spinner.spin_until(lambda: len(targets()) >= 20, timeout=60.0)
+        assert set(targets()) == {"old"}
+        published_after = len(targets())
+        pub = tool.start("topic", "pub", "--once", "--keep-alive", "1.0",
+                         f"{NS}/{topics.ATTITUDE_SETPOINT.name}", topics.ATTITUDE_SETPOINT.type,
+                         f"{{header: {{frame_id: world}}, quaternion: {{z: {half}, w: {half}}}}}",
+                         name="pub")
+        assert spinner.spin_until(lambda: not pub.running(), timeout=60.0), pub.output
+        assert pub.wait(timeout=10.0) == 0, pub.output
+        assert spinner.spin_until(lambda: targets()[-20:] == ["new"] * 20, timeout=60.0), \
+            targets()[-20:]
+        sequence = targets()
+        switch = sequence.index("new")
+        assert switch >= published_after and sequence[switch:] == ["new"] * (
+            len(sequence) - switch), sequence
+    finally:
+        spinner.close()
+        context.try_shutdown()
