@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import functools
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +20,7 @@ from scipy.integrate import solve_ivp
 
 from trajstab_ros.core import attitude, config, reference
 
+ROOT = Path(__file__).resolve().parents[1]
 SIN45 = COS45 = math.sin(math.pi / 4)
 DT = 0.001  # s, every preset
 
@@ -113,6 +116,16 @@ PLANE = (math.sqrt(2.0), 10.0 * math.sqrt(2.0))  # ë2 + a ė2 + b e2 = 0
 CYLINDER = (40.0, 400.0)
 
 
+def stated_figures(pattern: str) -> tuple[float, ...]:
+    """The numbers ``pattern``'s groups capture in the one place of README.md or docs/*.md
+    that matches it (a minus sign may be typeset −)."""
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("**/*.md"))]
+    found = [match for page in pages
+             for match in re.findall(pattern, " ".join(page.read_text().split()))]
+    assert len(found) == 1, (pattern, found)
+    return tuple(float(text.replace("−", "-")) for text in found[0])
+
+
 def poles(a: float, b: float) -> np.ndarray:
     """Roots of s² + a s + b."""
     return np.roots([1.0, a, b])
@@ -183,9 +196,16 @@ def test_q2_sampled_preset_rings_at_the_zoh_poles_of_the_plane_mode() -> None:
         model.append(state[0])
         state = sampled @ state
     np.testing.assert_allclose(run.phi2, model, rtol=0, atol=1e-9)
-    sampled_poles = np.log(np.linalg.eigvals(sampled).astype(complex)) / DT
-    np.testing.assert_allclose(sorted(sampled_poles, key=lambda p: p.imag),
-                               sorted(poles(a, b), key=lambda p: p.imag), atol=0.02)
+    sampled_poles = np.array(sorted(np.log(np.linalg.eigvals(sampled).astype(complex)) / DT,
+                                    key=lambda p: p.imag))
+    # The stated poles, read from the page that states them (to their 3 decimals).
+    real, imag = stated_figures(r"ZOH poles (−?[0-9.]+) ± ([0-9.]+)j")
+    np.testing.assert_allclose(sampled_poles, [real - 1j * imag, real + 1j * imag],
+                               rtol=0, atol=5e-4)
+    # Moved off the continuous ones, by less than |p|²dt.
+    continuous = np.array(sorted(poles(a, b), key=lambda p: p.imag))
+    moved = np.abs(sampled_poles - continuous)
+    assert np.all(moved > 1e-4) and np.all(moved < np.abs(continuous) ** 2 * DT), moved
 
 
 # --------------------------------------------------------------------------- Q3 attitude
