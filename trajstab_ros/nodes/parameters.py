@@ -1,6 +1,6 @@
 """ROS parameters <-> the core parameter schema and config builders.
 
-``NodeParameters`` declares every parameter of a node from ``core.parameters`` (with a
+``NodeParameters`` declares every parameter of a node from ``core.schema`` (with a
 ParameterDescriptor: description, unit, FloatingPointRange/IntegerRange, read_only), builds
 the node's config with ``core.config``, and keeps both current: a change at run time is
 validated by the same core code (ranges, NaN, types, unknown segments, path geometry) and

@@ -12,7 +12,7 @@ the graph.
   of a late start is recorded too. If a publisher offers less (volatile, best effort), the
   subscription is recreated to match it (with a warning), as ``ros2 bag record`` adapts to
   offers. The lockstep chain publishers are keep_all too, so a recorder in another process
-  that falls behind holds the run back rather than losing samples (``nodes.qos``).
+  that falls behind holds the run back rather than losing samples (``contract.qos``).
 - On the lockstep chain topics (plant/pose ... control/torque) a message with the same
   header stamp as the previous one on its topic is a re-send (the plant sends the state it
   waits on again when a subscription joins) and is not written: the bag has each stamp
