@@ -16,6 +16,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -182,9 +183,9 @@ def test_compare_shows_the_larger_speed_gain_and_overlays_the_runs(q2_runs, tmp_
     speed_error = {(row["metric"]): (row["a"], row["b"]) for row in result["metrics"]}
     mean_a, mean_b = speed_error["speed_error_mean"]
     # e(t) = 5 e^(−K_s t): its mean over 1 s (the run never settles on d in 1 s, so the
-    # mean is over the whole segment), to the 1 kHz sampling (a few %).
+    # mean is over the whole segment), to the 1 kHz sampling (≈ 0.1 %).
     for mean, gain in ((mean_a, 50.0), (mean_b, 20.0)):
-        assert mean == pytest.approx(5.0 / gain * (1 - math.exp(-gain)), rel=0.05), gain
+        assert mean == pytest.approx(5.0 / gain * (1 - math.exp(-gain)), rel=5e-3), gain
     assert mean_b > 2.0 * mean_a  # the larger gain converges faster
     differences = {row["topic"]: row for row in result["topics"]}
     assert differences["trajectory/error"]["max_abs"] > 0.5  # the speed error itself
@@ -318,13 +319,22 @@ def test_the_parameter_collector_asks_again_when_an_answer_is_lost(spinner) -> N
         collector.poll()
         return predicate()
 
-    remote = collector._remotes[schema.PLANT]
-    assert spinner.spin_until(lambda: polled(lambda: remote.pending is not None), timeout=30)
+    # The collector's clients (on its owner) see the silent node's services: the next poll
+    # sends its first request, to the silent node.
+    clients = [client for client in owner.clients
+               if client.srv_name.startswith(f"/{schema.PLANT}/")]
+    assert len(clients) == 2
+    assert spinner.spin_until(lambda: all(client.service_is_ready() for client in clients),
+                              timeout=30)
+    collector.poll()
+    sent_at = time.monotonic()
     silent.destroy_node()
     answering = spinner.add(Node(schema.PLANT, context=spinner.context))
     answering.declare_parameter("dt", 0.004)
     assert spinner.spin_until(lambda: polled(lambda: schema.PLANT in collector.parameters),
                               timeout=30 + run_info.RESEND_AFTER)
+    # Answered by a request sent again: not before RESEND_AFTER had passed.
+    assert time.monotonic() - sent_at >= run_info.RESEND_AFTER
     assert collector.parameters[schema.PLANT]["dt"] == 0.004  # the answering node's
     collector.destroy()
 
