@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import struct
 import subprocess
@@ -401,7 +402,8 @@ def test_bench_hook_calls_the_benchmark_main(monkeypatch, capsys):
 @pytest.mark.parametrize("command", [[], ["run"], ["report"], ["plot"]])
 def test_help_on_every_command(command, capsys):
     assert _main([*command, "--help"]) == 0
-    assert "usage: trajstab" in capsys.readouterr().out
+    usage = " ".join(["usage: trajstab", *command])
+    assert re.match(rf"{usage}\s", capsys.readouterr().out)
 
 
 # ---------------------------------------------------------------- bad input (subprocess)

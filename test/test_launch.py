@@ -61,14 +61,27 @@ def flushed_counts(bag: Path) -> dict[str, int]:
 
 
 def test_show_args_describes_every_argument(ros2) -> None:
+    """--show-args lists every argument with the description the launch file declares
+    (read from the file itself) and its default."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "sim_launch", Path(__file__).resolve().parents[1] / "launch" / "sim.launch.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    declared = {argument.name: argument for argument in module.ARGUMENTS}
+    assert sorted(declared) == sorted(("scenario", "duration", "record", "bag", "namespace",
+                                       "use_sim_time", "params", "overrides", "live"))
     shown = ros2.run("launch", "trajstab_ros", "sim.launch.py", "--show-args")
     assert shown.returncode == 0, shown.stderr
-    for argument in ("scenario", "duration", "record", "bag", "namespace", "use_sim_time",
-                     "params", "overrides", "live"):
-        block = shown.stdout.split(f"'{argument}':", 1)
-        assert len(block) == 2, f"no {argument}:\n{shown.stdout}"
-        description = block[1].strip().splitlines()[0]
-        assert len(description) > 20, (argument, description)
+    blocks = shown.stdout.split("\n    '")
+    for name, argument in declared.items():
+        block = [b for b in blocks if b.startswith(f"{name}':")]
+        assert len(block) == 1, f"no {name}:\n{shown.stdout}"
+        text = " ".join(block[0].split())
+        assert argument.description and " ".join(argument.description.split()) in text, \
+            (name, text)
+        assert f"(default: '{argument.default_value[0].text}')" in text, (name, text)
 
 
 @pytest.mark.parametrize(("scenario", "chain", "nodes"), [

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ast
 import os
+import re
 import subprocess
 import sys
 import sysconfig
@@ -193,7 +194,7 @@ def test_ros2_run_resolves_and_starts(colcon_workspace, name: str, subprocess_en
     helped = subprocess.run([str(executable), "--help"], env=env, capture_output=True,
                             text=True, timeout=120)
     assert helped.returncode == 0, helped.stdout + helped.stderr
-    assert "usage" in helped.stdout.lower(), helped.stdout
+    assert re.match(rf"usage: {re.escape(name)}\s", helped.stdout), helped.stdout
     assert "Traceback" not in helped.stderr
 
 

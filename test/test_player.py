@@ -308,7 +308,7 @@ def test_player_cli_rejects_bad_bags_cleanly(tmp_path, subprocess_env):
     for path, expected in ((truncated, "truncated"), (garbage, "not an MCAP file"),
                            (tmp_path / "missing", "not found"), (empty, "empty")):
         result = run_player([str(path)], subprocess_env)
-        assert result.returncode != 0, path
+        assert result.returncode == 1, (path, result.stderr)  # a bad bag: a runtime error
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and expected in lines[0], result.stderr
         assert "Traceback" not in result.stderr + result.stdout
