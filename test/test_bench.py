@@ -196,11 +196,16 @@ def test_ab_compares_checkouts_in_cpu_time(subprocess_env, tmp_path) -> None:
         env=subprocess_env, cwd=tmp_path, capture_output=True, text=True, timeout=230)
     assert result.returncode == 0, result.stderr[-2000:]
     lines = result.stdout.splitlines()
+    medians = {}
     for name in ("a", "b"):
         for case in ("inprocess", "floor_raw", "node_work"):
             row = [line for line in lines if line.split(":")[0].split() == [name, case]]
             assert len(row) == 1, (name, case, result.stdout)
-            assert float(row[0].split(":")[1].split()[0]) > 0.0
+            medians[name, case] = float(row[0].split(":")[1].split()[0])
+            assert medians[name, case] > 0.0
+    # a and b are one checkout: the same cost, to the noise of a single round.
+    for case in ("inprocess", "floor_raw", "node_work"):
+        assert 0.5 < medians["a", case] / medians["b", case] < 2.0, (case, result.stdout)
         ratio = [line for line in lines if line.split()[:2] == [name, "floor_raw"]
                  and "(CPU)" in line]
         assert len(ratio) == 1 and float(ratio[0].rsplit(" ", 1)[1]) > 0.0

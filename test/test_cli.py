@@ -322,9 +322,17 @@ def test_a_run_leaving_the_envelope_exits_1_and_keeps_what_it_recorded(tmp_path,
 def test_rerun_into_the_same_directory_replaces_the_bag(tmp_path):
     args = ["run", "q2", "--engine", "reference", "--duration", "0.05", "--out", str(tmp_path)]
     assert _main(args) == 0
+    first = read_mcap_ros2(tmp_path / "bag")["/trajectory/velocity_setpoint"]
     assert _main([*args[:-2], "--out", str(tmp_path), "-p", "speed:=3"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["parameters"]["trajectory_manager"]["speed"] == 3
+    # The bag (one file) is the second run's alone: each stamp once, its setpoints new.
+    second = read_mcap_ros2(tmp_path / "bag")["/trajectory/velocity_setpoint"]
+    assert [_stamp(m) for _, m in second] == [_stamp(m) for _, m in first] == [
+        k * 1_000_000 for k in range(51)]
+    speeds = [[np.linalg.norm([m.twist.linear.x, m.twist.linear.y, m.twist.linear.z])
+               for _, m in run] for run in (first, second)]
+    assert not np.allclose(speeds[0], speeds[1], rtol=0, atol=1e-6)
 
 
 def test_a_parameter_file_is_a_scenario_and_params_merge_over_it(tmp_path):
