@@ -6,8 +6,9 @@ delivers one signal to each process a round-dependent delay after that process i
 handlers (read from ``/proc/PID/status``, SigCgt): from the first instant (imports, rclpy
 start-up), through building the node and the start-up handshake, the lockstep run, to the
 plant finishing. Over the rounds that is more than 100 deliveries at about 20 phases per
-executable. Every process must exit 0 (a signal or a finished run), print no traceback, and
-the recorder's bag must open with every chain stamp it holds contiguous from 0.
+executable; a last round signals the others once the plant has finished. Every process must
+exit 0 (a signal or a finished run), print no traceback, and the recorder's bag must open
+with every chain stamp it holds contiguous from 0 (the whole run in the last round).
 
 The delays aim the signals at phases; no assertion depends on where a signal actually
 landed. Before the fix of the watchdog race (rclpy's handler shutting the Context down
@@ -107,24 +108,39 @@ def deliver(round_processes: list[tuple[NodeProcess, int]], delay: float) -> int
 def test_signals_at_every_phase_end_every_executable_cleanly(tmp_path, processes) -> None:
     bag = write_loop_bag(tmp_path / "loop_bag")
     delivered = 0
-    for index in range(ROUNDS):
+    for index in range(ROUNDS + 1):
         round_processes = start_round(index, bag, tmp_path)
         processes.extend(process for process, _ in round_processes)
-        delivered += deliver(round_processes, delay=index * PHASE_STEP)
+        if index < ROUNDS:
+            delivered += deliver(round_processes, delay=index * PHASE_STEP)
+        else:
+            # The last round's signals come once the plant has ended its 1 s run by itself
+            # (the delays above may all land before t_0 on a slow machine: empty bags).
+            plant = round_processes[0][0]
+            assert plant.name == "plant" and plant.wait(timeout=120.0) == 0, plant.stderr
+            delivered += deliver(round_processes[1:], delay=0.0)
         for process, signum in round_processes:
             code = process.wait(timeout=30.0)
             context = (index, process.name, signal.Signals(signum).name, process.stderr)
             assert code == 0, context
             assert "Traceback" not in process.stderr, context
-        check_contiguous_chain(tmp_path / f"bag{index}")
+        recorded = check_contiguous_chain(tmp_path / f"bag{index}")
     assert delivered >= 100, delivered
+    # The last round's bag holds the run: t_0 .. t_999 at least on every chain topic (the
+    # plant stepped past each only once its commands had been sent; the commands for t_1000
+    # may come after the plant ended).
+    assert recorded >= 1000, recorded
 
 
-def check_contiguous_chain(bag: Path) -> None:
-    """rosbags opens the bag; each chain topic holds stamps 0, 1 ms, 2 ms, ... once each."""
+def check_contiguous_chain(bag: Path) -> int:
+    """rosbags opens the bag; each chain topic holds stamps 0, 1 ms, 2 ms, ... once each.
+    Returns the fewest stamps a chain topic holds."""
+    counts = []
     for topic, values in header_stamps(bag, CHAIN).items():
         expected = np.arange(len(values), dtype=np.int64) * 1_000_000
         np.testing.assert_array_equal(np.sort(values), expected, topic)
+        counts.append(len(values))
+    return min(counts)
 
 
 # A line each executable logs once its node is up (rclpy initialised, node built).
