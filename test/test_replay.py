@@ -282,22 +282,35 @@ def test_replay_with_new_gains_gives_the_commands_the_core_predicts(spinner, tmp
 def test_a_burst_of_states_faster_than_any_playback_is_answered_in_full(spinner):
     """2,000 states published at once into a trajectory manager (harsher than a player at
     rate 20, which nothing paces either): every one is answered exactly once, downstream
-    too. Keep-all chain subscriptions and the pairer's buffer hold the whole burst (with
-    depth 100 only the last 100 states were answered)."""
+    too (the translational controller's force for each). Keep-all chain subscriptions and
+    the pairer's buffer hold the whole burst (with depth 100 only the last 100 states were
+    answered)."""
     count = 2000
+    parameters = q2_parameters()
     trajectory = spinner.add(TrajectoryManagerNode(
         context=spinner.context, namespace=NAMESPACE,
-        parameter_overrides=to_ros_parameters(q2_parameters()[schema.TRAJECTORY_MANAGER])))
+        parameter_overrides=to_ros_parameters(parameters[schema.TRAJECTORY_MANAGER])))
+    controller = spinner.add(TranslationalControllerNode(
+        context=spinner.context, namespace=NAMESPACE,
+        parameter_overrides=to_ros_parameters(parameters[schema.TRANSLATIONAL_CONTROLLER])))
     source = spinner.add(rclpy_node("burst_source", spinner.context))
     publishers = [source.create_publisher(cls, topic, qos.CHAIN_PUBLISHER)
                   for topic, cls in STATE_TYPES.items()]
     answered: list[int] = []
+    forces: list[int] = []
     sink = spinner.add(rclpy_node("burst_sink", spinner.context))
     sink.create_subscription(TwistStamped, "trajectory/velocity_setpoint",
                              lambda msg: answered.append(stamp_ns(msg)),
                              qos.CHAIN_SUBSCRIPTION)
+    sink.create_subscription(WrenchStamped, "control/force",
+                             lambda msg: forces.append(stamp_ns(msg)), qos.CHAIN_SUBSCRIPTION)
+    # Matched: the sink on both outputs, the controller on the manager's setpoints and on
+    # the source's twist (plant/twist: the manager and the controller).
     assert spinner.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in publishers)
-                              and matched(trajectory, {"trajectory/velocity_setpoint": 1}),
+                              and publishers[1].get_subscription_count() >= 2
+                              and matched(trajectory, {"trajectory/velocity_setpoint": 2,
+                                                       "trajectory/accel_setpoint": 1})
+                              and matched(controller, {"control/force": 1}),
                               timeout=20)
     for k in range(count):
         pose, twist = PoseStamped(), TwistStamped()
@@ -307,7 +320,8 @@ def test_a_burst_of_states_faster_than_any_playback_is_answered_in_full(spinner)
         twist.header = pose.header
         publishers[0].publish(pose)
         publishers[1].publish(twist)
-    assert spinner.spin_until(lambda: len(answered) >= count, timeout=30), (
-        trajectory.answered, len(answered))
-    assert trajectory.answered == count
+    assert spinner.spin_until(lambda: len(answered) >= count and len(forces) >= count,
+                              timeout=30), (trajectory.answered, len(answered), len(forces))
+    assert trajectory.answered == count and controller.answered == count
     np.testing.assert_array_equal(answered, np.arange(count, dtype=np.int64) * DT_NS)
+    np.testing.assert_array_equal(forces, np.arange(count, dtype=np.int64) * DT_NS)
