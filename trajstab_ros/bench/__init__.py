@@ -1,5 +1,5 @@
 """``trajstab bench``: how fast the ROS graph runs, against the middleware floor and the
-monolithic loop, and what recording costs (issue 7). Q2 preset, 1 kHz, unless stated.
+monolithic loop, and what recording costs. Q2 preset, 1 kHz, unless stated.
 
 Modules: ``metrics`` (the figures, sizes, samples), ``harness`` (Context, executor and
 domain per case, the lockstep rate), ``floor`` (the bare-node graph), ``cases`` (the

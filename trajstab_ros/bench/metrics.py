@@ -48,7 +48,7 @@ METRICS: tuple[Metric, ...] = (
     Metric("bag_write_msgs_per_s", "msgs/s", 100_000.0),
     Metric("floor_over_inprocess", "x", 1.25, higher_is_better=False),
     Metric("monolithic_over_inprocess", "x"),
-    # issue 14: the nodes' own work no more than the middleware's, and the core loop's
+    # the nodes' own work no more than the middleware's, and the core loop's
     # speed-up against the baseline commit (bench.baseline; measured in the same round)
     Metric("inprocess_over_raw_floor", "x", 0.5),
     Metric("monolithic_speedup_vs_baseline", "x", 5.0),
