@@ -1,12 +1,18 @@
 """Player node: republishes a rosbag2 MCAP bag with its original timing, like ros2 bag play.
 
 ``ros2 run trajstab_ros player BAG [--rate F] [--loop] [--topics T ...]
-[--remap OLD:=NEW ...] [--start-offset S] [--clock [HZ]]`` or ``Player(bag, ...)`` in-process.
+[--remap OLD:=NEW ...] [--start-offset S] [--clock [HZ]] [--wait-for-subscribers N]
+[--wait-for TOPIC:=N ...] [--wait-for-all-acked MS]`` or ``Player(bag, ...)`` in-process.
 
 - Any rosbag2 MCAP bag whose types are installed plays (the Python class is imported from
   the type string ``pkg/msg/Type``); a topic of an unknown type is skipped with a warning.
 - Messages go out as the recorded CDR bytes, in log-time order, each at the wall offset the
   pure ``PlaybackSchedule`` gives it (relative log time / rate, after the start offset).
+- Before the first message it waits until every topic's publisher has matched
+  ``--wait-for-subscribers`` subscriptions (``--wait-for``: per topic); after 2 s it logs
+  which topics lack how many, every 5 s. With 0 (the default, as ros2 bag play) it starts
+  at once: a subscriber whose match comes later misses the start (a volatile topic keeps
+  nothing for it; measured: 60 to all 5,001 messages of a 5 s bag lost, rounds alike).
 - Publishers offer the QoS the bag recorded for the topic (reliability and durability, as
   ros2 bag play adapts them). Reliable topics are played keep_all: a message stays in the
   writer until every reliable subscriber has it, so one that is briefly slower than the
@@ -14,13 +20,19 @@
   keep_last 10 a listener got 3,676 of 5,001 poses at rate 1). A subscriber 5000 messages
   behind holds playback back: publish blocks up to 100 ms, fails, and the player sends
   the same message again until it goes out (``blocked`` counts the refusals). Best-effort
-  topics: keep_last 10 unless the recording says deeper.
+  topics: keep_last 10 unless the recording says deeper. The subscriber's own history is
+  its own: a reader acknowledges a message when it enters that history, not when the
+  callback takes it, so a keep_last 10 subscriber (ROS's default) whose callback falls 10
+  messages behind loses the oldest, and no acknowledgement tells the player.
 - ``--clock HZ`` publishes ``/clock`` with bag time at HZ wall ticks.
-- At the end of playback (not on a signal) the player waits up to ``FLUSH_TIMEOUT`` wall s
-  until every subscriber has acknowledged the last messages: a writer's unacknowledged
-  samples die with the process.
-- Ends with a per-topic summary. A missing, truncated, empty or non-bag file gives one error
-  line on stderr and exit code 1, before any ROS communication starts.
+- At the end of playback (not on a signal) the executable waits up to
+  ``--wait-for-all-acked`` ms (default 5000; 0: no bound) until every reliable subscriber
+  has acknowledged every message of each bag topic: a writer's unacknowledged samples die
+  with the process. If one has not, one error line names the topics and the exit code is
+  ``EXIT_NOT_ACKNOWLEDGED`` (3).
+- Ends with a per-topic summary of the messages it published. A missing, truncated, empty
+  or non-bag file gives one error line on stderr and exit code 1, before any ROS
+  communication starts.
 """
 from __future__ import annotations
 
@@ -45,9 +57,19 @@ from trajstab_ros.nodes.runner import STOP, run_node
 #: rosbag2's default --clock rate (Hz) and publisher depth.
 DEFAULT_CLOCK_HZ = 40.0
 DEFAULT_DEPTH = 10
-#: Longest wait (wall s) at the end for the subscribers to acknowledge the last messages; a
-#: lagging subscriber's reader history holds at most 5000 of them.
+#: Longest wait (wall s) at the end for the subscribers to acknowledge the last messages
+#: (``--wait-for-all-acked``'s default, there in ms); a lagging subscriber's reader history
+#: holds at most 5000 of them.
 FLUSH_TIMEOUT = 5.0
+#: Exit code of the executable when a reliable subscriber had not acknowledged every message
+#: within the timeout (1: the bag could not be played; 2: bad ROS arguments).
+EXIT_NOT_ACKNOWLEDGED = 3
+#: While it waits for subscriptions, the player says what it waits for after this many wall s,
+#: and again every WAIT_REPORT_PERIOD s.
+WAIT_REPORT_AFTER = 2.0
+WAIT_REPORT_PERIOD = 5.0
+#: Wall s of one wait for acknowledgements (a stop request is looked at in between).
+ACK_SLICE = 0.1
 
 
 @dataclass(frozen=True)
@@ -199,17 +221,34 @@ class Player(Node):
     def message_count(self) -> int:
         return sum(self.counts.values())
 
-    def flush(self, timeout: float = FLUSH_TIMEOUT) -> bool:
+    def flush(self, timeout: float | None = FLUSH_TIMEOUT) -> bool:
         """Wait until every subscriber has acknowledged what was played, at most ``timeout``
-        wall s in all; False if some had not."""
+        wall s in all (None: no bound); False if some had not."""
+        return not self.unacknowledged(timeout)
+
+    def unacknowledged(self, timeout: float | None = FLUSH_TIMEOUT) -> list[str]:
+        """The bag topics (as published) on which a reliable subscription had not
+        acknowledged every message played after waiting at most ``timeout`` wall s in all
+        (None: no bound; a stop request ends the wait). Best-effort ones acknowledge
+        nothing and are never waited for."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        return [publisher.topic_name for publisher in self._bag_publishers.values()
+                if not self._wait_acked(publisher, deadline)]
+
+    def _wait_acked(self, publisher, deadline: float | None,
+                    stop: threading.Event | None = None) -> bool:
+        """``publisher.wait_for_all_acked`` until the monotonic ``deadline`` (None: none), in
+        ACK_SLICE slices so that a signal (or ``stop``) is seen in between."""
         from rclpy.duration import Duration
 
-        deadline = time.monotonic() + timeout
-        for publisher in self._bag_publishers.values():
-            left = max(0.0, deadline - time.monotonic())
-            if not publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+        while True:
+            left = ACK_SLICE if deadline is None else min(ACK_SLICE,
+                                                          deadline - time.monotonic())
+            if publisher.wait_for_all_acked(Duration(nanoseconds=int(max(0.0, left) * 1e9))):
+                return True
+            if (deadline is not None and time.monotonic() >= deadline) or STOP \
+                    or not self.context.ok() or (stop is not None and stop.is_set()):
                 return False
-        return True
 
     def summary(self) -> str:
         """One line: messages played per topic, passes, rate; skipped topics; back-pressure."""
@@ -239,16 +278,26 @@ class Player(Node):
             self.done.set()
 
     def _wait_until_subscribed(self) -> bool:
-        """Wait until each publisher (and /clock's) has ``wait_for_subscribers`` subscriptions
-        (a bag topic in ``wait_for``: that many)."""
+        """Wait until each publisher (and /clock's) has ``wait_for_subscribers`` matched
+        subscriptions (a bag topic in ``wait_for``: that many); after WAIT_REPORT_AFTER s,
+        say every WAIT_REPORT_PERIOD s which topics lack how many. False if stopped."""
         required = [(publisher, self.wait_for.get(topic, self.wait_for_subscribers))
                     for topic, publisher in self._bag_publishers.items()]
         if self._clock_publisher is not None:
             required.append((self._clock_publisher, self.wait_for_subscribers))
-        while any(publisher.get_subscription_count() < count for publisher, count in required):
+        report_at = time.monotonic() + WAIT_REPORT_AFTER
+        while True:
+            lacking = [(publisher.topic_name, publisher.get_subscription_count(), count)
+                       for publisher, count in required
+                       if publisher.get_subscription_count() < count]
+            if not lacking:
+                return True
+            if time.monotonic() >= report_at:
+                self.get_logger().info("waiting for subscriptions before playing: " + ", ".join(
+                    f"{topic} {matched} of {count}" for topic, matched, count in lacking))
+                report_at += WAIT_REPORT_PERIOD
             if self._stop.wait(0.02):
                 return False
-        return True
 
     def _play_pass(self) -> None:
         origin = time.monotonic()
@@ -319,6 +368,12 @@ def _topic_count(text: str) -> tuple[str, int]:
     return topic, int(count)
 
 
+def _count(text: str) -> int:
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, not {text!r}")
+    return int(text)
+
+
 def _positive(text: str) -> float:
     value = float(text)
     if not value > 0.0 or value == float("inf"):
@@ -352,36 +407,61 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--clock", type=_positive, nargs="?", const=DEFAULT_CLOCK_HZ,
                         default=None, metavar="HZ",
                         help=f"publish /clock with bag time at HZ (default {DEFAULT_CLOCK_HZ:g})")
-    parser.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
-                        help="start once every topic has N subscriptions")
+    parser.add_argument("--wait-for-subscribers", type=_count, default=0, metavar="N",
+                        help="start once every topic's publisher has matched N subscriptions "
+                             "(default 0: start at once, like ros2 bag play; a subscriber "
+                             "not matched yet misses the start)")
     parser.add_argument("--wait-for", nargs="+", type=_topic_count, default=[],
                         metavar="TOPIC:=N",
                         help="start once bag topic TOPIC has N subscriptions (instead of "
                              "--wait-for-subscribers for that topic)")
+    parser.add_argument("--wait-for-all-acked", type=_count, default=int(FLUSH_TIMEOUT * 1000),
+                        metavar="MS",
+                        help="at the end, wait at most MS ms for every reliable subscriber to "
+                             "acknowledge every message (still unacknowledged: exit "
+                             f"{EXIT_NOT_ACKNOWLEDGED}); 0: no bound (default "
+                             f"{FLUSH_TIMEOUT * 1000:g})")
     parser.add_argument("--recover", action="store_true",
                         help="play what is readable of a truncated bag")
     return parser
 
 
 class _PlayerTool(Player):
-    """The ``player`` executable's node: plays from its creation; at the end it stops and
-    prints the per-topic summary (exit 1 if playback failed)."""
+    """The ``player`` executable's node: plays from its creation; at the end it waits for
+    the acknowledgements, stops and prints the per-topic summary. Exit code 1 if playback
+    failed, EXIT_NOT_ACKNOWLEDGED if a reliable subscriber had not acknowledged every
+    message within ``--wait-for-all-acked`` (``failure`` names the topics)."""
 
     def __init__(self, args: argparse.Namespace) -> None:
+        self.ack_timeout = args.wait_for_all_acked / 1000.0 or None  # wall s; 0: no bound
         super().__init__(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
                          remap=dict(args.remap), start_offset=args.start_offset,
                          clock_hz=args.clock, wait_for_subscribers=args.wait_for_subscribers,
-                         wait_for=dict(args.wait_for),
-                         recover=args.recover)
+                         wait_for=dict(args.wait_for), recover=args.recover)
+        self.failure = ""
+        self._unacknowledged: list[str] | None = None
         self.start()
 
+    def flush(self, timeout: float | None = None) -> bool:
+        """run_node's hook once playback is done: waits up to ``--wait-for-all-acked`` (the
+        user's bound, not run_node's ``timeout``) and keeps the answer for ``finish``."""
+        if self._unacknowledged is None:
+            self._unacknowledged = self.unacknowledged(self.ack_timeout)
+        return not self._unacknowledged
+
     def finish(self) -> int:
+        if self.done.is_set() and not STOP:
+            self.flush()
         self.stop()
-        if self.done.is_set() and not STOP and not self.flush():
-            self.get_logger().warning(
-                f"a subscriber had not acknowledged every message after {FLUSH_TIMEOUT:g} s")
         print(f"player: {self.summary()}", flush=True)
-        return 1 if self.error is not None else 0
+        if self.error is not None:
+            return 1
+        if self._unacknowledged:
+            bound = "" if self.ack_timeout is None else f" within {self.ack_timeout:g} s"
+            self.failure = (f"{', '.join(self._unacknowledged)}: a subscriber had not "
+                            f"acknowledged every message{bound} after playback")
+            return EXIT_NOT_ACKNOWLEDGED
+        return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
