@@ -201,14 +201,14 @@ def run_player(args: list[str], env: dict[str, str]) -> subprocess.CompletedProc
                           capture_output=True, text=True, env=env, timeout=60)
 
 
-def write_pose_bag(path: Path, poses: int) -> Path:
-    """``poses`` plant/pose at 1 kHz (stamp = log time = k ms), offered as the recorder of
-    the time before keep-all recorded it: reliable, transient-local, depth 1."""
+def write_pose_bag(path: Path, poses: int, first: int = 0) -> Path:
+    """``poses`` plant/pose at 1 kHz (stamp = log time = k ms, k from ``first``), offered as
+    the recorder of the time before keep-all recorded it: reliable, transient-local, depth 1."""
     with BagWriter(path) as writer:
         writer.add_topic("/plant/pose", "geometry_msgs/msg/PoseStamped",
                          [OfferedQos(depth=1, durability="transient_local")])
         message = PoseStamped()
-        for k in range(poses):
+        for k in range(first, first + poses):
             message.header.stamp.sec, message.header.stamp.nanosec = divmod(
                 k * 1_000_000, 1_000_000_000)
             writer.write("/plant/pose", serialize_message(message), k * 1_000_000)
@@ -223,7 +223,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.serialization import deserialize_message
 from geometry_msgs.msg import PoseStamped
 
-expected, topic = int(sys.argv[1]), sys.argv[2]
+expected, topic, announce = int(sys.argv[1]), sys.argv[2], int(sys.argv[3])
 rclpy.init()
 node = rclpy.create_node("lagging_listener")
 stamps = []
@@ -232,6 +232,8 @@ stamps = []
 def on_pose(data):
     stamp = deserialize_message(data, PoseStamped).header.stamp
     stamps.append(stamp.sec * 10**9 + stamp.nanosec)
+    if len(stamps) == announce:
+        print(announce, flush=True)
 
 
 node.create_subscription(PoseStamped, topic, on_pose, QoSProfile(
@@ -252,39 +254,60 @@ sys.stdin.read()
 def test_a_subscriber_in_another_process_that_lags_receives_every_message(
         spinner, tmp_path, subprocess_env, rate: float, poses: int) -> None:
     """A reliable keep-all subscriber in another process is stopped (SIGSTOP: its DDS
-    threads too, so it acknowledges nothing) after 1000 messages: at rate 1 for 2000
-    messages (more than the shared-memory port queue (512) and a keep_last 10 history hold:
-    a listener got 3,676 of 5,001 that way), at rate 20 (a 10 s bag) until the player is
-    held back by its full 5000-message history. It still gets every message, in order,
-    once."""
+    threads too, so it acknowledges nothing) once it has taken the first 1000 messages: at
+    rate 1 for 2000 messages (more than the shared-memory port queue (512) and a keep_last
+    10 history hold: a listener got 3,676 of 5,001 that way), at rate 20 (a 10 s bag) until
+    the player is held back by its full 5000-message history. It still gets every message,
+    in order, once.
+
+    The stop point is a protocol, not a race with the player: the first 1000 messages come
+    from one player, the rest from a second one that starts only once the listener is
+    stopped (both matched it before: a stopped process cannot be discovered). With one
+    player stopped after its 1000th message, a fast player had sometimes published so much
+    more before the signal landed that fewer than 5000 (or 2000) were left to hold back."""
     import os
+    import select
     import signal
     import subprocess
     import sys
+    import time
 
-    bag = write_pose_bag(tmp_path / "poses", poses)
+    first = 1000
+    head = write_pose_bag(tmp_path / "head", first)
+    tail = write_pose_bag(tmp_path / "tail", poses - first, first=first)
     script = tmp_path / "listener.py"
     script.write_text(LISTENER)
     # A topic of this test's own: another suite's graph on this host may share the domain.
     topic = f"/lagging_listener_{os.getpid()}/pose"
-    listener = subprocess.Popen([sys.executable, str(script), str(poses), topic],
+    listener = subprocess.Popen([sys.executable, str(script), str(poses), topic, str(first)],
                                 env=subprocess_env, stdin=subprocess.PIPE,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        player = spinner.add(Player(bag, rate=rate, wait_for_subscribers=1,
-                                    remap={"/plant/pose": topic}, context=spinner.context))
-        player.start()
-        played = lambda: player.counts["/plant/pose"]  # noqa: E731
-        assert spinner.spin_until(lambda: played() >= 1000, timeout=60.0)
+        head_player, tail_player = players = [
+            spinner.add(Player(bag, rate=rate, wait_for_subscribers=1,
+                               remap={"/plant/pose": topic}, node_name=f"player_{name}",
+                               context=spinner.context))
+            for name, bag in (("head", head), ("tail", tail))]
+        assert spinner.spin_until(lambda: all(
+            p.subscription_counts()["/plant/pose"] >= 1 for p in players), timeout=60.0)
+        head_player.start()
+        assert select.select([listener.stdout], [], [], 60.0)[0], "no message taken"
+        assert listener.stdout.readline().split() == [str(first)]
         listener.send_signal(signal.SIGSTOP)
-        stopped_at = played()
+        deadline = time.monotonic() + 10.0
+        while Path(f"/proc/{listener.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] \
+                != "T":
+            assert time.monotonic() < deadline, "the listener did not stop"
+            time.sleep(0.01)
+        tail_player.start()
+        played = lambda: tail_player.counts["/plant/pose"]  # noqa: E731
         if rate == 1.0:
-            assert spinner.spin_until(lambda: played() >= stopped_at + 2000, timeout=30.0)
+            assert spinner.spin_until(lambda: played() >= 2000, timeout=30.0)
         else:
-            assert spinner.spin_until(lambda: player.blocked > 0, timeout=30.0), played()
+            assert spinner.spin_until(lambda: tail_player.blocked > 0, timeout=30.0), played()
         listener.send_signal(signal.SIGCONT)
-        assert spinner.spin_until(player.done.is_set, timeout=60.0)
-        assert player.flush(timeout=30.0)
+        assert spinner.spin_until(tail_player.done.is_set, timeout=60.0)
+        assert head_player.flush(timeout=30.0) and tail_player.flush(timeout=30.0)
         stdout, stderr = listener.communicate(timeout=60.0)
     finally:
         if listener.poll() is None:
@@ -292,8 +315,9 @@ def test_a_subscriber_in_another_process_that_lags_receives_every_message(
             listener.kill()
     assert listener.returncode == 0, stderr
     assert stdout.split() == [str(poses), "True"], (stdout, stderr)
-    assert player.counts == {"/plant/pose": poses} and player.error is None
-    assert (player.blocked > 0) == (rate == 20.0)
+    assert head_player.counts == {"/plant/pose": first} and head_player.error is None
+    assert tail_player.counts == {"/plant/pose": poses - first} and tail_player.error is None
+    assert (tail_player.blocked > 0) == (rate == 20.0)
 
 
 def test_player_cli_rejects_bad_bags_cleanly(tmp_path, subprocess_env):
@@ -327,3 +351,99 @@ def test_player_cli_plays_to_the_end_with_summary(tmp_path, subprocess_env):
     assert "Traceback" not in result.stderr
     help_result = run_player(["--help"], subprocess_env)
     assert help_result.returncode == 0 and "--start-offset" in help_result.stdout
+
+
+LISTENER_SCRIPT = Path(__file__).with_name("pose_listener.py")
+
+
+def start_listener(processes, env: dict[str, str], directory: Path, topic: str, tag: str,
+                   *options: str):
+    """A pose_listener.py process on ``topic``, once its subscription exists."""
+    import time
+
+    from conftest import NodeProcess
+
+    listener = NodeProcess("pose_listener", [topic, *options], env, directory, tag=tag,
+                           command=[sys.executable, str(LISTENER_SCRIPT)])
+    processes.append(listener)
+    deadline = time.monotonic() + 30.0
+    while "subscribed" not in listener.stdout_path.read_text():
+        assert listener.running() and time.monotonic() < deadline, listener.log_tail()
+        time.sleep(0.02)
+    return listener
+
+
+def listener_result(listener, timeout: float = 30.0) -> dict:
+    """What the listener received (it ends once the player's publisher is gone)."""
+    import json
+
+    assert listener.wait(timeout) == 0, listener.log_tail()
+    return json.loads(listener.stdout_path.read_text().splitlines()[-1])
+
+
+def test_a_subscriber_in_its_own_process_receives_every_message_in_five_rounds_of_five(
+        tmp_path, subprocess_env, processes):
+    """A reliable keep-all subscriber in a process of its own, started before the player
+    executable (``--wait-for-subscribers 1``, 5 kHz): every message of a 5,001-message bag,
+    in order, once, in each of 5 rounds. (Without the wait, the messages published before
+    the publisher had matched the subscription were lost: 60 to all 5,001 at rate 1.)"""
+    import os
+
+    poses = 5001
+    bag = write_pose_bag(tmp_path / "poses", poses)
+    topic = f"/own_process_{os.getpid()}/pose"
+    for round_ in range(5):
+        listener = start_listener(processes, subprocess_env, tmp_path, topic, str(round_),
+                                  "--keep-all")
+        result = run_player([str(bag), "--rate", "5", "--wait-for-subscribers", "1",
+                             "--remap", f"/plant/pose:={topic}"], subprocess_env)
+        assert result.returncode == 0, result.stderr
+        assert f"/plant/pose {poses}" in result.stdout.strip().splitlines()[-1]
+        received = listener_result(listener)
+        assert received["stamps"] == [k * 1_000_000 for k in range(poses)], (
+            round_, received["received"])
+
+
+def test_a_reliable_subscriber_that_never_acknowledges_makes_the_player_fail(
+        tmp_path, subprocess_env, processes):
+    """Of two subscribers, one is stopped (SIGSTOP) once the player has matched it: the
+    player says what it waits for, plays to the other, waits ``--wait-for-all-acked`` for
+    the stopped one and exits EXIT_NOT_ACKNOWLEDGED with one error line naming the topic;
+    its summary counts what it sent."""
+    import os
+    import signal
+    import time
+
+    from conftest import NodeProcess
+
+    from trajstab_ros.nodes.player import EXIT_NOT_ACKNOWLEDGED
+
+    bag = write_pose_bag(tmp_path / "poses", 200)
+    topic = f"/never_acked_{os.getpid()}/pose"
+    stopped = start_listener(processes, subprocess_env, tmp_path, topic, "stopped")
+    player = NodeProcess("player", [str(bag), "--wait-for-subscribers", "2",
+                                    "--wait-for-all-acked", "1000",
+                                    "--remap", f"/plant/pose:={topic}"],
+                         subprocess_env, tmp_path,
+                         command=[sys.executable, "-m", "trajstab_ros.nodes.player"])
+    processes.append(player)
+    deadline = time.monotonic() + 30.0
+    while f"{topic} 1 of 2" not in player.stderr:  # matched the first one, waits for two
+        assert player.running() and time.monotonic() < deadline, player.log_tail()
+        time.sleep(0.05)
+    stopped.popen.send_signal(signal.SIGSTOP)
+    try:
+        while Path(f"/proc/{stopped.popen.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] \
+                != "T":
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        other = start_listener(processes, subprocess_env, tmp_path, topic, "other",
+                               "--keep-all")
+        assert player.wait(30.0) == EXIT_NOT_ACKNOWLEDGED, player.log_tail()
+    finally:
+        stopped.popen.send_signal(signal.SIGCONT)
+    errors = [line for line in player.stderr.splitlines() if "error" in line.lower()
+              and "RTPS_TRANSPORT_SHM" not in line]
+    assert len(errors) == 1 and topic in errors[0] and "acknowledged" in errors[0], errors
+    assert "/plant/pose 200" in player.stdout_path.read_text().strip().splitlines()[-1]
+    assert listener_result(other)["stamps"] == [k * 1_000_000 for k in range(200)]

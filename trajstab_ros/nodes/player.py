@@ -217,6 +217,11 @@ class Player(Node):
         self.stop()
         super().destroy_node()
 
+    def subscription_counts(self) -> dict[str, int]:
+        """Per bag topic: the subscriptions its publisher has matched (its own side)."""
+        return {topic: publisher.get_subscription_count()
+                for topic, publisher in self._bag_publishers.items()}
+
     @property
     def message_count(self) -> int:
         return sum(self.counts.values())
