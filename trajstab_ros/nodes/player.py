@@ -461,7 +461,7 @@ class _PlayerTool(Player):
         print(f"player: {self.summary()}", flush=True)
         if self.error is not None:
             return 1
-        if self._unacknowledged:
+        if self._unacknowledged and not STOP:  # (a signal ends the wait: exit 0, as ever)
             bound = "" if self.ack_timeout is None else f" within {self.ack_timeout:g} s"
             self.failure = (f"{', '.join(self._unacknowledged)}: a subscriber had not "
                             f"acknowledged every message{bound} after playback")
