@@ -160,6 +160,27 @@ def test_player_delivers_every_message_once_in_order_at_scaled_times(spinner, tm
     assert clocks == player.clock_stamps and len(clocks) in (15, 16)
 
 
+def test_a_subscription_made_while_the_player_settles_gets_every_message(spinner, tmp_path):
+    """With no wait asked for, the player still waits until the graph has held still for
+    ``discovery_settle`` s with every subscription it shows matched: a subscription made
+    0.3 s after the player started (as a subscriber's match arrives some time after a
+    player's start) gets every message; starting at once, the first 300 ms of the bag
+    (rate 1) would already have gone to nobody."""
+    import rclpy
+
+    bag = write_pose_bag(tmp_path / "poses", 1000)
+    player = spinner.add(Player(bag, discovery_settle=1.0, context=spinner.context))
+    player.start()
+    assert not spinner.spin_until(player.done.is_set, timeout=0.3)
+    listener = spinner.add(rclpy.create_node("late_listener", context=spinner.context))
+    collector = Collector(listener, {"/plant/pose": PoseStamped}, latched=False)
+    assert spinner.spin_until(
+        lambda: player.done.is_set() and len(collector.of("/plant/pose")) >= 1000, timeout=30)
+    stamps = [stamp.sec * 10**9 + stamp.nanosec
+              for stamp in (message.header.stamp for message in collector.of("/plant/pose"))]
+    assert stamps == [k * 1_000_000 for k in range(1000)]
+
+
 def test_player_start_offset_topic_selection_and_loop(spinner, tmp_path):
     bag = write_bag(tmp_path / "bag")
     player = spinner.add(Player(bag, rate=10.0, topics=["/plant/pose"], start_offset=0.1,
@@ -385,8 +406,9 @@ def test_a_subscriber_in_its_own_process_receives_every_message_in_five_rounds_o
         tmp_path, subprocess_env, processes):
     """A reliable keep-all subscriber in a process of its own, started before the player
     executable (``--wait-for-subscribers 1``, 5 kHz): every message of a 5,001-message bag,
-    in order, once, in each of 5 rounds. (Without the wait, the messages published before
-    the publisher had matched the subscription were lost: 60 to all 5,001 at rate 1.)"""
+    in order, once, in each of 5 rounds. (Starting at once, as ros2 bag play does, the
+    messages published before the publisher had matched the subscription were lost: 60 to
+    all 5,001 at rate 1.)"""
     import os
 
     poses = 5001

@@ -9,10 +9,12 @@
 - Messages go out as the recorded CDR bytes, in log-time order, each at the wall offset the
   pure ``PlaybackSchedule`` gives it (relative log time / rate, after the start offset).
 - Before the first message it waits until every topic's publisher has matched
-  ``--wait-for-subscribers`` subscriptions (``--wait-for``: per topic); after 2 s it logs
-  which topics lack how many, every 5 s. With 0 (the default, as ros2 bag play) it starts
-  at once: a subscriber whose match comes later misses the start (a volatile topic keeps
-  nothing for it; measured: 60 to all 5,001 messages of a 5 s bag lost, rounds alike).
+  ``--wait-for-subscribers`` subscriptions (``--wait-for``: per topic), and until the graph
+  has held still ``--discovery-settle`` s (default 1) with every subscription it shows on a
+  played topic matched: a subscriber started before the player is matched some time after
+  the player's start (discovery), and a volatile topic keeps nothing for a late match
+  (ros2 bag play starts at once: 60 to all 5,001 messages of a 5 s bag lost, measured).
+  After 2 s it logs which topics lack how many, every 5 s.
 - Publishers offer the QoS the bag recorded for the topic (reliability and durability, as
   ros2 bag play adapts them). Reliable topics are played keep_all: a message stays in the
   writer until every reliable subscriber has it, so one that is briefly slower than the
@@ -37,7 +39,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -67,6 +68,13 @@ EXIT_NOT_ACKNOWLEDGED = 3
 #: While it waits for subscriptions, the player says what it waits for after this many wall s,
 #: and again every WAIT_REPORT_PERIOD s.
 WAIT_REPORT_AFTER = 2.0
+#: Before the first message (wall s): the graph must have held still this long, every
+#: subscription it shows on a played topic matched by the player's publisher (a subscriber
+#: started before the player is matched some time after the player's start: discovery), ...
+DISCOVERY_SETTLE = 1.0
+#: ... but no longer than this: a subscription that can never match (an incompatible QoS)
+#: gets one warning and playback starts.
+DISCOVERY_MAX_WAIT = 10.0
 WAIT_REPORT_PERIOD = 5.0
 #: Wall s of one wait for acknowledgements (a stop request is looked at in between).
 ACK_SLICE = 0.1
@@ -129,6 +137,7 @@ class Player(Node):
         clock_hz: float | None = None,
         wait_for_subscribers: int = 0,
         wait_for: Mapping[str, int] | None = None,
+        discovery_settle: float = DISCOVERY_SETTLE,
         recover: bool = False,
         record_log: bool = False,
         node_name: str = "player",
@@ -150,6 +159,7 @@ class Player(Node):
         self.wait_for_subscribers = wait_for_subscribers
         # per bag topic: how many subscriptions to wait for (else wait_for_subscribers)
         self.wait_for = {_absolute(topic): count for topic, count in (wait_for or {}).items()}
+        self.discovery_settle = discovery_settle
         self.record_log = record_log
         self.played: list[PlayedMessage] = []
         self.counts: dict[str, int] = {}
@@ -284,20 +294,41 @@ class Player(Node):
 
     def _wait_until_subscribed(self) -> bool:
         """Wait until each publisher (and /clock's) has ``wait_for_subscribers`` matched
-        subscriptions (a bag topic in ``wait_for``: that many); after WAIT_REPORT_AFTER s,
-        say every WAIT_REPORT_PERIOD s which topics lack how many. False if stopped."""
+        subscriptions (a bag topic in ``wait_for``: that many), and until the graph has held
+        still for ``discovery_settle`` s with every subscription it shows on those topics
+        matched (at most DISCOVERY_MAX_WAIT s); after WAIT_REPORT_AFTER s, say every
+        WAIT_REPORT_PERIOD s which topics lack how many. False if stopped."""
         required = [(publisher, self.wait_for.get(topic, self.wait_for_subscribers))
                     for topic, publisher in self._bag_publishers.items()]
         if self._clock_publisher is not None:
             required.append((self._clock_publisher, self.wait_for_subscribers))
-        report_at = time.monotonic() + WAIT_REPORT_AFTER
+        started = time.monotonic()
+        report_at = started + WAIT_REPORT_AFTER
+        graph: list[tuple[int, int]] | None = None
+        still_since = started
         while True:
-            lacking = [(publisher.topic_name, publisher.get_subscription_count(), count)
-                       for publisher, count in required
-                       if publisher.get_subscription_count() < count]
-            if not lacking:
+            now = time.monotonic()
+            counts = [(publisher.get_subscription_count(),
+                       self.count_subscribers(publisher.topic_name))
+                      for publisher, _ in required]
+            if counts != graph:
+                graph, still_since = counts, now
+            entries = [(publisher.topic_name, matched, count, shown)
+                       for (publisher, count), (matched, shown) in zip(required, counts,
+                                                                       strict=True)]
+            lacking = [(topic, matched, max(count, shown))
+                       for topic, matched, count, shown in entries if matched < max(count, shown)]
+            explicit = any(matched < count for _, matched, count, _ in entries)
+            settled = now - still_since >= self.discovery_settle
+            if not explicit and settled and (not lacking or now - started >= DISCOVERY_MAX_WAIT):
+                if lacking:
+                    self.get_logger().warning(
+                        "playing although " + ", ".join(f"{topic} has {matched} of {shown}"
+                                                        for topic, matched, shown in lacking)
+                        + f" subscriptions matched after {DISCOVERY_MAX_WAIT:g} s (an "
+                        "incompatible QoS?)")
                 return True
-            if time.monotonic() >= report_at:
+            if lacking and time.monotonic() >= report_at:
                 self.get_logger().info("waiting for subscriptions before playing: " + ", ".join(
                     f"{topic} {matched} of {count}" for topic, matched, count in lacking))
                 report_at += WAIT_REPORT_PERIOD
@@ -379,6 +410,17 @@ def _count(text: str) -> int:
     return int(text)
 
 
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0, not {text!r}") \
+            from None
+    if not 0.0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0, not {text}")
+    return value
+
+
 def _positive(text: str) -> float:
     value = float(text)
     if not value > 0.0 or value == float("inf"):
@@ -414,8 +456,14 @@ def _parser() -> argparse.ArgumentParser:
                         help=f"publish /clock with bag time at HZ (default {DEFAULT_CLOCK_HZ:g})")
     parser.add_argument("--wait-for-subscribers", type=_count, default=0, metavar="N",
                         help="start once every topic's publisher has matched N subscriptions "
-                             "(default 0: start at once, like ros2 bag play; a subscriber "
-                             "not matched yet misses the start)")
+                             "(default 0)")
+    parser.add_argument("--discovery-settle", type=_seconds, default=DISCOVERY_SETTLE,
+                        metavar="S",
+                        help="start once the graph has held still S s with every "
+                             "subscription it shows on a played topic matched (at most "
+                             f"{DISCOVERY_MAX_WAIT:g} s; default {DISCOVERY_SETTLE:g}; 0: "
+                             "no settle time, and a subscriber not yet discovered misses the "
+                             "start, as with ros2 bag play)")
     parser.add_argument("--wait-for", nargs="+", type=_topic_count, default=[],
                         metavar="TOPIC:=N",
                         help="start once bag topic TOPIC has N subscriptions (instead of "
@@ -442,7 +490,8 @@ class _PlayerTool(Player):
         super().__init__(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
                          remap=dict(args.remap), start_offset=args.start_offset,
                          clock_hz=args.clock, wait_for_subscribers=args.wait_for_subscribers,
-                         wait_for=dict(args.wait_for), recover=args.recover)
+                         wait_for=dict(args.wait_for),
+                         discovery_settle=args.discovery_settle, recover=args.recover)
         self.failure = ""
         self._unacknowledged: list[str] | None = None
         self.start()
@@ -476,4 +525,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from trajstab_ros.nodes.teardown import exit_now
+
+    exit_now(main())
