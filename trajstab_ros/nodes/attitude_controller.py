@@ -30,7 +30,7 @@ from trajstab_ros.core.config import AttitudeConfig
 from trajstab_ros.core.controllers import attitude_command
 from trajstab_ros.core.plant import seconds
 from trajstab_ros.nodes.diagnostics import ERROR, WARN, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import ChainInputs, Outbox, OutputGate
+from trajstab_ros.nodes.lockstep import ChainInputs, ChainWatch, Outbox, OutputGate
 from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -58,7 +58,11 @@ class AttitudeControllerNode(Node):
             answer_every_held=self._node_parameters.values["answer_every_held_state"])
         # Raw: the chain is CDR bytes in and out (contract.codec gives them meaning).
         self._inputs = ChainInputs(self, (POSE, TWIST), self._output_gate.submit, self.diagnostics,
-                                   "invalid_state")
+                                   "invalid_state",
+                                   on_repeat=self.outbox.resend_answer)
+        # Names what it waits for once that lasts (a timer that only looks: nothing in
+        # the per-message path).
+        self.watch = ChainWatch(self, self._inputs, self._output_gate, self.diagnostics)
         for profile in (None, qos.SETPOINT_LATCHED_SUBSCRIPTION):  # live and latched targets
             ports.subscription(self, SETPOINT, self._on_setpoint, profile=profile)
 
@@ -113,7 +117,7 @@ class AttitudeControllerNode(Node):
                 {"t": seconds(t_ns), "angle_error_rad": command.angle_error}, stamp_ns=t_ns)
         else:
             self.diagnostics.clear("singular", "away from singular attitudes", stamp_ns=t_ns)
-        self.outbox.send((self._torque_pub, msg))
+        self.outbox.answer(t_ns, (self._torque_pub, msg))
         self.answered += 1
         self.last_angle_error = command.angle_error
 

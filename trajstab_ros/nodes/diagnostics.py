@@ -57,15 +57,18 @@ class DiagnosticsReporter:
         self.published = 0
 
     def report(self, key: str, level: bytes, message: str,
-               values: Mapping[str, object] | None = None, stamp_ns: int | None = None) -> None:
+               values: Mapping[str, object] | None = None, stamp_ns: int | None = None,
+               log: bool = True) -> None:
         """Report condition ``key``: published (and logged) now if it starts an episode
-        (new key or new level), else published at most every ``throttle`` s."""
+        (new key or new level), else published at most every ``throttle`` s. ``log``
+        False: never logged (a caller that logs in its own words, at its own rate)."""
         now = time.monotonic()
         episode = self._episodes.get(key)
         starts = episode is None or episode.level != level
         if starts:
             episode = self._episodes[key] = _Episode(level, message)
-            self._log(key, level, message)
+            if log:
+                self._log(key, level, message)
         episode.message = message
         episode.count += 1
         if starts or now - episode.last_published >= self.throttle:

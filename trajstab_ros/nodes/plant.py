@@ -14,10 +14,15 @@ Modes (parameter ``mode``, read-only):
   ``command_timeout`` wall seconds (steady clock, not ROS time), step with the last one
   held and report ERROR on /diagnostics. t_0 is published once control/force (and
   control/torque if ``expect_torque``) have a publisher and plant/pose and plant/twist have
-  ``wait_for_subscribers`` subscriptions. While it waits for the commands of t_k, a new
-  subscription on plant/pose or plant/twist (a late or restarted node: the chain is
-  volatile, so it missed t_k) makes the plant send t_k again, the same bytes; every reader
-  drops a stamp it already has. A publisher that cannot take the state because a reader
+  ``wait_for_subscribers`` subscriptions. While it waits for the commands of t_k (t_0
+  too), it sends t_k again, the same bytes, every ``RESEND_PERIOD`` and at once when a new
+  subscription on plant/pose or plant/twist matches (a late or restarted node: the chain
+  is volatile, so it missed t_k). A node that has answered t_k answers it again with the
+  same bytes (``nodes.lockstep``), so the re-send travels down the chain to whichever
+  reader missed a message; every reader drops a stamp it already has. Waiting longer than
+  ``WAIT_NOTICE_AFTER`` for a start condition or a command is named in a log line and a
+  WARN ``waiting`` on /diagnostics (``nodes.lockstep.WaitNotice``). A publisher that cannot
+  take the state because a reader
   lags (``nodes.lockstep.Outbox``) holds the step until it can, and the command timeout
   counts from when the state went out.
 - realtime: publish t_0 at once, then step dt on a wall timer at ``rate`` Hz with the
@@ -72,7 +77,7 @@ from trajstab_ros.core.validation import (
     divergence_message,
 )
 from trajstab_ros.nodes.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import Outbox
+from trajstab_ros.nodes.lockstep import Outbox, WaitNotice, no_answer
 from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -81,8 +86,16 @@ _INVALID = {FORCE: f"invalid_{FORCE}", TORQUE: f"invalid_{TORQUE}"}  # diagnosti
 
 # child_frame_id of plant/odometry: the body frame, by its ROS name (REP 105).
 ODOMETRY_CHILD_FRAME = "base_link"
-# Wall period (s) of the lockstep watchdog: start-up gating and command timeouts.
+# Wall period (s) of the lockstep watchdog: start-up gating, re-sends, command timeouts.
 WATCHDOG_PERIOD = 0.01
+# Lockstep: wall s without every command of t_k after which the plant sends t_k again (and
+# again each period). A chain message can be lost for good only at a start or restart: a
+# node published it before the reader's subscription matched (volatile chain; discovery is
+# per endpoint and per process, so no start-up gate can rule it out). The re-send, answered
+# again down the chain, recovers it. A healthy step answers in µs to ms, so a run on a busy
+# machine re-sends rarely (and a duplicate costs only a dropped message); a lost message
+# costs at most this, well inside command_timeout's default (1 s).
+RESEND_PERIOD = 0.5
 # Wall period (s) of the realtime timing report.
 REALTIME_REPORT_PERIOD = 1.0
 # Realtime: how many recent command latencies PlantStats keeps (for percentiles).
@@ -108,8 +121,9 @@ class PlantStats:
     """Counters of one run. ``steps``: integration steps done; ``timeouts``: steps taken
     with a held command; ``stale``: commands for another stamp than the awaited one
     (lockstep) or older than the newest applied (realtime); ``invalid``: rejected commands
-    (not finite or beyond the limits); ``resent``: states sent again because a subscription
-    matched while the plant waited for their commands. Realtime: ``missed`` ticks where
+    (not finite or beyond the limits); ``resent``: states sent again while the plant waited
+    for their commands (a subscription matched, or RESEND_PERIOD passed). Realtime:
+    ``missed`` ticks where
     the previous state was still held back by a lagging reader or the answer
     to the previous state had not arrived; latency (wall s) from publishing a state to
     receiving a command for it; ``latencies`` keeps the most recent ones (for percentiles)."""
@@ -147,6 +161,8 @@ class PlantNode(Node):
         self._received: set[str] = set()
         self._waiting = False  # lockstep: t_k published, commands outstanding
         self._published_at = 0.0  # wall (monotonic) time t_k went out
+        self._resent_at = 0.0  # wall (monotonic) time of the latest re-send
+        self._created_at = time.monotonic()  # the start conditions are awaited since
         self._state_cdr: tuple[bytes, bytes] = (b"", b"")  # pose, twist of t_k as sent
         self._matched = (0, 0)  # plant/pose, plant/twist subscriptions at the last watchdog
         self._publish_times: deque[tuple[int, float]] = deque(maxlen=256)  # realtime
@@ -164,6 +180,7 @@ class PlantNode(Node):
                               if self._node_parameters.values["publish_odometry"] else None)
         self.diagnostics = DiagnosticsReporter(self, self._config.diagnostics_period)
         self.outbox = Outbox(self, self.diagnostics, on_drained=self._on_state_out)
+        self.wait_notice = WaitNotice(self, self.diagnostics)
         # Raw (CDR bytes, decoded by contract.codec): no typed message objects on the
         # lockstep chain, the dominant cost of a step otherwise.
         ports.subscription(self, topics.FORCE, self._on_force)
@@ -301,6 +318,30 @@ class PlantNode(Node):
             return False
         return min(matched) >= self._config.wait_for_subscribers
 
+    def _unmet(self, matched: tuple[int, int], waited: float) -> str:
+        """What the start-up gate of t_0 still lacks (for the wait notice)."""
+        unmet = [f"no publisher of {topic.name} (expected: {topic.publisher})"
+                 for topic in (topics.FORCE, topics.TORQUE)
+                 if (topic is topics.FORCE or self._config.expect_torque)
+                 and ports.count_publishers(self, topic) < 1]
+        needed = self._config.wait_for_subscribers
+        unmet += [f"{topic.name} has {count} of {needed} subscriptions "
+                  f"(wait_for_subscribers)"
+                  for topic, count in zip((topics.PLANT_POSE, topics.PLANT_TWIST), matched,
+                                          strict=True)
+                  if count < needed]
+        return (f"waiting to publish t = 0 s for {waited:.1f} s: "
+                f"{'; '.join(unmet) or 'the start conditions were just met'}")
+
+    def _missing(self, waited: float) -> str:
+        """Which commands of t_k are missing and who should send them (the wait notice)."""
+        missing = [COMMAND_TOPICS[kind] for kind in self._expected()
+                   if kind not in self._received]
+        return (f"waiting for {', '.join(topic.name for topic in missing)} at "
+                f"t = {rigid_body.seconds(self.stamp_ns):g} s: "
+                f"{no_answer(self, missing, waited)} (state re-sent {self.stats.resent} "
+                "times)")
+
     def _on_watchdog(self) -> None:
         if self.finished:
             return
@@ -308,15 +349,25 @@ class PlantNode(Node):
                    self._twist_pub.get_subscription_count())
         joined = matched[0] > self._matched[0] or matched[1] > self._matched[1]
         self._matched = matched
+        now = time.monotonic()
         if not self.started:
             if self._ready(matched):
+                self.wait_notice.clear("the start conditions are met: publishing t = 0 s")
                 self._publish_state()
+            else:
+                self.wait_notice.update(self._created_at,
+                                        lambda waited: self._unmet(matched, waited), now)
             return
-        if joined and self._waiting:
-            self._resend_state()
         if not self.outbox.empty:
-            return  # t_k is not out yet: no command can be late
-        waited = time.monotonic() - self._published_at
+            return  # t_k is not out yet (backpressure, reported): no command can be late
+        if self._waiting:
+            # Re-send t_k: at once to a new subscription, else every RESEND_PERIOD.
+            if joined or now - max(self._published_at, self._resent_at) >= RESEND_PERIOD:
+                self._resend_state()
+            self.wait_notice.update(self._published_at, self._missing, now)
+        elif self.wait_notice.active:
+            self.wait_notice.clear()
+        waited = now - self._published_at
         timeout = self._config.command_timeout
         # t_0 waits as long as it takes: its answers come once every node's outputs are
         # matched (their wait_for_subscribers), which on a loaded machine can take longer
@@ -503,10 +554,12 @@ class PlantNode(Node):
         self._published_at = time.monotonic()
 
     def _resend_state(self) -> None:
-        """A subscription matched plant/pose or plant/twist while the plant waits for the
-        commands of t_k: send t_k again, the same bytes, so a node that (re)started after
-        t_k went out can answer it (readers that have t_k drop it by its stamp)."""
+        """The plant waits for the commands of t_k: send t_k again, the same bytes, so a
+        node that (re)started after t_k went out, or missed an answer to it, can answer it
+        (readers that have t_k drop it by its stamp; a node that answered it re-sends its
+        answer, which the readers that have it drop too)."""
         self.stats.resent += 1
+        self._resent_at = time.monotonic()
         pose, twist = self._state_cdr
         self.outbox.send((self._pose_pub, pose), (self._twist_pub, twist))
 
@@ -516,6 +569,7 @@ class PlantNode(Node):
         self.finished = True
         self._waiting = False
         self._timer.cancel()
+        self.wait_notice.clear()
         summary = (f"at t = {rigid_body.seconds(self.stamp_ns):g} s after {self.stats.steps} "
                    f"steps ({self.stats.timeouts} with a held command, "
                    f"{self.stats.invalid} commands rejected)")

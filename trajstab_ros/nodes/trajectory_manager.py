@@ -33,7 +33,7 @@ from trajstab_ros.core.config import TrajectoryConfig
 from trajstab_ros.core.controllers import TrajectoryLogic
 from trajstab_ros.core.plant import seconds
 from trajstab_ros.nodes.diagnostics import ERROR, WARN, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import ChainInputs, Outbox, OutputGate
+from trajstab_ros.nodes.lockstep import ChainInputs, ChainWatch, Outbox, OutputGate
 from trajstab_ros.nodes.markers import TracedPaths
 from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
@@ -68,7 +68,11 @@ class TrajectoryManagerNode(Node):
             observed=[self._error_pub])
         # Raw: the chain is CDR bytes in and out (contract.codec gives them meaning).
         self._inputs = ChainInputs(self, (POSE, TWIST), self._output_gate.submit, self.diagnostics,
-                                   "invalid_state")
+                                   "invalid_state",
+                                   on_repeat=self.outbox.resend_answer)
+        # Names what it waits for once that lasts (a timer that only looks: nothing in
+        # the per-message path).
+        self.watch = ChainWatch(self, self._inputs, self._output_gate, self.diagnostics)
         self._frame_id = "world"
         self._traced = self._trace()
         self._publish_markers()
@@ -126,8 +130,8 @@ class TrajectoryManagerNode(Node):
                  "position": [float(v) for v in measurement.position]}, stamp_ns=t_ns)
         else:
             self.diagnostics.clear("singular", "away from singular points", stamp_ns=t_ns)
-        self.outbox.send((self._velocity_pub, velocity), (self._accel_pub, accel),
-                          (self._error_pub, error))
+        self.outbox.answer(t_ns, (self._velocity_pub, velocity), (self._accel_pub, accel),
+                           (self._error_pub, error))
         self.answered += 1
         if name != self._active_name:
             self._active_name = name

@@ -20,7 +20,7 @@ from trajstab_ros.core.config import TranslationalConfig
 from trajstab_ros.core.controllers import translational_command
 from trajstab_ros.core.plant import Measurement, seconds
 from trajstab_ros.nodes.diagnostics import ERROR, DiagnosticsReporter
-from trajstab_ros.nodes.lockstep import ChainInputs, Outbox, OutputGate
+from trajstab_ros.nodes.lockstep import ChainInputs, ChainWatch, Outbox, OutputGate
 from trajstab_ros.nodes.parameters import NodeParameters, describe
 from trajstab_ros.nodes.runner import run_node
 
@@ -45,7 +45,11 @@ class TranslationalControllerNode(Node):
             answer_every_held=self._node_parameters.values["answer_every_held_state"])
         # Raw: the chain is CDR bytes in and out (contract.codec gives them meaning).
         self._inputs = ChainInputs(self, (TWIST, VELOCITY, ACCEL), self._output_gate.submit,
-                                   self.diagnostics, "invalid_input")
+                                   self.diagnostics, "invalid_input",
+                                   on_repeat=self.outbox.resend_answer)
+        # Names what it waits for once that lasts (a timer that only looks: nothing in
+        # the per-message path).
+        self.watch = ChainWatch(self, self._inputs, self._output_gate, self.diagnostics)
 
     def _on_config(self, config: TranslationalConfig) -> None:
         self._config = config
@@ -74,7 +78,7 @@ class TranslationalControllerNode(Node):
             self.diagnostics.report("invalid_force", ERROR, f"not published: {problem}",
                                     {"t": seconds(t_ns)}, stamp_ns=t_ns)
             return
-        self.outbox.send((self._force_pub, msg))
+        self.outbox.answer(t_ns, (self._force_pub, msg))
         self.answered += 1
 
 
