@@ -293,11 +293,28 @@ ORDERS = {
 def run_graph_in_order(tmp_path: Path, order: tuple[str, ...], delays: list[float],
                        tag: str) -> None:
     """Start the four nodes as processes in ``order``, ``delays[i]`` wall s before the
-    i+1-th; the plant (a 0.5 s run) must finish, exit 0, within 10 s of the last start."""
+    i+1-th: the graph must step (a /clock past t_0 reaches this process) within 10 s of the
+    last start, and the plant (a 0.5 s run) finish and exit 0. /clock, not plant/pose: a
+    subscription of this process must not count in the plant's start condition."""
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rosgraph_msgs.msg import Clock
+
     config = params_file(tmp_path, "q2", {"plant": {"duration": 0.5}}, file_name=f"{tag}.yaml")
-    env = subprocess_environment(next_domain_id())
+    domain = next_domain_id()
+    env = subprocess_environment(domain)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
     started: dict[str, NodeProcess] = {}
     try:
+        watcher = Node("start_order_watcher", context=context)
+        newest = [-1]
+        watcher.create_subscription(
+            Clock, "/clock", lambda msg: newest.__setitem__(
+                0, max(newest[0], msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)),
+            qos.CLOCK)
+        executor = EventsExecutor(context=context)
+        executor.add_node(watcher)
         for index, name in enumerate(order):
             if index:
                 time.sleep(delays[index - 1])  # the start order under test, not a wait
@@ -305,16 +322,23 @@ def run_graph_in_order(tmp_path: Path, order: tuple[str, ...], delays: list[floa
                                         env, tmp_path, tag=tag)
         last_start = time.monotonic()
         plant = started["plant"]
-        while plant.running() and time.monotonic() - last_start < 10.0:
-            time.sleep(0.05)  # polling the process, not a synchronisation
-        logs = "\n".join(f"--- {name}\n{process.log_tail()}"
-                         for name, process in started.items())
-        assert not plant.running(), f"{tag}: no finish within 10 s of the last start\n{logs}"
-        assert plant.wait(0) == 0, logs
-        assert "finished at t = 0.5 s" in plant.stderr, logs
+
+        def logs() -> str:
+            return "\n".join(f"--- {name}\n{process.log_tail()}"
+                             for name, process in started.items())
+
+        while newest[0] < DT_NS and time.monotonic() - last_start < 10.0:
+            executor.spin_once(timeout_sec=0.05)
+        assert newest[0] >= DT_NS, f"{tag}: no step within 10 s of the last start\n{logs()}"
+        # A safety net only: 500 steps of four processes take ~1 s on an idle machine.
+        assert plant.wait(timeout=120.0) == 0, logs()
+        assert "finished at t = 0.5 s" in plant.stderr, logs()
+        executor.shutdown()
+        watcher.destroy_node()
     finally:
         for process in started.values():
             process.kill()
+        context.try_shutdown()
 
 
 @pytest.mark.parametrize("order, delay", [("plant_first", 1.0), ("plant_last", 0.0),

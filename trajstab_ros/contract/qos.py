@@ -14,7 +14,8 @@ Two promises decide them:
   losing samples.
 
 What a late joiner needs: the plant re-sends the state it waits on when a new subscription
-matches plant/pose or plant/twist (readers drop a stamp they already have), trajectory/segment,
+matches plant/pose or plant/twist and every 0.5 s, a node that answered that state re-sends
+its answer (readers drop a stamp they already have), trajectory/segment,
 trajectory/markers and trajectory/path are latched, and attitude/setpoint is read both volatile and
 transient-local, so a latched target reaches an attitude controller started after it.
 """
