@@ -339,8 +339,8 @@ class PlantNode(Node):
                    if kind not in self._received]
         return (f"waiting for {', '.join(topic.name for topic in missing)} at "
                 f"t = {rigid_body.seconds(self.stamp_ns):g} s: "
-                f"{no_answer(self, missing, waited)} (state re-sent {self.stats.resent} "
-                "times)")
+                f"{no_answer(self, missing, waited)} (states re-sent so far: "
+                f"{self.stats.resent})")
 
     def _on_watchdog(self) -> None:
         if self.finished:
