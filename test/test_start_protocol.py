@@ -327,9 +327,13 @@ def run_graph_in_order(tmp_path: Path, order: tuple[str, ...], delays: list[floa
             return "\n".join(f"--- {name}\n{process.log_tail()}"
                              for name, process in started.items())
 
-        while newest[0] < DT_NS and time.monotonic() - last_start < 10.0:
+        # Stepped: a /clock past t_0 arrived, or the plant already finished (a short run can
+        # end before this process's /clock subscription matches the new plant process).
+        while (newest[0] < DT_NS and plant.running()
+               and time.monotonic() - last_start < 10.0):
             executor.spin_once(timeout_sec=0.05)
-        assert newest[0] >= DT_NS, f"{tag}: no step within 10 s of the last start\n{logs()}"
+        assert newest[0] >= DT_NS or "finished at t = 0.5 s" in plant.stderr, \
+            f"{tag}: no step within 10 s of the last start\n{logs()}"
         # A safety net only: 500 steps of four processes take ~1 s on an idle machine.
         assert plant.wait(timeout=120.0) == 0, logs()
         assert "finished at t = 0.5 s" in plant.stderr, logs()
@@ -348,6 +352,7 @@ def test_the_graph_steps_whatever_the_start_order(tmp_path, order: str, delay: f
 
 
 @pytest.mark.stress
+@pytest.mark.timeout(1800)  # 20 rounds of up to ~25 s each
 @pytest.mark.parametrize("order", sorted(ORDERS))
 def test_the_graph_steps_whatever_the_start_order_20_rounds(tmp_path, order: str) -> None:
     """20 rounds of each order, delays drawn from 0-3 s (seeded: the same every run)."""
