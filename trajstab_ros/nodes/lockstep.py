@@ -36,6 +36,8 @@ WAIT_NOTICE_AFTER = 2.0
 #: ... and says it again this often (wall s) while the wait lasts: a log read later, or
 #: joined late, still shows it, without a line per step.
 WAIT_NOTICE_EVERY = 5.0
+#: The node name the graph gives an endpoint whose node is not yet discovered (rmw_dds_common).
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 #: Wall period (s) of a chain node's wait check (a timer that only looks at the pairer and
 #: the gate: no work in the per-message path).
 WAIT_CHECK_PERIOD = 0.25
@@ -433,7 +435,9 @@ class WaitNotice:
 def publishers_of(node: Any, topic: Topic) -> list[str]:
     """The fully qualified names of the nodes that publish ``topic`` (from the graph)."""
     infos = node.get_publishers_info_by_topic(node.resolve_topic_name(topic.name))
-    return sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}" for info in infos})
+    # (an endpoint whose node is not yet discovered has no name: rmw's placeholder)
+    return sorted({"a node not yet discovered" if info.node_name == UNKNOWN_NODE else
+                   f"{info.node_namespace.rstrip('/')}/{info.node_name}" for info in infos})
 
 
 def no_answer(node: Any, missing: Sequence[Topic], waited: float) -> str:
