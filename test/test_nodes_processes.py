@@ -172,25 +172,25 @@ def test_configuration_errors_give_one_line_and_exit_code_2(
 HANGING_TEARDOWN = """
 import ctypes, sys, time
 from rclpy.node import Node
-from trajstab_ros.nodes import runner
-# The ROS tear-down hangs, as Fast DDS's participant deletion could: in Python (the GIL is
-# free) or in C with the GIL held (ctypes.PyDLL keeps it during the call).
-hang = {"python": lambda: time.sleep(3600), "gil": lambda: ctypes.PyDLL(None).sleep(3600)}
-Node.destroy_node = lambda self, hang=hang[sys.argv[2]]: hang()
+from trajstab_ros.nodes import runner, teardown
+# The ROS tear-down hangs: destroying an endpoint, in Python (the GIL is free) or in C with
+# the GIL held (ctypes.PyDLL keeps it during the call); or rcl_node_fini, where Fast DDS can
+# deadlock destroying the participant (teardown calls it without the GIL).
+mode = sys.argv[2]
+if mode == "python":
+    Node.destroy_publisher = lambda self, publisher: time.sleep(3600)
+elif mode == "gil":
+    Node.destroy_publisher = lambda self, publisher: ctypes.PyDLL(None).sleep(3600)
+else:
+    teardown._rcl_node_fini = lambda: (lambda pointer: ctypes.CDLL(None).sleep(3600))
 sys.argv = ["translational_controller", "--ros-args", "--params-file", sys.argv[1]]
 sys.exit(runner.translational_controller())
 """
 
 
-@pytest.mark.parametrize(("hang", "code"), [("python", 0), ("gil", 1)])
-def test_a_hanging_ros_teardown_ends_the_process_with_the_native_stacks(
-        hang, code, spinner, subprocess_env, tmp_path, processes) -> None:
-    """After SIGINT, a tear-down that never returns is ended: its native stacks are printed
-    (py-spy) first; then, if the GIL is free, one line, the Python stacks and the run's
-    code (0) at TEARDOWN_TIMEOUT s; else faulthandler's thread (which needs no GIL) exits 1
-    a second later. Both well before launch's SIGKILL (15 s)."""
-    from trajstab_ros.nodes.teardown import LAST_RESORT_DELAY, TEARDOWN_TIMEOUT
-
+def _hanging_controller(hang: str, spinner, subprocess_env, tmp_path, processes):
+    """The translational controller with its tear-down made to hang (``hang``), spinning;
+    returns the process and the monotonic time its SIGINT was sent."""
     script = tmp_path / "hanging.py"
     script.write_text(HANGING_TEARDOWN)
     process = NodeProcess("translational_controller", [str(CONFIG), hang], subprocess_env,
@@ -203,6 +203,20 @@ def test_a_hanging_ros_teardown_ends_the_process_with_the_native_stacks(
     assert spinner.call_until_answered(lambda: client.list_parameters([], 1))
     signalled = time.monotonic()
     process.popen.send_signal(signal.SIGINT)
+    return process, signalled
+
+
+@pytest.mark.parametrize(("hang", "code"), [("python", 0), ("gil", 1)])
+def test_a_hanging_ros_teardown_ends_the_process_with_the_native_stacks(
+        hang, code, spinner, subprocess_env, tmp_path, processes) -> None:
+    """After SIGINT, a tear-down that never returns is ended: its native stacks are printed
+    (py-spy) first; then, if the GIL is free, one line, the Python stacks and the run's
+    code (0) at TEARDOWN_TIMEOUT s; else faulthandler's thread (which needs no GIL) exits 1
+    a second later. Both well before launch's SIGKILL (15 s)."""
+    from trajstab_ros.nodes.teardown import LAST_RESORT_DELAY, TEARDOWN_TIMEOUT
+
+    process, signalled = _hanging_controller(hang, spinner, subprocess_env, tmp_path,
+                                             processes)
     assert process.wait(timeout=30.0) == code, process.stderr
     took = time.monotonic() - signalled
     due = TEARDOWN_TIMEOUT + (LAST_RESORT_DELAY if hang == "gil" else 0.0)
@@ -214,3 +228,19 @@ def test_a_hanging_ros_teardown_ends_the_process_with_the_native_stacks(
     if hang == "python":
         assert "the ROS tear-down had not returned" in stderr, stderr
     assert "Traceback" not in stderr, stderr
+
+
+def test_a_node_fini_that_never_returns_leaves_the_process_with_its_own_code(
+        spinner, subprocess_env, tmp_path, processes) -> None:
+    """rcl_node_fini (where Fast DDS can deadlock destroying the participant) runs without
+    the GIL on a thread of its own: when it never returns, the process still ends with exit
+    0 NODE_FINI_TIMEOUT s later, quietly, and well before the tear-down watchdog's bound."""
+    from trajstab_ros.nodes.teardown import NODE_FINI_TIMEOUT, TEARDOWN_TIMEOUT
+
+    process, signalled = _hanging_controller("fini", spinner, subprocess_env, tmp_path,
+                                             processes)
+    assert process.wait(timeout=30.0) == 0, process.stderr
+    took = time.monotonic() - signalled
+    assert NODE_FINI_TIMEOUT <= took < TEARDOWN_TIMEOUT, took
+    assert "tear-down" not in process.stderr and "Traceback" not in process.stderr, \
+        process.stderr

@@ -1,28 +1,27 @@
 """How a node process ends: it leaves the ROS graph, then the process exits at once.
 
-A node process never destroys its DDS participant. Fast DDS 2.14 (the Jazzy RMW here) can
-deadlock in participant destruction when its discovery thread is, at the same moment,
-handling the removal of another process's endpoint (``DomainParticipant::set_listener``
-waits for a listener callback that waits on a lock of the destroying thread): exactly what
-happens when the processes of one graph stop together (a launch's Ctrl-C). The destroying
-thread holds the GIL, so nothing in Python could end it. Instead, ``leave_graph``:
+Fast DDS 2.14 (the Jazzy RMW here) can deadlock while it destroys a participant if its
+discovery thread is, at that moment, handling the removal of another process's endpoints
+(``DomainParticipant::set_listener`` waits for a listener callback that waits on a lock the
+destroying thread holds): what happens when the processes of one graph stop together. The
+participant goes with its Context's last node (``rcl_node_fini``), and rclpy makes that call
+holding the GIL, so a deadlock there stopped the whole process. ``leave_graph`` therefore:
 
-1. adds a hidden node without entities (``_exit_keeper_<pid>``) to the node's Context:
-   rmw_fastrtps destroys the participant together with its Context's last node, so this one
-   keeps it;
-2. destroys the node: its publishers, subscriptions, services and timers, then the node
-   itself. Peers see the endpoints go (DDS endpoint discovery) and the node's name go (ROS's
-   graph announcement) at once, as with any destroyed node;
-3. the caller then ends the process with ``exit_now`` (``os._exit``): no interpreter or C++
-   static tear-down, and the participant goes with the process. Peers drop the empty
-   participant when its DDS lease expires (Fast DDS's default: 20 s). Until then it holds no
-   endpoint and only a hidden node: no subscription count and no ``ros2 node list`` shows it.
+1. destroys the node's publishers, subscriptions, services and timers (rclpy): peers see
+   the endpoints go;
+2. finalises the node itself (``rcl_node_fini``: the node's name leaves the graph, then the
+   participant says goodbye and is destroyed) on a thread of its own, called through ctypes
+   so that it runs without the GIL, and waits for it at most ``NODE_FINI_TIMEOUT`` s;
+3. returns either way: the caller ends the process with ``exit_now`` (``os._exit``), with
+   its own exit code. In the rare deadlock the participant goes with the process, and peers
+   drop what is left of it (its node's name) when its DDS lease expires (Fast DDS: 20 s).
 
-``TeardownWatchdog`` bounds what is left (destroying endpoints, the executor's shutdown): a
-tear-down still running after ``TEARDOWN_TIMEOUT`` s is ended, with the stacks printed.
+``TeardownWatchdog`` bounds the rest (the executor's shutdown, step 1): a tear-down still
+running after ``TEARDOWN_TIMEOUT`` s is ended, with the stacks printed.
 """
 from __future__ import annotations
 
+import ctypes
 import faulthandler
 import os
 import shutil
@@ -32,33 +31,58 @@ import threading
 from pathlib import Path
 from typing import Any
 
-__all__ = ["TEARDOWN_TIMEOUT", "TeardownWatchdog", "exit_now", "leave_graph"]
+__all__ = ["NODE_FINI_TIMEOUT", "TEARDOWN_TIMEOUT", "TeardownWatchdog", "exit_now",
+           "leave_graph"]
 
 #: Longest the tear-down may take (wall s) once the node's work is done; launch sends
 #: SIGTERM 5 s after its SIGINT and SIGKILL 10 s later.
 TEARDOWN_TIMEOUT = 3.0
+#: Longest wait (wall s) for ``rcl_node_fini``; it takes milliseconds unless it deadlocks.
+NODE_FINI_TIMEOUT = 1.0
 #: s before the timeout at which a tear-down still running has its native stacks taken.
 NATIVE_STACK_LEAD = 1.0
 #: s after the timeout at which faulthandler's own thread (no GIL needed) exits 1.
 LAST_RESORT_DELAY = 1.0
 
 
-def leave_graph(node: Any) -> None:
-    """Destroy ``node`` so that peers see it leave, keeping its Context's participant."""
-    from rclpy.node import Node
-    from rclpy.parameter import Parameter
-
+def leave_graph(node: Any, timeout: float = NODE_FINI_TIMEOUT) -> bool:
+    """Destroy ``node`` so that peers see it leave (see the module docstring); False if
+    ``rcl_node_fini`` had not returned after ``timeout`` s (the process must end now)."""
     if not node.context.ok():  # shut down by someone else: the graph is gone already
         node.destroy_node()
-        return
-    keeper = Node(f"_exit_keeper_{os.getpid()}", context=node.context,
-                  use_global_arguments=False,  # no remap of the node's (__node:=, __ns:=)
-                  enable_rosout=False, start_parameter_services=False,
-                  parameter_overrides=[Parameter("start_type_description_service",
-                                                 value=False)])
-    for publisher in list(keeper.publishers):  # /parameter_events: nobody needs it here
-        keeper.destroy_publisher(publisher)
-    node.destroy_node()
+        return True
+    for destroy, entities in ((node.destroy_publisher, node.publishers),
+                              (node.destroy_subscription, node.subscriptions),
+                              (node.destroy_client, node.clients),
+                              (node.destroy_service, node.services),
+                              (node.destroy_timer, node.timers),
+                              (node.destroy_guard_condition, node.guards)):
+        for entity in list(entities):
+            destroy(entity)
+    rcl_node_fini = _rcl_node_fini()
+    if rcl_node_fini is None:  # no librcl to call without the GIL: rclpy's own call
+        node.destroy_node()
+        return True
+    pointer = node.handle.pointer
+    finished = threading.Event()
+
+    def finalise() -> None:
+        rcl_node_fini(pointer)  # ctypes releases the GIL for the call
+        finished.set()
+
+    threading.Thread(target=finalise, name="rcl_node_fini", daemon=True).start()
+    return finished.wait(timeout)
+
+
+def _rcl_node_fini():
+    """``rcl_node_fini`` of the librcl rclpy loaded, as a ctypes function; None if absent."""
+    try:
+        function = ctypes.CDLL("librcl.so").rcl_node_fini  # the loaded one, by its soname
+    except (OSError, AttributeError):
+        return None
+    function.restype = ctypes.c_int
+    function.argtypes = [ctypes.c_void_p]
+    return function
 
 
 def exit_now(code: int) -> None:
