@@ -27,24 +27,47 @@ from trajstab_ros.app import processes as _processes
 # DDS hygiene: must be in the environment before rclpy (and Fast DDS) initialise, and is
 # inherited by every subprocess a test starts.
 _processes.keep_discovery_local()
+# No test falls back to the one ROS_DOMAIN_ID that CI (or a shell) exports: a test that
+# starts rclpy takes a domain of its own (below), and `trajstab run` without one picks from
+# its own range.
+os.environ.pop("ROS_DOMAIN_ID", None)
 
-# Domains 101..200 are ours (TRAJSTAB_TEST_DOMAINS=FIRST:COUNT moves them, e.g. for two
+# Domains 101..232 are ours (TRAJSTAB_TEST_DOMAINS=FIRST:COUNT moves them, e.g. for two
 # suites run at once on one machine); each test (and each subprocess group) takes the next.
-_DOMAINS = _processes.DomainRange.parse(os.environ.get("TRAJSTAB_TEST_DOMAINS", "101:100"))
-
-
-_HANDED_OUT = [0]
+_DOMAINS = _processes.DomainRange.parse(os.environ.get("TRAJSTAB_TEST_DOMAINS", "101:132"))
+#: s before a domain is handed out again: longer than a DDS lease (Fast DDS: 20 s), so that
+#: nothing of the test that had it (a killed process's endpoints) is left in its graph.
+DOMAIN_REUSE_AFTER = 30.0
+_LAST_HANDED_OUT: dict[int, float] = {}  # domain -> monotonic time it was last handed out
+_HANDED_OUT = [0]  # how many times a domain was handed out
 
 
 def next_domain_id() -> int:
-    """A ROS domain id not used by any earlier test of this session."""
-    _HANDED_OUT[0] += 1
-    return _DOMAINS.next()
+    """A ROS domain id that no test of this session has had in the last
+    DOMAIN_REUSE_AFTER s (the suite takes about 200; a range wraps after its count)."""
+    for _ in range(_DOMAINS.count):
+        domain = _DOMAINS.next()
+        last = _LAST_HANDED_OUT.get(domain)
+        if last is None or time.monotonic() - last >= DOMAIN_REUSE_AFTER:
+            _LAST_HANDED_OUT[domain] = time.monotonic()
+            _HANDED_OUT[0] += 1
+            return domain
+    raise RuntimeError(f"every test domain was handed out in the last {DOMAIN_REUSE_AFTER:g} "
+                       "s; widen TRAJSTAB_TEST_DOMAINS")
+
+
+def next_domain_pair() -> int:
+    """The first of two consecutive domains handed out together (a two-worker cluster)."""
+    while True:
+        first = next_domain_id()
+        if first + 1 < _DOMAINS.first + _DOMAINS.count and next_domain_id() == first + 1:
+            return first
 
 
 def pytest_terminal_summary(terminalreporter) -> None:
-    terminalreporter.write_line(f"ROS domains handed out: {_HANDED_OUT[0]} of "
-                                f"{_DOMAINS.count}")
+    terminalreporter.write_line(f"ROS domains handed out: {_HANDED_OUT[0]}"
+                                f" (a range of {_DOMAINS.count}, each reused after "
+                                f"{DOMAIN_REUSE_AFTER:g} s at the earliest)")
 
 
 @pytest.fixture

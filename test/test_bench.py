@@ -196,7 +196,7 @@ def test_ab_compares_checkouts_in_cpu_time(subprocess_env, tmp_path) -> None:
     checkout = Path(__file__).resolve().parents[1]
     result = subprocess.run(
         [sys.executable, "-m", "trajstab_ros.bench.ab", f"a={checkout}", f"b={checkout}",
-         "--rounds", "1", "--steps", "100"],
+         "--rounds", "2", "--steps", "2000"],
         env=subprocess_env, cwd=tmp_path, capture_output=True, text=True, timeout=230)
     assert result.returncode == 0, result.stderr[-2000:]
     lines = result.stdout.splitlines()
@@ -207,7 +207,8 @@ def test_ab_compares_checkouts_in_cpu_time(subprocess_env, tmp_path) -> None:
             assert len(row) == 1, (name, case, result.stdout)
             medians[name, case] = float(row[0].split(":")[1].split()[0])
             assert medians[name, case] > 0.0
-    # a and b are one checkout: the same cost, to the noise of a single round.
+    # a and b are one checkout: the same cost, to the noise of two rounds in which each
+    # tree runs first once (the first process of a round pays for the machine's cold state).
     for case in ("inprocess", "floor_raw", "node_work"):
         assert 0.5 < medians["a", case] / medians["b", case] < 2.0, (case, result.stdout)
         ratio = [line for line in lines if line.split()[:2] == [name, "floor_raw"]

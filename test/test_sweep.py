@@ -296,11 +296,11 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_1(tmp_path, capsys):
 
 
 def test_ros_engine_runs_take_a_domain_per_worker_and_agree_with_the_reference(tmp_path):
-    from trajstab_ros.app import sweep
-    from trajstab_ros.app.processes import DomainRange
+    from conftest import next_domain_pair
 
-    domains = DomainRange.parse(os.environ.get("TRAJSTAB_TEST_DOMAINS", "101:100"))
-    first = min(domains.next(), domains.first + domains.count - 2)  # two, in our range
+    from trajstab_ros.app import sweep
+
+    first = next_domain_pair()
     with sweep.dask_client(2, None, (first, 2)) as client:
         seen = client.run(lambda: os.environ["ROS_DOMAIN_ID"])
         assert sorted(int(domain) for domain in seen.values()) == [first, first + 1]
@@ -370,12 +370,12 @@ def _one_spec(tmp_path: Path):
 
 
 def test_each_worker_runs_in_one_child_of_its_own_on_the_worker_s_domain(tmp_path):
+    from conftest import next_domain_pair
+
     from trajstab_ros.app import sweep
-    from trajstab_ros.app.processes import DomainRange
     from trajstab_ros.app.sweep_child import run_in_child
 
-    domains = DomainRange.parse(os.environ.get("TRAJSTAB_TEST_DOMAINS", "101:100"))
-    first = min(domains.next(), domains.first + domains.count - 2)
+    first = next_domain_pair()
     spec = _one_spec(tmp_path)
     with sweep.dask_client(2, None, (first, 2)) as client:
         workers = client.run(os.getpid)
