@@ -216,6 +216,13 @@ def test_diverging_plant_process_exits_1_and_the_bag_holds_the_run_until_then(
     config = params_file(tmp_path, "q2", overrides)
     common = ["--ros-args", "--params-file", str(config)]
     recorder = spinner.add(Recorder(tmp_path / "bag", context=spinner.context))
+    # Every /diagnostics message, as the recorder gets them (keep-all): the plant's ERROR
+    # "diverged" is not its only report (a node that waits says so).
+    diagnostics: list[DiagnosticArray] = []
+    listener = spinner.add(Node("diagnostics_listener", context=spinner.context))
+    listener.create_subscription(
+        DiagnosticArray, "/diagnostics", diagnostics.append,
+        QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE))
     controllers = [NodeProcess(name, common, subprocess_env, tmp_path) for name in CONTROLLERS]
     processes.extend(controllers)
     assert spinner.spin_until(lambda: matched(recorder, {
@@ -231,10 +238,17 @@ def test_diverging_plant_process_exits_1_and_the_bag_holds_the_run_until_then(
 
     samples = len(diverged.value.run)  # the states the reference loop accepted
     # The plant waited for its last messages to be acknowledged before it exited.
+    def reported() -> int:  # the /diagnostics messages up to the plant's "diverged"
+        for count, array in enumerate(diagnostics, start=1):
+            if any(status.name == "plant: diverged" for status in array.status):
+                return count
+        return 0
+
+    assert spinner.spin_until(lambda: reported() > 0, timeout=30.0), len(diagnostics)
     assert spinner.spin_until(
         lambda: recorder.message_counts.get("/plant/pose", 0) >= samples
         and recorder.message_counts.get("/control/force", 0) >= samples
-        and recorder.message_counts.get("/diagnostics", 0) > 0, timeout=30.0)
+        and recorder.message_counts.get("/diagnostics", 0) >= reported(), timeout=30.0)
     recorder.close()
     bag = bag_messages(recorder.bag_path)
     stamps = [stamp_to_ns(deserialize_message(data, PoseStamped).header.stamp)
