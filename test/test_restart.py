@@ -134,9 +134,12 @@ def test_killed_translational_controller_restarts_and_the_bag_loses_nothing(
 
     pose = counter.messages["/plant/pose"]
     assert spinner.spin_until(lambda: len(pose) >= 300, timeout=60.0), plant.stderr
+    # The forces this process had from the controller before the kill: the ones the
+    # controller published after them were still in its writer (unacknowledged) and die with
+    # it, so the gap starts at or after this one (forces arrive in order).
+    forces_before_kill = len(counter.messages["/control/force"])
     started["translational_controller"].popen.send_signal(signal.SIGKILL)
     started["translational_controller"].popen.wait()
-    killed_at = len(pose)
     assert spinner.spin_until(
         lambda: any(s.level == ERROR for s in counter.statuses("plant: command_timeout")),
         timeout=30.0), plant.stderr
@@ -179,7 +182,7 @@ def test_killed_translational_controller_restarts_and_the_bag_loses_nothing(
     missing = sorted(set(everything) - set(forces))
     assert forces == sorted(set(forces))
     assert missing and missing == list(range(missing[0], missing[-1] + DT_NS, DT_NS))
-    assert missing[0] >= (killed_at - 50) * DT_NS  # the gap is where the kill was
+    assert missing[0] >= forces_before_kill * DT_NS  # the gap is where the kill was
     assert len(missing) <= held_steps <= len(missing) + 1
 
     # The bag holds exactly what was sent, per topic, in the same order, each stamp once:
