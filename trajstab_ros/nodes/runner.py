@@ -13,7 +13,7 @@ executor may be inside a callback that uses it (the plant's 10 ms watchdog queri
 graph), which surfaces as ``RCLError: ... rcl node's context is invalid`` and exit 1. Here a
 handler only notes the signal; a steady-clock timer on the node turns the note into the end
 of the spin; the executor is shut down and the node leaves the graph (``nodes.teardown``:
-its Context's participant is kept and goes with the process), on the main thread, when
+its last step bounded, since Fast DDS can deadlock there), on the main thread, when
 nothing else uses them. A handler never raises (a Python exception
 raised inside rclpy's C++ spin surfaces as pybind's RuntimeError) and never takes a lock
 (it runs on the main thread, possibly in the middle of code that holds one).
@@ -217,8 +217,8 @@ def run_node(executable: str, description: str, make_node: Callable[..., Node],
             print(f"{executable}: error: {failure}", file=sys.stderr)
         return code
     finally:
-        # The participant is kept (see nodes.teardown): the caller ends the process with
-        # exit_now, which the console scripts and ``python -m`` do.
+        # The caller then ends the process with exit_now (nodes.teardown), as the console
+        # scripts and ``python -m`` do.
         watchdog.arm(executable, code)
         if node is not None:
             leave_graph(node)
