@@ -7,10 +7,11 @@ without pause), which is when destroying a Fast DDS participant can deadlock. Ev
 starts the four loop nodes, waits until a peer in this process sees them all, signals them
 together, and requires each to exit 0 within ``EXIT_WITHIN`` s, the peer's graph to hold
 none of the chain topics' endpoints within ``GONE_WITHIN`` s of the last exit, and none of
-their names (as ``ros2 node list`` shows them) within the participants' DDS lease (names
-normally go at once, with the participant's goodbye; a lost goodbye leaves them until the
-lease expires). ``make test`` runs ``ROUNDS`` rounds; the ``stress``
-test (``pytest -m stress test/test_exit.py``) runs ``STRESS_ROUNDS``.
+their names (as ``ros2 node list`` shows them) within the participants' DDS lease once the
+churn has stopped (names normally go at once, with the participant's goodbye; a lost
+goodbye leaves them until the lease expires, which a discovery storm delays).
+``make test`` runs ``ROUNDS`` rounds; the ``stress`` test (``pytest -m stress
+test/test_exit.py``) runs ``STRESS_ROUNDS``.
 """
 from __future__ import annotations
 
@@ -34,7 +35,8 @@ ROUNDS = 10
 STRESS_ROUNDS = 100
 EXIT_WITHIN = 5.0  # s from the signal to the process's exit (launch's SIGTERM comes at 5 s)
 GONE_WITHIN = 5.0  # s from the exits to a peer's graph without their endpoints
-NAMES_GONE_WITHIN = 25.0  # s ... without their names: Fast DDS's 20 s lease, and margin
+NAMES_GONE_WITHIN = 25.0  # s from the churn's end to a graph without their names: Fast
+# DDS's 20 s lease (a killed node's name measured gone 19.9 s after its SIGKILL), and margin
 
 
 def visible_nodes(peer: Node) -> set[str]:
@@ -81,13 +83,14 @@ def stop_round(index: int, spinner, peer: Node, client: AsyncParameterClient,
     exited = time.monotonic()
     assert spinner.spin_until(lambda: endpoints(peer) == 0, timeout=GONE_WITHIN), (
         index, endpoints(peer))
-    # A lost goodbye leaves a name until the participant's lease expires.
+    # A lost goodbye (a deadlocked participant) leaves a name until the participant's lease
+    # expires; the churn's discovery storm delays Fast DDS's lease timers, so it stops first.
+    churn.popen.send_signal(signal.SIGTERM)
+    assert churn.wait(timeout=30.0) == 0, churn.stderr
     assert spinner.spin_until(lambda: not visible_nodes(peer), timeout=NAMES_GONE_WITHIN), (
         index, visible_nodes(peer))
     took = time.monotonic() - exited
     print(f"round {index}: names gone {took:.3f} s after the exits")
-    churn.popen.send_signal(signal.SIGTERM)
-    assert churn.wait(timeout=30.0) == 0, churn.stderr
     return took
 
 
